@@ -1,0 +1,27 @@
+"""pileimg: surface profiles of 2-D sand heaps, tail fits and comparison with a lattice-gas simulator.
+
+See Alonso & Herrmann, Phys. Rev. Lett. 76, 4911 (1996) for the physics.
+"""
+
+from __future__ import annotations
+
+import logging
+
+__version__ = "0.1.0"
+
+from pileimg.errors import ConfigError, FitError, InputError, PileimgError  # noqa: E402
+from pileimg.profiles import COLUMNS, SIDES, ProfileTable, make_profile_table  # noqa: E402
+
+logging.getLogger("pileimg").addHandler(logging.NullHandler())
+
+__all__ = [
+    "__version__",
+    "PileimgError",
+    "InputError",
+    "FitError",
+    "ConfigError",
+    "COLUMNS",
+    "SIDES",
+    "ProfileTable",
+    "make_profile_table",
+]

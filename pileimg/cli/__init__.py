@@ -1,0 +1,107 @@
+"""The ``pileimg`` command line: a thin layer that parses arguments and calls the library.
+
+Each sub-command lives in its own module with a ``register(subparsers)``
+function that adds its parser and sets ``func`` to a callable taking the
+parsed namespace and returning an exit code.
+
+Exit codes: 0 success, 2 bad input or usage, 1 internal error, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from pileimg import __version__
+from pileimg.errors import PileimgError
+
+__all__ = ["main", "build_parser"]
+
+log = logging.getLogger("pileimg")
+
+# Sub-command modules, in the order they appear in --help.
+_COMMANDS = ("fit_cmd", "profiles_cmd", "simulate_cmd", "report_cmd")
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INTERRUPT = 0, 1, 2, 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every available sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="pileimg",
+        description="Surface profiles of 2-D sand heaps, tail fits (Alonso & Herrmann 1996) and a lattice-gas heap simulator.",
+        epilog="Run 'pileimg COMMAND --help' for a command's options and examples.",
+    )
+    parser.add_argument("--version", action="version", version=f"pileimg {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in _COMMANDS:
+        try:
+            module = importlib.import_module(f"pileimg.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"pileimg.cli.{name}":
+                continue  # not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def add_common(parser: argparse.ArgumentParser) -> None:
+    """Add the ``-q/-v`` options every sub-command has."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    group.add_argument("-q", "--quiet", action="store_true", help="only errors; no progress bars")
+
+
+def _configure_logging(args: argparse.Namespace) -> None:
+    level = logging.WARNING
+    if getattr(args, "quiet", False):
+        level = logging.ERROR
+    elif getattr(args, "verbose", 0) >= 2:
+        level = logging.DEBUG
+    elif getattr(args, "verbose", 0) == 1:
+        level = logging.INFO
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("pileimg: %(message)s"))
+    root = logging.getLogger("pileimg")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+    simlog = logging.getLogger("sim")
+    simlog.handlers[:] = [handler]
+    simlog.setLevel(level)
+    simlog.propagate = False
+
+
+def show_progress(args: argparse.Namespace) -> bool:
+    """Whether progress bars are wanted (not with ``-q``, and only on a terminal)."""
+    return not getattr(args, "quiet", False) and sys.stderr.isatty()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pileimg`` command; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _configure_logging(args)
+    try:
+        return int(args.func(args) or EXIT_OK)
+    except PileimgError as exc:
+        print(f"pileimg {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print(f"pileimg {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPT
+    except Exception as exc:  # never a traceback for the user; -vv shows it
+        if getattr(args, "verbose", 0) >= 2:
+            raise
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        print(f"pileimg {args.command}: internal error: {type(exc).__name__}: {first} (rerun with -vv for details)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def run() -> None:
+    """Console-script wrapper: exit with :func:`main`'s code."""
+    sys.exit(main())

@@ -1,0 +1,15 @@
+"""File and video input/output. Only this subpackage touches files and OpenCV video."""
+
+from pileimg.io.atomic import atomic_path, write_bytes_atomic, write_json_atomic, write_text_atomic
+from pileimg.io.tables import read_profiles, read_table, write_profiles, write_table
+
+__all__ = [
+    "atomic_path",
+    "write_bytes_atomic",
+    "write_json_atomic",
+    "write_text_atomic",
+    "read_profiles",
+    "read_table",
+    "write_profiles",
+    "write_table",
+]

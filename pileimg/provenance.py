@@ -1,0 +1,127 @@
+"""Provenance records: every run writes ``run.json``.
+
+The record holds the package version, the git SHA of the source tree (when it
+is a checkout), library versions, the parameters, the seed, the stages that
+ran or were skipped, and timings.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from pileimg.io.atomic import write_json_atomic
+
+__all__ = ["git_sha", "library_versions", "RunRecord", "Timer"]
+
+_LIBRARIES = ("numpy", "scipy", "pandas", "numba", "opencv-python-headless", "scikit-image", "matplotlib")
+
+
+def git_sha(path: str | os.PathLike[str] | None = None) -> str:
+    """SHA of HEAD of the git checkout holding *path* (default: this package), or ``"unknown"``."""
+    where = Path(path) if path is not None else Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=5, check=False
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    sha = out.stdout.strip()
+    return sha if out.returncode == 0 and sha else "unknown"
+
+
+def library_versions() -> dict[str, str]:
+    """Installed versions of the scientific libraries a run depends on."""
+    versions = {"python": sys.version.split()[0], "pileimg": _own_version()}
+    for name in _LIBRARIES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def _own_version() -> str:
+    from pileimg import __version__
+
+    return __version__
+
+
+class Timer:
+    """Collects named wall-clock timings (s) of the stages of a run."""
+
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        """Time the enclosed block and add it to ``timings[name]``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+
+
+@dataclass
+class RunRecord:
+    """What a run did, written as ``run.json``.
+
+    Parameters
+    ----------
+    command : str
+        The command or function that ran (e.g. ``"simulate"``).
+    parameters : mapping
+        All parameters, JSON-serialisable.
+    seed : int or None
+        The root seed, if the run is random.
+    """
+
+    command: str
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+    seed: int | None = None
+    stages_run: list[dict[str, str]] = field(default_factory=list)
+    stages_skipped: list[dict[str, str]] = field(default_factory=list)
+    timer: Timer = field(default_factory=Timer)
+    extra: dict[str, Any] = field(default_factory=dict)
+    started: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+
+    def ran(self, stage: str, why: str) -> None:
+        """Record that *stage* ran, and why the scene or options called for it."""
+        self.stages_run.append({"stage": stage, "why": why})
+
+    def skipped(self, stage: str, why: str) -> None:
+        """Record that *stage* was left out, and why."""
+        self.stages_skipped.append({"stage": stage, "why": why})
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as a JSON-ready dict."""
+        return {
+            "command": self.command,
+            "version": _own_version(),
+            "git_sha": git_sha(),
+            "versions": library_versions(),
+            "platform": platform.platform(),
+            "started": self.started,
+            "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "parameters": dict(self.parameters),
+            "seed": self.seed,
+            "stages_run": list(self.stages_run),
+            "stages_skipped": list(self.stages_skipped),
+            "timings_s": dict(self.timer.timings),
+            **self.extra,
+        }
+
+    def write(self, out_dir: str | os.PathLike[str], name: str = "run.json") -> Path:
+        """Write the record to ``out_dir/name`` atomically and return the path."""
+        return write_json_atomic(Path(out_dir) / name, self.to_dict())

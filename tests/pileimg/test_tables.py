@@ -1,0 +1,96 @@
+"""Profile table: construction, validation and CSV/Parquet round trips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pileimg.errors import InputError
+from pileimg.io.tables import read_profiles, read_table, write_profiles
+from pileimg.profiles import COLUMNS, ProfileTable, make_profile_table, validate_profile_frame
+
+
+def _table(n: int = 50) -> ProfileTable:
+    h = np.linspace(0.1, 5.0, n)
+    return make_profile_table(
+        np.concatenate([h, h]),
+        np.concatenate([10 - h, 10 - h]),
+        side=np.array(["left"] * n + ["right"] * n),
+        sample="s1",
+        time=3.5,
+        units="cm",
+        meta={"source": "test"},
+    )
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_round_trip_keeps_values_and_metadata(tmp_path, suffix):
+    table = _table()
+    path = write_profiles(table, tmp_path / f"p{suffix}")
+    back = read_profiles(path)
+    pd.testing.assert_frame_equal(back.data, table.data)
+    assert back.meta == table.meta
+    assert back.units == {"h": "cm", "x": "cm", "time": "s"}
+    assert back.n_profiles == 2
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(min_value=-1e12, max_value=1e12, allow_nan=False), min_size=1, max_size=30))
+def test_csv_round_trip_is_exact_for_any_float(tmp_path_factory, values):
+    path = tmp_path_factory.mktemp("t") / "p.csv"
+    x = np.array(values)
+    table = make_profile_table(np.abs(x) + 1.0, x, units="lattice")
+    back = read_profiles(write_profiles(table, path))
+    np.testing.assert_array_equal(back.data["x"].to_numpy(), x)
+
+
+def test_groups_and_select():
+    table = _table(10)
+    keys = [k for k, _ in table.groups()]
+    assert keys == [("s1", 3.5, "left"), ("s1", 3.5, "right")]
+    assert len(table.select(side="right")) == 10
+    with pytest.raises(InputError, match="unknown profile column"):
+        table.select(colour="red")
+
+
+def test_missing_column_is_named():
+    df = pd.DataFrame({"sample": ["a"], "time": [0.0], "side": ["left"], "h": [1.0]})
+    with pytest.raises(InputError, match="missing column.*x"):
+        validate_profile_frame(df)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, "abc"])
+def test_non_finite_values_are_refused(bad):
+    df = pd.DataFrame({"sample": ["a", "a"], "time": [0.0, 0.0], "side": ["left"] * 2, "h": [1.0, bad], "x": [1.0, 2.0]})
+    with pytest.raises(InputError, match="column 'h'"):
+        validate_profile_frame(df)
+
+
+def test_bad_side_is_refused():
+    df = pd.DataFrame({"sample": ["a"], "time": [0.0], "side": ["top"], "h": [1.0], "x": [1.0]})
+    with pytest.raises(InputError, match="side must be"):
+        validate_profile_frame(df)
+
+
+def test_not_a_table_file(tmp_path):
+    binary = tmp_path / "p.parquet"
+    binary.write_bytes(b"\x00\x01garbage")
+    with pytest.raises(InputError, match="not a readable PARQUET table"):
+        read_table(binary)
+    sheet = tmp_path / "p.xlsx"
+    sheet.write_text("x")
+    with pytest.raises(InputError, match="unknown table format"):
+        read_table(sheet)
+    text = tmp_path / "p.csv"
+    text.write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(InputError, match="not a readable CSV table"):
+        read_table(text)
+    with pytest.raises(InputError, match="no such file"):
+        read_table(tmp_path / "missing.csv")
+
+
+def test_columns_constant():
+    assert COLUMNS == ("sample", "time", "side", "h", "x")
