@@ -1,0 +1,255 @@
+"""All plotting of pileimg, on matplotlib's Agg canvas.
+
+Every function takes ``ax=None`` (a new figure is made when absent) and
+returns the axes. Nothing here calls ``plt.show()`` or touches pyplot's global
+state: figures are :class:`matplotlib.figure.Figure` objects attached to an
+Agg canvas, so this module works on headless machines and in threads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+__all__ = [
+    "new_axes",
+    "plot_frame_surface",
+    "plot_profiles",
+    "plot_deviation",
+    "plot_residuals",
+    "plot_kink_density",
+    "plot_work_precision",
+    "plot_overlay_deviation",
+    "figure_png",
+]
+
+
+def new_axes(*, figsize: tuple[float, float] = (6.0, 4.0)) -> Axes:
+    """A fresh axes on its own Agg figure."""
+    fig = Figure(figsize=figsize, dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig.add_subplot()
+
+
+def figure_png(ax: Axes, *, dpi: int = 100) -> bytes:
+    """The figure holding *ax* encoded as PNG bytes."""
+    import io
+
+    buf = io.BytesIO()
+    ax.figure.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+def plot_frame_surface(
+    image: np.ndarray,
+    column: np.ndarray,
+    y_px: np.ndarray,
+    *,
+    valid: np.ndarray | None = None,
+    ax: Axes | None = None,
+) -> Axes:
+    """A video frame with the detected surface drawn over it.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W) or (H, W, 3), uint8
+        The frame (pixel rows down).
+    column, y_px : ndarray, shape (n,)
+        Surface row (px, sub-pixel) per image column (px).
+    valid : ndarray of bool, shape (n,), optional
+        Columns flagged unreliable are drawn as crosses.
+    """
+    ax = ax or new_axes(figsize=(7.0, 7.0 * image.shape[0] / max(image.shape[1], 1)))
+    ax.imshow(image, cmap="gray" if image.ndim == 2 else None, interpolation="nearest")
+    column = np.asarray(column, dtype=float)
+    y_px = np.asarray(y_px, dtype=float)
+    ok = np.ones(column.shape, bool) if valid is None else np.asarray(valid, bool)
+    y_ok = np.where(ok, y_px, np.nan)
+    ax.plot(column, y_ok, color="tab:red", lw=1.0, label="surface")
+    if (~ok).any():
+        ax.plot(column[~ok], y_px[~ok], "x", color="tab:orange", ms=3, label="flagged")
+    ax.set_xlabel("column (px)")
+    ax.set_ylabel("row (px)")
+    ax.legend(loc="upper right", fontsize="small")
+    return ax
+
+
+def plot_profiles(
+    data: pd.DataFrame,
+    *,
+    unit: str = "cm",
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Axes:
+    """Superposed profiles x(h), one line per ``(sample, time, side)``.
+
+    Parameters
+    ----------
+    data : DataFrame
+        A profile table (columns ``sample, time, side, h, x``), in *unit*.
+    """
+    ax = ax or new_axes()
+    groups = list(data.groupby(["sample", "time", "side"], sort=True))
+    cmap = _colormap(len(groups))
+    for i, ((sample, time, side), g) in enumerate(groups):
+        g = g.sort_values("h")
+        ax.plot(g["x"], g["h"], lw=0.8, color=cmap[i], ls="-" if side == "right" else "--")
+    ax.set_xlabel(f"x from apex axis ({unit})")
+    ax.set_ylabel(f"h ({unit})")
+    ax.set_title(title or f"{len(groups)} profiles (solid: right, dashed: left)", fontsize="medium")
+    return ax
+
+
+def plot_deviation(
+    deviation: pd.DataFrame,
+    *,
+    fit_h: np.ndarray | None = None,
+    fit_delta: np.ndarray | None = None,
+    unit: str = "cm",
+    label: str = "data",
+    ax: Axes | None = None,
+) -> Axes:
+    """The deviation δ(h) = x(h) − (h_m − h)/γ with error bars, as in the paper's Figs. 1c, 3 and 4.
+
+    Parameters
+    ----------
+    deviation : DataFrame
+        Columns ``h, mean, std`` (and ``count``), in *unit*.
+    fit_h, fit_delta : ndarray, optional
+        The fitted curve δ(h) to draw as a line.
+    """
+    ax = ax or new_axes()
+    d = deviation.sort_values("h")
+    ax.errorbar(d["mean"], d["h"], xerr=d["std"], fmt="o", ms=3, capsize=2, lw=0.8, label=label)
+    if fit_h is not None and fit_delta is not None:
+        ax.plot(fit_delta, fit_h, "-", color="tab:red", lw=1.2, label="fit")
+    ax.set_xlabel(f"δ = x − (h_m − h)/γ ({unit})")
+    ax.set_ylabel(f"h ({unit})")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_residuals(h: np.ndarray, residuals: np.ndarray, *, unit: str = "cm", ax: Axes | None = None) -> Axes:
+    """Fit residuals in x against height.
+
+    Parameters
+    ----------
+    h, residuals : ndarray, shape (n,)
+        Heights and x residuals (data − model), both in *unit*.
+    """
+    ax = ax or new_axes()
+    ax.axvline(0.0, color="0.5", lw=0.8)
+    ax.plot(residuals, h, ".", ms=2, alpha=0.6)
+    ax.set_xlabel(f"x residual ({unit})")
+    ax.set_ylabel(f"h ({unit})")
+    return ax
+
+
+def plot_kink_density(
+    h: np.ndarray,
+    rho: np.ndarray,
+    *,
+    r: float = 1.0 / 3.0,
+    rho0: np.ndarray | None = None,
+    ax: Axes | None = None,
+) -> Axes:
+    """Kink density ρ(h) (and blocked density ρ0(h)) against the theory 1/(r h), log-log.
+
+    Parameters
+    ----------
+    h, rho : ndarray, shape (n,)
+        Heights (lattice units) and kinks per unit height.
+    r : float
+        Sticking rate of the theory line.
+    """
+    ax = ax or new_axes()
+    h = np.asarray(h, float)
+    keep = (h > 0) & (np.asarray(rho, float) > 0)
+    ax.loglog(h[keep], np.asarray(rho, float)[keep], "o", ms=3, label="ρ(h) simulated")
+    hh = np.geomspace(max(h[h > 0].min(), 1e-3), h.max(), 100) if (h > 0).any() else np.array([1.0])
+    ax.loglog(hh, 1.0 / (r * hh), "-", color="tab:red", label=f"1/(r h), r = {r:.3g}")
+    if rho0 is not None:
+        rho0 = np.asarray(rho0, float)
+        k0 = (h > 0) & (rho0 > 0)
+        if k0.any():
+            ax.loglog(h[k0], rho0[k0], "s", ms=3, label="ρ0(h) blocked")
+    ax.set_xlabel("h (lattice units)")
+    ax.set_ylabel("density per unit height")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_work_precision(
+    table: pd.DataFrame,
+    *,
+    error_column: str | None = None,
+    ax: Axes | None = None,
+) -> Axes:
+    """Error against run time, one point per method (log-log).
+
+    Parameters
+    ----------
+    table : DataFrame
+        Columns ``method``, ``time_s`` and an error column (the first column whose
+        name contains ``err`` when *error_column* is not given).
+    """
+    ax = ax or new_axes()
+    col = error_column or _error_column(table)
+    for method, g in table.groupby("method", sort=False):
+        t = g["time_s"].to_numpy(float)
+        e = g[col].to_numpy(float)
+        ok = (t > 0) & (e > 0) & np.isfinite(t) & np.isfinite(e)
+        if ok.any():
+            ax.loglog(t[ok], e[ok], "o-", ms=4, label=str(method))
+    ax.set_xlabel("wall time (s)")
+    ax.set_ylabel(col)
+    ax.legend(fontsize="x-small")
+    return ax
+
+
+def _error_column(table: pd.DataFrame) -> str:
+    for c in table.columns:
+        if "err" in str(c).lower() and pd.api.types.is_numeric_dtype(table[c]):
+            return str(c)
+    numeric = [c for c in table.columns if c not in ("method", "time_s") and pd.api.types.is_numeric_dtype(table[c])]
+    if not numeric:
+        raise ValueError("work-precision table needs a numeric error column")
+    return str(numeric[0])
+
+
+def _colormap(n: int) -> Sequence[Any]:
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    return [cmap(v) for v in np.linspace(0.0, 0.9, max(n, 1))]
+
+
+def plot_overlay_deviation(
+    curves: Mapping[str, pd.DataFrame],
+    *,
+    xlabel: str = "δ / l",
+    ylabel: str = "h / l",
+    ax: Axes | None = None,
+) -> Axes:
+    """Several δ(h) curves (e.g. experiment and simulation, normalised by grain size) on one plot.
+
+    Parameters
+    ----------
+    curves : mapping of label to DataFrame
+        Each with columns ``h, mean, std`` already normalised.
+    """
+    ax = ax or new_axes()
+    for label, d in curves.items():
+        d = d.sort_values("h")
+        ax.errorbar(d["mean"], d["h"], xerr=d["std"], fmt="o-", ms=3, lw=0.8, capsize=2, label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize="small")
+    return ax
+

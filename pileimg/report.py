@@ -1,0 +1,261 @@
+"""Self-contained HTML reports built from earlier run outputs.
+
+:func:`render_report` turns loaded run directories (:class:`pileimg.io.rundir.RunOutputs`)
+into one HTML document with every figure embedded as a base64 PNG, so it opens
+offline. Each section appears only when the run has the data for it. Every
+string that comes from the user (paths, notes, parameters) is HTML-escaped.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import logging
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pileimg import plots
+from pileimg.io.rundir import RunOutputs
+
+__all__ = ["render_report", "fit_deviation_curve", "params_table"]
+
+log = logging.getLogger(__name__)
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222;line-height:1.4}
+h1{font-size:1.6em;border-bottom:2px solid #444}h2{font-size:1.3em;margin-top:2em;border-bottom:1px solid #aaa}
+h3{font-size:1.05em}table{border-collapse:collapse;margin:0.5em 0 1em}td,th{border:1px solid #bbb;padding:3px 8px;text-align:right;font-size:0.9em}
+th{background:#eee}td.l,th.l{text-align:left}figure{margin:1em 0;display:inline-block;vertical-align:top}
+figcaption{font-size:0.85em;color:#555;max-width:600px}img{max-width:100%;height:auto;border:1px solid #ddd}
+.muted{color:#777;font-size:0.85em}code{background:#f4f4f4;padding:0 3px}
+"""
+
+
+def _e(value: Any) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _img(ax: Any, caption: str) -> str:
+    png = plots.figure_png(ax)
+    uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+    return f'<figure><img src="{uri}" alt="{_e(caption)}"><figcaption>{_e(caption)}</figcaption></figure>'
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "–"
+        return f"{v:.6g}"
+    return _e(v)
+
+
+def _table_html(df: pd.DataFrame, *, max_rows: int = 60) -> str:
+    head = "".join(f'<th class="l">{_e(c)}</th>' if i == 0 else f"<th>{_e(c)}</th>" for i, c in enumerate(df.columns))
+    rows = []
+    for _, row in df.head(max_rows).iterrows():
+        cells = "".join(
+            f'<td class="l">{_fmt(v)}</td>' if i == 0 else f"<td>{_fmt(v)}</td>" for i, v in enumerate(row.tolist())
+        )
+        rows.append(f"<tr>{cells}</tr>")
+    more = f'<p class="muted">{len(df) - max_rows} more rows in the CSV.</p>' if len(df) > max_rows else ""
+    return f"<table><tr>{head}</tr>{''.join(rows)}</table>{more}"
+
+
+def params_table(fit: Mapping[str, Any]) -> pd.DataFrame:
+    """A fit JSON's parameters as a table: name, value, stderr, ci95 low, ci95 high."""
+    rows = []
+    for name, p in (fit.get("params") or {}).items():
+        if not isinstance(p, Mapping):
+            continue
+        ci = p.get("ci95") or [None, None]
+        rows.append(
+            {"parameter": name, "value": p.get("value"), "stderr": p.get("stderr"), "ci95 low": ci[0], "ci95 high": ci[1]}
+        )
+    return pd.DataFrame(rows, columns=["parameter", "value", "stderr", "ci95 low", "ci95 high"])
+
+
+def _param(fit: Mapping[str, Any], name: str) -> float | None:
+    p = (fit.get("params") or {}).get(name)
+    if isinstance(p, Mapping) and p.get("value") is not None:
+        return float(p["value"])
+    if isinstance(p, (int, float)):
+        return float(p)
+    return None
+
+
+def fit_deviation_curve(fit: Mapping[str, Any], h: np.ndarray, *, h_m: float) -> np.ndarray | None:
+    """δ(h) = x(h) − (h_m − h)/γ of a fitted model (eq. 3 or 6) on heights *h*, or ``None``.
+
+    Parameters
+    ----------
+    fit : mapping
+        A fit JSON (``FitResult.summary()``): needs ``gamma`` and ``l_e`` (and ``c`` for wet).
+    h : ndarray, shape (n,)
+        Heights, in the fit's length unit; must be > 0.
+    h_m : float
+        The heap height the deviation was computed with.
+    """
+    gamma, l_e = _param(fit, "gamma"), _param(fit, "l_e")
+    if gamma is None or l_e is None or h_m <= 0:
+        return None
+    h = np.asarray(h, float)
+    delta = l_e * np.log(h_m / h)
+    c = _param(fit, "c")
+    if fit.get("model") == "wet" and c is not None:
+        delta = delta - (h_m - h) / gamma * c * (h + h_m)
+    return delta
+
+
+def _stages(run: Mapping[str, Any]) -> str:
+    parts = []
+    for key, title in (("stages_run", "Stages run"), ("stages_skipped", "Stages skipped")):
+        rows = run.get(key) or []
+        if rows:
+            df = pd.DataFrame([{"stage": r.get("stage"), "why": r.get("why")} for r in rows])
+            parts.append(f"<h3>{title}</h3>" + _table_html(df))
+    return "".join(parts)
+
+
+def _provenance(run: Mapping[str, Any]) -> str:
+    if not run:
+        return ""
+    top = {k: run.get(k) for k in ("command", "version", "git_sha", "started", "finished", "seed", "platform") if k in run}
+    out = ["<h3>Provenance</h3>", _table_html(pd.DataFrame({"field": list(top), "value": [str(v) for v in top.values()]}))]
+    params = run.get("parameters") or {}
+    if params:
+        out.append("<h3>Parameters</h3>")
+        out.append(
+            _table_html(pd.DataFrame({"parameter": list(params), "value": [json.dumps(v, default=str) for v in params.values()]}))
+        )
+    timings = run.get("timings_s") or {}
+    if timings:
+        out.append("<h3>Timings</h3>")
+        out.append(_table_html(pd.DataFrame({"stage": list(timings), "seconds": [float(v) for v in timings.values()]})))
+    return "".join(out)
+
+
+def _unit(r: RunOutputs) -> str:
+    if r.profiles is not None:
+        return r.profiles.length_unit
+    return "lattice" if r.kind == "simulation" else "cm"
+
+
+def _fit_sections(r: RunOutputs, unit: str) -> str:
+    out = []
+    for name, fit in r.fits.items():
+        out.append(f"<h3>Fit <code>{_e(name)}</code>: model {_e(fit.get('model', '?'))}, method {_e(fit.get('method', '?'))}</h3>")
+        facts = {k: fit.get(k) for k in ("n_points", "redchi", "aic", "bic", "runtime_s") if k in fit}
+        if facts:
+            out.append(_table_html(pd.DataFrame({"quantity": list(facts), "value": list(facts.values())})))
+        out.append(_table_html(params_table(fit)))
+    if len(r.fits) >= 2:
+        rows = [
+            {"fit": n, "model": f.get("model"), "aic": f.get("aic"), "bic": f.get("bic"), "redchi": f.get("redchi")}
+            for n, f in r.fits.items()
+        ]
+        df = pd.DataFrame(rows)
+        if df["aic"].notna().any():
+            best = df.loc[df["aic"].astype(float).idxmin(), "fit"]
+            df["Δaic"] = df["aic"].astype(float) - df["aic"].astype(float).min()
+            out.append("<h3>Model comparison (AIC)</h3>" + _table_html(df))
+            out.append(f"<p>Lowest AIC: <code>{_e(best)}</code> (ΔAIC &gt; 10 is strong evidence against a model).</p>")
+    return "".join(out)
+
+
+def _run_section(r: RunOutputs, index: int) -> str:
+    unit = _unit(r)
+    out = [f"<h2>{index}. {_e(r.kind.capitalize())}: <code>{_e(r.path)}</code></h2>"]
+    notes = (r.run.get("parameters") or {}).get("notes")
+    if notes:
+        out.append(f"<p><b>Notes:</b> {_e(notes)}</p>")
+    figs = []
+    if r.frame is not None and r.surface is not None and len(r.surface):
+        first = r.surface["frame"].min()
+        s = r.surface[r.surface["frame"] == first]
+        valid = s["valid"].astype(bool).to_numpy() if "valid" in s else None
+        ax = plots.plot_frame_surface(r.frame, s["column"].to_numpy(), s["y_px"].to_numpy(), valid=valid)
+        figs.append(_img(ax, f"Frame {first} with the detected surface"))
+    if r.profiles is not None and len(r.profiles):
+        figs.append(_img(plots.plot_profiles(r.profiles.data, unit=unit, title="Profiles as measured"), "Superposed profiles before alignment"))
+    if r.profiles_aligned is not None and len(r.profiles_aligned):
+        figs.append(
+            _img(plots.plot_profiles(r.profiles_aligned.data, unit=unit, title="Profiles after alignment"), "Superposed profiles after horizontal alignment")
+        )
+    if r.deviation is not None and len(r.deviation):
+        fit = next(iter(r.fits.values()), None)
+        h_m = float(r.run.get("h_m", np.nan)) if "h_m" in r.run else _deviation_h_m(r)
+        fit_h = fit_delta = None
+        if fit is not None and h_m is not None and math.isfinite(h_m):
+            fit_h = np.linspace(max(r.deviation["h"].min(), 1e-9 * h_m), r.deviation["h"].max(), 200)
+            fit_delta = fit_deviation_curve(fit, fit_h, h_m=h_m)
+        ax = plots.plot_deviation(r.deviation, fit_h=fit_h, fit_delta=fit_delta, unit=unit)
+        figs.append(_img(ax, "Deviation from the straight line δ(h), mean ± std per bin, with the fitted curve"))
+    resid = _residuals(r)
+    if resid is not None:
+        figs.append(_img(plots.plot_residuals(resid[0], resid[1], unit=unit), "Fit residuals"))
+    if r.kinks is not None and len(r.kinks) and "rho" in r.kinks:
+        rho0 = r.kinks["rho0"].to_numpy() if "rho0" in r.kinks else None
+        figs.append(_img(plots.plot_kink_density(r.kinks["h"].to_numpy(), r.kinks["rho"].to_numpy(), rho0=rho0), "Kink density ρ(h) against 1/(r h)"))
+    if r.compare_deviation is not None and len(r.compare_deviation):
+        curves = {str(k): g for k, g in r.compare_deviation.groupby("label", sort=False)}
+        figs.append(_img(plots.plot_overlay_deviation(curves), "δ(h) of experiment and simulation, normalised by grain size"))
+    out.extend(figs)
+    if r.alignment is not None and len(r.alignment):
+        out.append("<h3>Alignment (shift per frame, residual RMS)</h3>" + _table_html(r.alignment))
+    if r.compare is not None and len(r.compare):
+        out.append("<h3>Experiment against simulation</h3>" + _table_html(r.compare))
+    out.append(_fit_sections(r, unit))
+    for name, table in r.bench.items():
+        out.append(f"<h3>Error against run time: {_e(name)}</h3>" + _table_html(table))
+        try:
+            out.append(_img(plots.plot_work_precision(table), f"Error against wall time: {name}"))
+        except (ValueError, KeyError) as exc:
+            log.info("no work-precision plot for %s: %s", name, exc)
+    out.append(_stages(r.run))
+    out.append(_provenance(r.run))
+    return "".join(out)
+
+
+def _deviation_h_m(r: RunOutputs) -> float | None:
+    for key in ("h_m", "deviation_h_m"):
+        v = r.run.get(key) or (r.run.get("results") or {}).get(key)
+        if v is not None:
+            return float(v)
+    return None
+
+
+def _residuals(r: RunOutputs) -> tuple[np.ndarray, np.ndarray] | None:
+    for fit in r.fits.values():
+        res = fit.get("residuals")
+        if isinstance(res, Mapping) and "h" in res and "x" in res:
+            return np.asarray(res["h"], float), np.asarray(res["x"], float)
+    return None
+
+
+def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: str = "pileimg report") -> str:
+    """One self-contained HTML document for the given runs.
+
+    Parameters
+    ----------
+    runs : sequence of RunOutputs
+        Loaded run directories, shown in order.
+    title : str
+        Page title (escaped).
+    """
+    from pileimg import __version__
+
+    runs = list(runs)
+    body = [f"<h1>{_e(title)}</h1>", f'<p class="muted">pileimg {_e(__version__)}; {len(runs)} run(s).</p>']
+    for i, r in enumerate(runs, start=1):
+        body.append(_run_section(r, i))
+    return (
+        '<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
+        f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>{''.join(body)}</body></html>\n"
+    )

@@ -1,0 +1,93 @@
+"""The HTML report: self-contained, escaped, sections only when the data exist, opens in a real browser."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pileimg.errors import InputError
+from pileimg.io.atomic import write_json_atomic
+from pileimg.io.rundir import load_run_dir
+from pileimg.io.tables import write_profiles, write_table
+from pileimg.profiles import make_profile_table
+from pileimg.provenance import RunRecord
+from pileimg.report import fit_deviation_curve, render_report
+from tests.browser import open_in_chromium
+
+EVIL = '<script>alert("x")</script>&'
+
+
+def _fake_run(tmp_path, *, with_kinks: bool = False):
+    d = tmp_path / "run"
+    d.mkdir()
+    h = np.linspace(0.2, 8.0, 60)
+    x = (8.0 - h) / 0.98 + 0.15 * np.log(8.0 / h)
+    table = make_profile_table(np.r_[h, h], np.r_[x, x + 0.01], side=np.array(["left"] * 60 + ["right"] * 60), units="cm")
+    write_profiles(table, d / "profiles.csv")
+    dev = pd.DataFrame({"h": h[::5], "mean": 0.15 * np.log(8.0 / h[::5]), "std": np.full(12, 0.01), "count": np.full(12, 2)})
+    write_table(dev, d / "deviation.csv")
+    fit = {
+        "model": "dry", "method": "linear", "n_points": 120, "aic": -10.0, "bic": -5.0, "redchi": 1.0,
+        "params": {"gamma": {"value": 0.98, "stderr": 0.001, "ci95": [0.978, 0.982]},
+                   "l_e": {"value": 0.15, "stderr": 0.002, "ci95": [0.146, 0.154]}},
+    }
+    write_json_atomic(d / "fit.json", fit)
+    write_json_atomic(d / "fit_wet.json", {**fit, "model": "wet", "aic": -8.0})
+    rec = RunRecord("analyze", parameters={"input": EVIL, "notes": EVIL}, seed=None)
+    rec.ran("surface", "always")
+    rec.skipped("deinterlace", "scene is progressive")
+    rec.extra["h_m"] = 8.0
+    rec.write(d)
+    if with_kinks:
+        hk = np.arange(1.0, 50.0)
+        write_table(pd.DataFrame({"h": hk, "rho": 3.0 / hk, "rho0": 0.001 * hk}), d / "kinks.csv")
+    return d
+
+
+def test_report_is_self_contained_and_escaped(tmp_path):
+    run = load_run_dir(_fake_run(tmp_path, with_kinks=True))
+    html_text = render_report([run], title=EVIL)
+    assert "<script>" not in html_text
+    assert "&lt;script&gt;alert(&quot;x&quot;)&lt;/script&gt;&amp;" in html_text
+    assert not re.search(r'src="(?!data:image/png;base64,)', html_text), "every image must be embedded"
+    assert html_text.count("<img") == 3  # profiles, deviation with fit, kink density
+    assert "Stages skipped" in html_text and "deinterlace" in html_text
+    assert "Model comparison (AIC)" in html_text
+
+
+def test_sections_appear_only_with_their_data(tmp_path):
+    d = _fake_run(tmp_path)
+    (d / "fit_wet.json").unlink()
+    html_text = render_report([load_run_dir(d)])
+    assert "Model comparison" not in html_text
+    assert "Kink density" not in html_text
+
+
+def test_fit_curve_matches_eq3():
+    h = np.array([0.5, 1.0, 4.0])
+    fit = {"model": "dry", "params": {"gamma": {"value": 1.0}, "l_e": {"value": 0.3}}}
+    np.testing.assert_allclose(fit_deviation_curve(fit, h, h_m=4.0), 0.3 * np.log(4.0 / h))
+
+
+def test_empty_dir_is_an_input_error(tmp_path):
+    with pytest.raises(InputError, match="holds no pileimg outputs"):
+        load_run_dir(tmp_path)
+    with pytest.raises(InputError, match="not a run directory"):
+        load_run_dir(tmp_path / "nope")
+
+
+@pytest.mark.browser
+def test_report_opens_in_headless_chromium(tmp_path):
+    run = load_run_dir(_fake_run(tmp_path, with_kinks=True))
+    page_path = tmp_path / "report.html"
+    page_path.write_text(render_report([run]), encoding="utf-8")
+    page = open_in_chromium(page_path, work_dir=tmp_path)
+    assert page.console_errors == []
+    assert len(page.images) == 3
+    for img in page.images:
+        assert img["complete"] and img["w"] >= 200 and img["h"] >= 150, img
+    assert page.screenshot is not None and page.screenshot.stat().st_size > 10_000
