@@ -40,3 +40,14 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
 def test_json_refuses_nan(tmp_path):
     with pytest.raises(ValueError):
         write_json_atomic(tmp_path / "x.json", {"v": float("nan")})
+
+
+def test_atomic_outputs_have_umask_permissions(tmp_path):
+    import os
+
+    mask = os.umask(0o022)
+    try:
+        path = write_json_atomic(tmp_path / "p.json", {})
+    finally:
+        os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o644

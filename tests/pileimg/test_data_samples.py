@@ -1,0 +1,80 @@
+"""data_samples/: small, complete, consistent with its truth, and regenerated identically by its script."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pileimg.io import FrameReader
+from pileimg.synthetic import HeapScene, frame_truth
+
+REPO = Path(__file__).resolve().parents[2]
+SAMPLES = REPO / "data_samples"
+SCRIPT = REPO / "scripts" / "make_data_samples.py"
+FILES = ["frame_000.png", "frame_020.png", "frame_039.png", "heap.avi", "scene.toml", "truth.json"]
+
+
+def _script():  # type: ignore[no-untyped-def]
+    spec = importlib.util.spec_from_file_location("make_data_samples", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_folder_complete_and_small() -> None:
+    assert sorted(p.name for p in SAMPLES.iterdir()) == sorted(FILES)
+    total = sum(p.stat().st_size for p in SAMPLES.rglob("*") if p.is_file())
+    assert total <= 5 * 1024 * 1024, total
+
+
+def test_scene_file_parses_and_matches_truth() -> None:
+    truth = json.loads((SAMPLES / "truth.json").read_text())
+    assert (truth["gamma"], truth["l_e_cm"], truth["grain_size_cm"], truth["px_per_cm"]) == (0.98, 0.15, 0.2, 40.0)
+    scene_mod = pytest.importorskip("pileimg.scene")
+    scene = scene_mod.load_scene(SAMPLES / "scene.toml")
+    assert scene.px_per_cm_x == scene.px_per_cm_y == truth["px_per_cm"]
+    assert scene.heap_is_brighter
+    assert scene.material.grain_size_cm == truth["grain_size_cm"]
+    assert scene.scene.base_y_px == truth["base_y_px"]
+
+
+def test_video_matches_frames_and_truth() -> None:
+    truth = json.loads((SAMPLES / "truth.json").read_text())
+    renderer = HeapScene.from_dict(truth["renderer"])
+    reader = FrameReader(SAMPLES / "heap.avi")
+    frames = {f.index: f.image for f in reader}
+    assert len(frames) == len(truth["frames"]) == 40 and not reader.truncated
+    for name, k in truth["png_frames"].items():
+        png = next(iter(FrameReader(SAMPLES / name))).image
+        # the video is MJPG (lossy): close to the lossless PNG of the same frame, far from the others
+        assert np.abs(frames[k].astype(float) - png).mean() < 3.0
+        other = frames[(k + 20) % 40]
+        assert np.abs(other.astype(float) - png).mean() > np.abs(frames[k].astype(float) - png).mean()
+    for rec in truth["frames"][::13]:
+        t = frame_truth(renderer, rec["shift_px"])
+        assert t.apex_y_px == pytest.approx(rec["apex_y_px"])
+        assert renderer.apex_height_cm(shift_px=rec["shift_px"]) == pytest.approx(rec["h_m_cm"])
+    # the growth shifts are increasing and sub-pixel
+    shifts = np.array([r["shift_px"] for r in truth["frames"]])
+    assert np.all(np.diff(shifts) > 0) and np.any(np.abs(shifts - np.round(shifts)) > 0.1)
+
+
+def test_script_regenerates_identical_files(tmp_path: Path) -> None:
+    _script().make(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(FILES)
+    for name in FILES:
+        if name == "heap.avi":
+            continue
+        assert (tmp_path / name).read_bytes() == (SAMPLES / name).read_bytes(), name
+    if (tmp_path / "heap.avi").read_bytes() != (SAMPLES / "heap.avi").read_bytes():
+        # another FFmpeg build may write other container bytes: the decoded frames must still agree
+        new = [f.image for f in FrameReader(tmp_path / "heap.avi")]
+        old = [f.image for f in FrameReader(SAMPLES / "heap.avi")]
+        assert len(new) == len(old)
+        for a, b in zip(new, old):
+            np.testing.assert_array_equal(a, b)
