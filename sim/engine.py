@@ -1,0 +1,324 @@
+"""Driver of one sample: ``advance`` a state by n steps, or ``simulate`` a whole heap.
+
+Both kernels ("fast": ``sim.kernels.fast_advance``; "dense": ``sim.reference.dense_step``)
+give bit-identical states for the same seed; the step order is documented in
+``sim.reference``. The state holds its own step counter and every random number is a function
+of (seed, step, site, purpose), so a run split into chunks (or stopped and resumed from a
+saved state) equals the uninterrupted run bit for bit.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pileimg.errors import InputError
+from sim import lattice as lat
+from sim import reference
+from sim.lattice import SimState
+from sim.params import SimParams
+from sim.rng import check_seed
+from sim.rules import REDISTRIBUTION_RULES, CompiledTable, compile_table
+
+__all__ = ["Prepared", "prepare", "advance", "is_done", "simulate", "SimResult", "Snapshot", "KERNELS"]
+
+log = logging.getLogger(__name__)
+
+KERNELS = ("fast", "dense")
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """Tables derived from the parameters, shared by both kernels (read-only arrays)."""
+
+    params: SimParams
+    L: int
+    nbr: np.ndarray  # int32 (6, L*L), -1 outside
+    nbr_site_major: np.ndarray  # int32 (L*L, 6), the same (the fast kernel's cache-friendly layout)
+    inbox: np.ndarray  # bool (6, L*L)
+    safe_nbr: np.ndarray  # int32 (6, L*L), outside -> 0 (masked by inbox)
+    refl: np.ndarray  # int8 (6, L*L)
+    sites: np.ndarray  # int64 (L*L,)
+    source: int
+    table: CompiledTable
+    redist_rule: int
+    g_up: float
+
+
+@functools.lru_cache(maxsize=8)
+def _geometry(L: int, side_walls: str) -> tuple[np.ndarray, ...]:
+    nbr = lat.neighbour_table(L)
+    refl = lat.reflection_table(L, side_walls)
+    inbox = nbr >= 0
+    safe = np.where(inbox, nbr, 0).astype(np.int32)
+    nbr_sm = np.ascontiguousarray(nbr.T)
+    for a in (nbr, refl, inbox, safe, nbr_sm):
+        a.setflags(write=False)
+    return nbr, refl, inbox, safe, nbr_sm
+
+
+@functools.lru_cache(maxsize=8)
+def prepare(params: SimParams) -> Prepared:
+    """Neighbour and reflection tables, the compiled collision table and resolved options."""
+    nbr, refl, inbox, safe, nbr_sm = _geometry(params.L, params.side_walls)
+    j, i = lat.source_site(params.L)
+    sites = np.arange(params.L * params.L, dtype=np.int64)
+    sites.setflags(write=False)
+    return Prepared(
+        params=params,
+        L=params.L,
+        nbr=nbr,
+        nbr_site_major=nbr_sm,
+        inbox=inbox,
+        safe_nbr=safe,
+        refl=refl,
+        sites=sites,
+        source=j * params.L + i,
+        table=compile_table(params.collision_table, params.p),
+        redist_rule=REDISTRIBUTION_RULES[params.redistribution],
+        g_up=params.g_up_value,
+    )
+
+
+def _check_state(state: SimState, params: SimParams) -> None:
+    if not isinstance(state, SimState):
+        raise InputError(f"state must be a SimState, got {type(state).__name__}")
+    if state.L != params.L:
+        raise InputError(f"state is {state.L} x {state.L} but params.L = {params.L}")
+
+
+def _check_kernel(kernel: str) -> None:
+    if kernel not in KERNELS:
+        raise InputError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+
+
+def is_done(state: SimState, params: SimParams) -> bool:
+    """True when all particles are injected and the state can no longer change."""
+    _check_state(state, params)
+    return reference.dense_is_done(
+        state.cells.reshape(-1), state.flags.reshape(-1), state.counter("injected"), prepare(params)
+    )
+
+
+def _run_fast(
+    state: SimState, prep: Prepared, n_steps: int, seed: int, stop_when_done: bool, stop_at_injected: int
+) -> int:
+    from sim import kernels
+
+    params = prep.params
+    scalars = np.array([state.step, state.next_injection, kernels.STATUS_OK], dtype=np.int64)
+    t = prep.table
+    done = kernels.fast_advance(
+        state.cells.reshape(-1),
+        state.flags.reshape(-1),
+        state.counters,
+        scalars,
+        int(n_steps),
+        np.uint64(seed),
+        prep.nbr_site_major,
+        prep.refl,
+        prep.L,
+        prep.source,
+        params.particles,
+        params.inject_every,
+        float(params.p),
+        float(params.g),
+        float(params.eta),
+        float(params.s),
+        float(prep.g_up),
+        t.n_out,
+        t.out_cell,
+        t.out_extra,
+        t.cum,
+        prep.redist_rule,
+        bool(params.supported_rest_joins_heap),
+        params.max_hops,
+        bool(stop_when_done),
+        int(stop_at_injected),
+    )
+    state.step = int(scalars[0])
+    state.next_injection = int(scalars[1])
+    if scalars[2] == kernels.STATUS_MAX_HOPS:
+        raise InputError(f"redistribution needed more than max_hops = {params.max_hops} hops (the lattice is full)")
+    return int(done)
+
+
+def _run_dense(
+    state: SimState, prep: Prepared, n_steps: int, seed: int, stop_when_done: bool, stop_at_injected: int
+) -> int:
+    c = state.cells.reshape(-1)
+    f = state.flags.reshape(-1)
+    for done in range(n_steps):
+        if stop_when_done and reference.dense_is_done(c, f, state.counter("injected"), prep):
+            return done
+        reference.dense_step(state, prep, seed)
+        if stop_at_injected > 0 and state.counter("injected") >= stop_at_injected:
+            return done + 1
+    return n_steps
+
+
+def advance(
+    state: SimState,
+    params: SimParams,
+    n_steps: int,
+    *,
+    seed: int,
+    kernel: str = "fast",
+    stop_when_done: bool = False,
+    stop_at_injected: int = 0,
+) -> int:
+    """Advance *state* in place by *n_steps* steps.
+
+    Parameters
+    ----------
+    state : SimState
+        The lattice (L x L) and counters; its ``step`` keys the random numbers.
+    params : SimParams
+        The options (``params.L`` must equal ``state.L``).
+    n_steps : int
+        Steps to run (>= 0).
+    seed : int
+        Root seed, 0 <= seed < 2**64.
+    kernel : {"fast", "dense"}
+        Active-set numba kernel or the dense numpy reference; results are bit-identical.
+    stop_when_done : bool
+        Stop early, before a step, once ``is_done`` holds.
+    stop_at_injected : int
+        Stop right after the step in which the injected count reaches this value (0: never).
+
+    Returns
+    -------
+    int
+        The number of steps run.
+    """
+    _check_state(state, params)
+    _check_kernel(kernel)
+    seed = check_seed(seed)
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 0:
+        raise InputError(f"n_steps must be a non-negative integer, got {n_steps!r}")
+    prep = prepare(params)
+    runner = _run_fast if kernel == "fast" else _run_dense
+    return runner(state, prep, int(n_steps), seed, stop_when_done, int(stop_at_injected))
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The lattice right after the step in which the ``n_injected``-th particle was injected."""
+
+    n_injected: int
+    step: int
+    cells: np.ndarray  # uint8 (L, L)
+    flags: np.ndarray  # uint8 (L, L)
+
+
+@dataclass
+class SimResult:
+    """Outcome of :func:`simulate`.
+
+    Attributes
+    ----------
+    state : SimState
+        The final state.
+    completed : bool
+        True if the run ended done (all injected, all at rest); False if it hit ``max_steps``.
+    snapshots : list of Snapshot
+        Lattices at the requested injected counts (in increasing order).
+    timings : dict
+        Wall-clock seconds: ``"kernel"`` (time inside ``advance``) and ``"total"``.
+    """
+
+    state: SimState
+    params: SimParams
+    seed: int
+    kernel: str
+    completed: bool
+    snapshots: list[Snapshot] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Counters of the final state, plus ``steps``."""
+        return self.state.counters_dict()
+
+
+def simulate(
+    params: SimParams,
+    *,
+    seed: int,
+    kernel: str = "fast",
+    snapshot_at: Iterable[int] = (),
+    callback: Callable[[SimState], None] | None = None,
+    chunk_steps: int = 65536,
+    state: SimState | None = None,
+) -> SimResult:
+    """Grow one heap: inject ``params.particles`` and run until everything is at rest.
+
+    Parameters
+    ----------
+    params : SimParams
+        The options.
+    seed : int
+        Root seed, 0 <= seed < 2**64.
+    kernel : {"fast", "dense"}
+        Which kernel runs the steps (same result).
+    snapshot_at : iterable of int
+        Injected-particle counts (1..N) at which to copy the lattice.
+    callback : callable, optional
+        ``callback(state)`` is called between chunks (progress, checkpoints).
+    chunk_steps : int
+        Steps per chunk between callbacks.
+    state : SimState, optional
+        Resume from this state (e.g. a checkpoint) instead of an empty box; snapshots whose
+        count is already reached are not taken.
+
+    Returns
+    -------
+    SimResult
+    """
+    _check_kernel(kernel)
+    seed = check_seed(seed)
+    if isinstance(chunk_steps, bool) or not isinstance(chunk_steps, (int, np.integer)) or chunk_steps < 1:
+        raise InputError(f"chunk_steps must be a positive integer, got {chunk_steps!r}")
+    targets = sorted({int(n) for n in snapshot_at})
+    for n in targets:
+        if not 1 <= n <= params.particles:
+            raise InputError(f"snapshot_at values must be in [1, {params.particles}], got {n}")
+    t0 = time.perf_counter()
+    if state is None:
+        state = SimState.new(params.L)
+    _check_state(state, params)
+    targets = [n for n in targets if n > state.counter("injected")]
+    snapshots: list[Snapshot] = []
+    kernel_s = 0.0
+    max_steps = params.max_steps_value
+    while state.step < max_steps:
+        if is_done(state, params):
+            break
+        n = min(int(chunk_steps), max_steps - state.step)
+        t1 = time.perf_counter()
+        advance(
+            state, params, n, seed=seed, kernel=kernel, stop_when_done=True,
+            stop_at_injected=targets[0] if targets else 0,
+        )
+        kernel_s += time.perf_counter() - t1
+        while targets and state.counter("injected") >= targets[0]:
+            snapshots.append(Snapshot(targets.pop(0), state.step, state.cells.copy(), state.flags.copy()))
+        if callback is not None:
+            callback(state)
+    completed = is_done(state, params)
+    if not completed:
+        log.warning("run stopped at max_steps = %d before all particles came to rest", max_steps)
+    return SimResult(
+        state=state,
+        params=params,
+        seed=seed,
+        kernel=kernel,
+        completed=completed,
+        snapshots=snapshots,
+        timings={"kernel": kernel_s, "total": time.perf_counter() - t0},
+    )

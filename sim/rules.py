@@ -1,0 +1,138 @@
+"""The reconstructed rules of the automaton, kept as data (MODEL.md steps 5 and 6).
+
+The free-collision table of the paper's Fig. 2 is not available; ``COLLISION_TABLES`` holds
+the reconstruction of MODEL.md step 5 (``"reconstructed"``, the default) and variants. Each
+entry of a table is::
+
+    (input moving directions, input rest particles,
+     ((output moving directions, output rest particles, a, b), ...))
+
+with the probability of an outcome ``a + b * p``. A site configuration that no entry lists
+passes unchanged. ``compile_table`` turns a table into the arrays both kernels read.
+
+The redistribution target rules (MODEL.md step 6) are named in ``REDISTRIBUTION_RULES``:
+
+``"uniform-free"`` (default)
+    the extra particle hops to a neighbour chosen uniformly among the in-box neighbours that
+    hold no rest particle; if there is none it hops to a uniformly chosen in-box neighbour
+    and tries again from there.
+``"free-not-up"``
+    as above, but a free neighbour that is not above (k = 0, 3, 4, 5) is preferred; the two
+    upper neighbours are chosen only when no other free neighbour exists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "COLLISION_TABLES",
+    "REDISTRIBUTION_RULES",
+    "CompiledTable",
+    "compile_table",
+    "MAX_OUTCOMES",
+]
+
+MAX_OUTCOMES = 3
+_REST = 64
+
+# fmt: off
+_PAIR_AND_TRIPLE = (
+    # head-on pair alone: both stop with p, else rotate by +60° or -60°, (1 - p)/2 each
+    ((0, 3), 0, (((), 2, 0.0, 1.0), ((1, 4), 0, 0.5, -0.5), ((2, 5), 0, 0.5, -0.5))),
+    ((1, 4), 0, (((), 2, 0.0, 1.0), ((2, 5), 0, 0.5, -0.5), ((0, 3), 0, 0.5, -0.5))),
+    ((2, 5), 0, (((), 2, 0.0, 1.0), ((0, 3), 0, 0.5, -0.5), ((1, 4), 0, 0.5, -0.5))),
+    # symmetric triple alone: rotate by 60° with 1 - p, else unchanged
+    ((0, 2, 4), 0, (((1, 3, 5), 0, 1.0, -1.0), ((0, 2, 4), 0, 0.0, 1.0))),
+    ((1, 3, 5), 0, (((0, 2, 4), 0, 1.0, -1.0), ((1, 3, 5), 0, 0.0, 1.0))),
+)
+_MOVER_AND_REST = tuple(
+    # one moving particle + a non-heap rest particle: both at rest with p, else unchanged
+    ((k,), 1, (((), 2, 0.0, 1.0), ((k,), 1, 1.0, -1.0))) for k in range(6)
+)
+# fmt: on
+
+#: Free-collision tables by name (MODEL.md step 5).
+COLLISION_TABLES: dict[str, tuple] = {
+    "reconstructed": _PAIR_AND_TRIPLE + _MOVER_AND_REST,
+    "no-rest-stop": _PAIR_AND_TRIPLE,
+    "none": (),
+}
+
+#: Redistribution target rules by name -> the code the kernels use.
+REDISTRIBUTION_RULES: dict[str, int] = {"uniform-free": 0, "free-not-up": 1}
+
+
+@dataclass(frozen=True)
+class CompiledTable:
+    """A collision table as arrays indexed by the 7-bit site configuration (0..127).
+
+    Attributes
+    ----------
+    n_out : int64 (128,)
+        Number of outcomes (1 for a configuration that passes unchanged).
+    out_cell : uint8 (128, MAX_OUTCOMES)
+        Site configuration after the collision (rest bit set if any particle is at rest).
+    out_extra : int64 (128, MAX_OUTCOMES)
+        Extra rest particles beyond the one the rest bit holds (redistributed in step 6).
+    cum : float64 (128, MAX_OUTCOMES)
+        Cumulative probabilities; outcome = first index with ``u < cum``. The last used entry
+        is ``inf`` so rounding never leaves a gap.
+    """
+
+    n_out: np.ndarray
+    out_cell: np.ndarray
+    out_extra: np.ndarray
+    cum: np.ndarray
+
+
+def _cell(dirs: tuple[int, ...], n_rest: int) -> tuple[int, int]:
+    bits = 0
+    for k in dirs:
+        bits |= 1 << k
+    return bits | (_REST if n_rest > 0 else 0), max(n_rest - 1, 0)
+
+
+def compile_table(name: str, p: float) -> CompiledTable:
+    """Compile the collision table *name* for dissipation *p* and check it.
+
+    Checks: every outcome conserves the particle number, probabilities lie in [0, 1] and sum
+    to 1, no configuration is listed twice, and configurations without a moving particle pass
+    unchanged (the fast kernel relies on it).
+    """
+    table = COLLISION_TABLES[name]
+    n_out = np.ones(128, dtype=np.int64)
+    out_cell = np.zeros((128, MAX_OUTCOMES), dtype=np.uint8)
+    out_cell[:, 0] = np.arange(128, dtype=np.uint8)
+    out_extra = np.zeros((128, MAX_OUTCOMES), dtype=np.int64)
+    cum = np.full((128, MAX_OUTCOMES), np.inf)
+    seen: set[int] = set()
+    for dirs_in, rest_in, outcomes in table:
+        c_in, extra_in = _cell(dirs_in, rest_in)
+        if extra_in or rest_in > 1:
+            raise ValueError(f"table {name!r}: an input holds at most one rest particle")
+        if c_in in seen:
+            raise ValueError(f"table {name!r}: configuration {c_in:#09b} listed twice")
+        if c_in & 63 == 0:
+            raise ValueError(f"table {name!r}: configuration {c_in:#09b} has no moving particle")
+        if not 1 <= len(outcomes) <= MAX_OUTCOMES:
+            raise ValueError(f"table {name!r}: 1..{MAX_OUTCOMES} outcomes per configuration")
+        seen.add(c_in)
+        n_in = len(dirs_in) + rest_in
+        total = 0.0
+        for j, (dirs_out, rest_out, a, b) in enumerate(outcomes):
+            if len(dirs_out) + rest_out != n_in:
+                raise ValueError(f"table {name!r}: outcome {j} of {c_in:#09b} does not conserve particles")
+            prob = a + b * p
+            if not -1e-12 <= prob <= 1.0 + 1e-12:
+                raise ValueError(f"table {name!r}: probability {prob} out of [0, 1]")
+            total += prob
+            out_cell[c_in, j], out_extra[c_in, j] = _cell(dirs_out, rest_out)
+            cum[c_in, j] = total
+        if abs(total - 1.0) > 1e-12:
+            raise ValueError(f"table {name!r}: probabilities of {c_in:#09b} sum to {total}, not 1")
+        n_out[c_in] = len(outcomes)
+        cum[c_in, len(outcomes) - 1] = np.inf
+    return CompiledTable(n_out=n_out, out_cell=out_cell, out_extra=out_extra, cum=cum)
