@@ -11,6 +11,8 @@ __version__ = "0.1.0"
 
 from pileimg.errors import ConfigError, FitError, InputError, PileimgError  # noqa: E402
 from pileimg.profiles import COLUMNS, SIDES, ProfileTable, make_profile_table  # noqa: E402
+from pileimg.models import DryTail, OverhangError, WetTail  # noqa: E402
+from pileimg.fit import FitResult, fit_profiles, fit_tail  # noqa: E402
 
 logging.getLogger("pileimg").addHandler(logging.NullHandler())
 
@@ -24,4 +26,10 @@ __all__ = [
     "SIDES",
     "ProfileTable",
     "make_profile_table",
+    "DryTail",
+    "WetTail",
+    "OverhangError",
+    "FitResult",
+    "fit_tail",
+    "fit_profiles",
 ]

@@ -155,18 +155,32 @@ def _fit_sections(r: RunOutputs, unit: str) -> str:
         if facts:
             out.append(_table_html(pd.DataFrame({"quantity": list(facts), "value": list(facts.values())})))
         out.append(_table_html(params_table(fit)))
-    if len(r.fits) >= 2:
+    for dataset, names in _model_groups(r.fits).items():
+        if len(names) < 2:
+            continue
         rows = [
-            {"fit": n, "model": f.get("model"), "aic": f.get("aic"), "bic": f.get("bic"), "redchi": f.get("redchi")}
-            for n, f in r.fits.items()
+            {"fit": n, "model": r.fits[n].get("model"), "aic": r.fits[n].get("aic"), "bic": r.fits[n].get("bic"), "redchi": r.fits[n].get("redchi")}
+            for n in names
         ]
         df = pd.DataFrame(rows)
         if df["aic"].notna().any():
-            best = df.loc[df["aic"].astype(float).idxmin(), "fit"]
-            df["Δaic"] = df["aic"].astype(float) - df["aic"].astype(float).min()
-            out.append("<h3>Model comparison (AIC)</h3>" + _table_html(df))
+            aic = df["aic"].astype(float)
+            df["Δaic"] = aic - aic.min()
+            best = df.loc[aic.idxmin(), "fit"]
+            label = f" ({_e(dataset)})" if dataset else ""
+            out.append(f"<h3>Model comparison (AIC){label}</h3>" + _table_html(df))
             out.append(f"<p>Lowest AIC: <code>{_e(best)}</code> (ΔAIC &gt; 10 is strong evidence against a model).</p>")
     return "".join(out)
+
+
+def _model_groups(fits: Mapping[str, Mapping[str, Any]]) -> dict[str, list[str]]:
+    """Fit names grouped by dataset: ``fit_experiment_dry`` and ``fit_experiment_wet`` compare; others don't mix."""
+    groups: dict[str, list[str]] = {}
+    for name, fit in fits.items():
+        model = str(fit.get("model", ""))
+        dataset = name.removesuffix(f"_{model}").removeprefix("fit").strip("_")
+        groups.setdefault(dataset, []).append(name)
+    return groups
 
 
 def _run_section(r: RunOutputs, index: int) -> str:
@@ -190,7 +204,7 @@ def _run_section(r: RunOutputs, index: int) -> str:
         )
     if r.deviation is not None and len(r.deviation):
         fit = next(iter(r.fits.values()), None)
-        h_m = float(r.run.get("h_m", np.nan)) if "h_m" in r.run else _deviation_h_m(r)
+        h_m = _deviation_h_m(r, fit)
         fit_h = fit_delta = None
         if fit is not None and h_m is not None and math.isfinite(h_m):
             fit_h = np.linspace(max(r.deviation["h"].min(), 1e-9 * h_m), r.deviation["h"].max(), 200)
@@ -208,7 +222,7 @@ def _run_section(r: RunOutputs, index: int) -> str:
         figs.append(_img(plots.plot_overlay_deviation(curves), "δ(h) of experiment and simulation, normalised by grain size"))
     out.extend(figs)
     if r.alignment is not None and len(r.alignment):
-        out.append("<h3>Alignment (shift per frame, residual RMS)</h3>" + _table_html(r.alignment))
+        out.append("<h3>Alignment (shift per frame, residual RMS)</h3>" + _table_html(r.alignment, max_rows=12))
     if r.compare is not None and len(r.compare):
         out.append("<h3>Experiment against simulation</h3>" + _table_html(r.compare))
     out.append(_fit_sections(r, unit))
@@ -223,12 +237,19 @@ def _run_section(r: RunOutputs, index: int) -> str:
     return "".join(out)
 
 
-def _deviation_h_m(r: RunOutputs) -> float | None:
+def _deviation_h_m(r: RunOutputs, fit: Mapping[str, Any] | None) -> float | None:
+    """The apex height to draw the fitted δ(h) with: the run's own, else the median of the fit's h_m."""
     for key in ("h_m", "deviation_h_m"):
-        v = r.run.get(key) or (r.run.get("results") or {}).get(key)
+        v = r.run.get(key)
         if v is not None:
             return float(v)
-    return None
+    if fit is None:
+        return None
+    values = [
+        float(p["value"]) for name, p in (fit.get("params") or {}).items()
+        if (name == "h_m" or name.startswith("h_m[")) and isinstance(p, Mapping) and p.get("value") is not None
+    ]
+    return float(np.median(values)) if values else None
 
 
 def _residuals(r: RunOutputs) -> tuple[np.ndarray, np.ndarray] | None:

@@ -1,0 +1,103 @@
+"""``pileimg report``, ``compare``, ``demo`` and ``bench``: the user-facing whole."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from pileimg.cli import add_common, show_progress
+
+log = logging.getLogger(__name__)
+
+_REPORT_EXAMPLES = """examples:
+  pileimg report out/analyze out/simulate --out report.html
+  pileimg report out/compare --out compare.html --title "Lead spheres vs LGA"
+"""
+
+_COMPARE_EXAMPLES = """examples:
+  pileimg analyze video.avi --scene scene.toml --out out/exp
+  pileimg simulate --size 128 --particles 4000 --samples 4 --seed 1 --out out/sim
+  pileimg compare out/exp out/sim --out out/compare
+"""
+
+_DEMO_EXAMPLES = """examples:
+  pileimg demo --out demo_out        # the whole flow on data_samples/ and a small simulation
+  pileimg demo --out demo_out -q     # no progress bars
+"""
+
+_BENCH_EXAMPLES = """examples:
+  pileimg bench --out bench_out      # error-against-run-time tables (CSV) and plots (PNG)
+"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the report, compare, demo and bench sub-commands."""
+    fmt = argparse.RawDescriptionHelpFormatter
+
+    p = sub.add_parser("report", help="build an HTML report from earlier run directories", epilog=_REPORT_EXAMPLES, formatter_class=fmt,
+                       description="Build one self-contained HTML report (figures embedded) from the outputs of earlier runs, without recomputing.")
+    p.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR", help="output directories of profiles/analyze/simulate/compare/bench")
+    p.add_argument("--out", type=Path, required=True, help="the HTML file to write")
+    p.add_argument("--title", default="pileimg report", help="page title")
+    add_common(p)
+    p.set_defaults(func=_report)
+
+    p = sub.add_parser("compare", help="fit an experiment and a simulation side by side", epilog=_COMPARE_EXAMPLES, formatter_class=fmt,
+                       description="Run the same fitter on an experiment and a simulation; write a side-by-side table (γ, θ, l_e, r, c') with CIs and an overlay of δ(h), heights normalised by grain size.")
+    p.add_argument("exp_dir", type=Path, metavar="EXP_DIR", help="output directory of 'pileimg analyze' (or 'profiles')")
+    p.add_argument("sim_dir", type=Path, metavar="SIM_DIR", help="output directory of 'pileimg simulate'")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--model", choices=("dry", "wet", "both"), default="both", help="tail model(s) to fit (default both)")
+    p.add_argument("--exp-grain-size", type=float, default=None, metavar="L_CM", help="experiment grain size in cm (default: from the run's scene)")
+    add_common(p)
+    p.set_defaults(func=_compare)
+
+    p = sub.add_parser("demo", help="run the whole flow on the bundled data_samples", epilog=_DEMO_EXAMPLES, formatter_class=fmt,
+                       description="Analyse the bundled lead-sphere video, run a small simulation, compare them and write DIR/report.html.")
+    p.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory (default demo_out)")
+    p.add_argument("--seed", type=int, default=2024, help="seed of the demo simulation")
+    add_common(p)
+    p.set_defaults(func=_demo)
+
+    p = sub.add_parser("bench", help="error-against-run-time tables of every method", epilog=_BENCH_EXAMPLES, formatter_class=fmt,
+                       description="Run the fit, image and simulator benchmarks at a size that takes a few minutes; write CSV tables and PNG plots.")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--only", choices=("fit", "image", "sim"), action="append", help="run only these benchmarks (repeatable)")
+    add_common(p)
+    p.set_defaults(func=_bench)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from pileimg.io.atomic import write_text_atomic
+    from pileimg.io.rundir import load_run_dir
+    from pileimg.report import render_report
+
+    runs = [load_run_dir(d) for d in args.run_dirs]
+    write_text_atomic(args.out, render_report(runs, title=args.title))
+    log.info("wrote %s", args.out)
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from pileimg.compare import compare_run_dirs
+
+    compare_run_dirs(args.exp_dir, args.sim_dir, out_dir=args.out, model=args.model, exp_grain_size=args.exp_grain_size)
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from pileimg.demo import run_demo
+
+    report = run_demo(args.out, seed=args.seed, progress=show_progress(args))
+    print(f"report: {report}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from pileimg.bench import run_benchmarks
+
+    written = run_benchmarks(args.out, only=args.only, progress=show_progress(args))
+    for path in written:
+        print(path)
+    return 0

@@ -1,0 +1,308 @@
+"""The result of a tail fit: parameters with uncertainties, goodness of fit, JSON round trip."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pileimg.errors import InputError
+from pileimg.io.atomic import write_text_atomic
+from pileimg.models import x_of_h_coef
+
+__all__ = ["Param", "FitResult", "UncertaintyWarning", "FitWarning"]
+
+_FORMAT = "pileimg-fitresult/1"
+
+
+class FitWarning(UserWarning):
+    """A fit that ran but whose result needs care (e.g. a fitted overhang inside the data)."""
+
+
+class UncertaintyWarning(FitWarning):
+    """Uncertainties could not be estimated (no degrees of freedom, or a singular covariance)."""
+
+
+def _num(v: float | None) -> float | None:
+    """JSON has no NaN: map non-finite numbers to ``None``."""
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _unnum(v: float | None) -> float:
+    return math.nan if v is None else float(v)
+
+
+@dataclass(frozen=True)
+class Param:
+    """One fitted or derived parameter.
+
+    Attributes
+    ----------
+    name : str
+        ``gamma``, ``theta_deg``, ``l_e``, ``r``, ``c``, ``c_prime``, ``h0`` or ``h_m`` /
+        ``h_m[<profile>]``.
+    value, stderr : float
+        Estimate and its standard error (NaN when it cannot be estimated).
+    ci95 : tuple of float
+        95 % confidence interval ``(lo, hi)``.
+    fixed : bool
+        Held fixed (not fitted), e.g. ``gamma`` with ``gamma=...``.
+    """
+
+    name: str
+    value: float
+    stderr: float = math.nan
+    ci95: tuple[float, float] = (math.nan, math.nan)
+    fixed: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"value", "stderr", "ci95": [lo, hi]}`` (plus ``"fixed": true`` when fixed); NaN -> null."""
+        d: dict[str, Any] = {
+            "value": _num(self.value),
+            "stderr": _num(self.stderr),
+            "ci95": [_num(self.ci95[0]), _num(self.ci95[1])],
+        }
+        if self.fixed:
+            d["fixed"] = True
+        return d
+
+    @classmethod
+    def from_dict(cls, name: str, d: dict[str, Any]) -> "Param":
+        """Inverse of :meth:`to_dict`."""
+        lo, hi = d.get("ci95", [None, None])
+        return cls(name, _unnum(d.get("value")), _unnum(d.get("stderr")), (_unnum(lo), _unnum(hi)), bool(d.get("fixed", False)))
+
+
+@dataclass
+class FitResult:
+    """Result of :func:`pileimg.fit.fit_tail` / :func:`pileimg.fit.fit_profiles`.
+
+    The model is kept in its linear form ``x = A_g + B s + C s**2 + D ln s`` with
+    ``s = h - h0`` and one offset ``A_g`` per profile ``g``; ``params`` holds the
+    physical parameters derived from it (``gamma = -1/B``, ``l_e = -D``, ``c = -C/B``,
+    ``h_m`` per profile) with delta-method (or bootstrap) uncertainties.
+
+    Attributes
+    ----------
+    model : str
+        ``"dry"`` or ``"wet"``.
+    method : str
+        ``"linear"``, ``"odr"`` or ``"nls"`` (``+bootstrap`` when the uncertainties are bootstrapped).
+    params : dict of str to Param
+        Parameters, in a fixed order.
+    coef : dict
+        Linear coefficients ``{"A": [per profile], "B", "C", "D", "h0"}``.
+    groups : list of str
+        Profile labels, in the order of ``coef["A"]``.
+    residuals : ndarray, shape (n,)
+        ``x - x_model`` at the fitted points (length unit).
+    chi2 : float
+        Weighted sum of squared residuals (``sum(((x - x_model)/sigma)**2)``; sigma = 1 if not given).
+    dof : int
+        ``n_points - n_fitted``.
+    n_points : int
+        Points used in the fit (after ``hmin``).
+    runtime_s : float
+        Wall time of the fit (s).
+    units : dict of str to str
+        Unit of each parameter and of ``h``/``x``.
+    absolute_sigma : bool
+        ``sigma`` was given and taken as the absolute x-uncertainty (covariance not rescaled).
+    info : dict
+        Options and diagnostics (``gamma_fixed``, ``eta``, ``grain_size``, ``hmin``,
+        ``n_dropped``, ``overhang``, ``warnings``, bootstrap settings, ...).
+    """
+
+    model: str
+    method: str
+    params: dict[str, Param]
+    coef: dict[str, Any]
+    groups: list[str]
+    residuals: NDArray[np.float64]
+    chi2: float
+    dof: int
+    n_points: int
+    runtime_s: float
+    units: dict[str, str]
+    absolute_sigma: bool = False
+    n_fitted: int = 0
+    loglike: float = math.nan
+    info: dict[str, Any] = field(default_factory=dict)
+
+    # --- goodness of fit -------------------------------------------------------------------
+    @property
+    def redchi(self) -> float:
+        """Reduced chi-square ``chi2 / dof`` (NaN when ``dof <= 0``)."""
+        return self.chi2 / self.dof if self.dof > 0 else math.nan
+
+    @property
+    def aic(self) -> float:
+        """Akaike information criterion ``-2 ln L + 2 k`` (Gaussian likelihood, ``k`` fitted parameters
+        plus the noise level when it is estimated)."""
+        return -2.0 * self.loglike + 2.0 * self.n_fitted
+
+    @property
+    def bic(self) -> float:
+        """Bayesian information criterion ``-2 ln L + k ln n``."""
+        return -2.0 * self.loglike + self.n_fitted * math.log(max(self.n_points, 1))
+
+    @property
+    def h_m(self) -> dict[str, float]:
+        """Apex height ``h_m`` of each profile (label -> value, length unit, above the origin ``h0``)."""
+        if len(self.groups) == 1:
+            return {self.groups[0]: self.params["h_m"].value}
+        return {g: self.params[f"h_m[{g}]"].value for g in self.groups}
+
+    def __getitem__(self, name: str) -> Param:
+        return self.params[name]
+
+    # --- prediction ------------------------------------------------------------------------
+    def predict_x(self, h: ArrayLike, *, group: str | int | None = None) -> NDArray[np.float64]:
+        """Model ``x(h)`` of one profile at heights ``h`` (same origin as the fitted data).
+
+        Parameters
+        ----------
+        h : array_like
+            Heights (length unit), ``h > h0``.
+        group : str or int, optional
+            Profile label (see :attr:`groups`) or index; needed when several profiles were fitted.
+        """
+        if group is None:
+            if len(self.groups) != 1:
+                raise InputError(f"predict_x: give group=, one of {self.groups[:5]}{'...' if len(self.groups) > 5 else ''}")
+            gi = 0
+        elif isinstance(group, (int, np.integer)):
+            gi = int(group)
+        else:
+            if group not in self.groups:
+                raise InputError(f"predict_x: unknown group {group!r}")
+            gi = self.groups.index(group)
+        s = np.asarray(h, dtype=float) - float(self.coef.get("h0", 0.0))
+        if np.any(~(s > 0.0)):
+            raise InputError("predict_x: heights must lie above the origin h0")
+        c = self.coef
+        return x_of_h_coef(s, float(c["A"][gi]), float(c["B"]), float(c["C"]), float(c["D"]))
+
+    # --- output ----------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        """The ``pileimg fit --json`` document (JSON-ready; NaN written as null)."""
+        return {
+            "model": self.model,
+            "params": {k: p.to_dict() for k, p in self.params.items()},
+            "units": dict(self.units),
+            "n_points": int(self.n_points),
+            "n_profiles": len(self.groups),
+            "profiles": list(self.groups),
+            "method": self.method,
+            "runtime_s": float(self.runtime_s),
+            "chi2": _num(self.chi2),
+            "dof": int(self.dof),
+            "redchi": _num(self.redchi),
+            "aic": _num(self.aic),
+            "bic": _num(self.bic),
+            "absolute_sigma": bool(self.absolute_sigma),
+            "info": _jsonable(self.info),
+        }
+
+    def report(self) -> str:
+        """A human-readable multi-line report (parameters, ci95, goodness of fit)."""
+        lines = [
+            f"[[Tail fit: {self.model} model, method {self.method}]]",
+            f"    points     = {self.n_points} in {len(self.groups)} profile(s); dof = {self.dof}",
+            f"    chi-square = {self.chi2:.6g}; reduced = {self.redchi:.6g}",
+            f"    AIC = {self.aic:.6g}; BIC = {self.bic:.6g}",
+            f"    runtime    = {self.runtime_s * 1e3:.3g} ms",
+            "[[Parameters]]",
+        ]
+        width = max(len(k) for k in self.params) if self.params else 4
+        for k, p in self.params.items():
+            unit = self.units.get(k.split("[")[0], "")
+            if p.fixed:
+                lines.append(f"    {k:<{width}} = {p.value:.8g} (fixed) {unit}")
+            else:
+                rel = abs(p.stderr / p.value) * 100 if p.value != 0 and math.isfinite(p.stderr) else math.nan
+                lines.append(
+                    f"    {k:<{width}} = {p.value:.8g} +/- {p.stderr:.3g} ({rel:.2f}%) "
+                    f"ci95 [{p.ci95[0]:.6g}, {p.ci95[1]:.6g}] {unit}"
+                )
+        for w in self.info.get("warnings", []):
+            lines.append(f"    warning: {w}")
+        return "\n".join(lines)
+
+    def to_json(self) -> str:
+        """Serialise everything needed to rebuild the result (including residuals)."""
+        doc = {
+            "format": _FORMAT,
+            **self.summary(),
+            "coef": _jsonable(self.coef),
+            "groups": list(self.groups),
+            "residuals": [float(v) for v in np.asarray(self.residuals, dtype=float)],
+            "chi2_exact": float(self.chi2),
+            "n_fitted": int(self.n_fitted),
+            "loglike": _num(self.loglike),
+        }
+        return json.dumps(doc, allow_nan=False)
+
+    @classmethod
+    def from_json(cls, text: str) -> "FitResult":
+        """Inverse of :meth:`to_json`."""
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"not a FitResult JSON document ({exc})") from exc
+        if not isinstance(doc, dict) or doc.get("format") != _FORMAT:
+            raise InputError(f"not a FitResult JSON document (format {doc.get('format') if isinstance(doc, dict) else None!r})")
+        return cls(
+            model=doc["model"],
+            method=doc["method"],
+            params={k: Param.from_dict(k, v) for k, v in doc["params"].items()},
+            coef=doc["coef"],
+            groups=list(doc["groups"]),
+            residuals=np.asarray(doc["residuals"], dtype=float),
+            chi2=float(doc["chi2_exact"]),
+            dof=int(doc["dof"]),
+            n_points=int(doc["n_points"]),
+            runtime_s=float(doc["runtime_s"]),
+            units=dict(doc["units"]),
+            absolute_sigma=bool(doc["absolute_sigma"]),
+            n_fitted=int(doc["n_fitted"]),
+            loglike=_unnum(doc.get("loglike")),
+            info=doc.get("info", {}),
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write :meth:`to_json` to *path* atomically."""
+        return write_text_atomic(path, self.to_json() + "\n")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "FitResult":
+        """Read a result written by :meth:`save`."""
+        p = Path(path)
+        if not p.is_file():
+            raise InputError(f"{p}: no such file")
+        return cls.from_json(p.read_text(encoding="utf-8"))
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [_jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return _num(float(obj))
+    return obj

@@ -1,0 +1,97 @@
+"""Experiment against simulation in grain units, on exact synthetic profiles."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pileimg.cli import main
+from pileimg.compare import compare_tables, find_parameter, normalised_deviation
+from pileimg.io.rundir import load_run_dir
+from pileimg.io.tables import write_profiles
+from pileimg.models import DryTail, WetTail
+from pileimg.profiles import make_profile_table
+from pileimg.provenance import RunRecord
+
+
+def _profiles(tail, h_top, *, units, n=80, shifts=(0.0, 0.7)):  # shift: x outward (cm or lattice)
+    h_all, x_all, t_all, s_all = [], [], [], []
+    for t, shift in enumerate(shifts):
+        h = np.geomspace(h_top * 1e-3, h_top * 0.98, n)
+        for side in ("left", "right"):
+            h_all.append(h)
+            x_all.append(tail.x_of_h(h) + shift)
+            t_all.append(np.full(n, float(t)))
+            s_all.append(np.full(n, side))
+    return make_profile_table(np.concatenate(h_all), np.concatenate(x_all), time=np.concatenate(t_all),
+                              side=np.concatenate(s_all), units=units)
+
+
+EXP = DryTail(gamma=0.98, l_e=0.15, h_m=8.0)           # lead spheres, cm; l = 0.2 cm
+SIM = WetTail(gamma=math.sqrt(3), l_e=3.0, h_m=150.0, c=2e-4)  # lattice units, l = 1
+
+
+def test_grain_units_recover_truth_on_exact_data():
+    cmp = compare_tables(_profiles(EXP, 8.0, units="cm"), _profiles(SIM, 150.0, units="lattice"),
+                         exp_grain_size=0.2, sim_eta=0.002)
+    t = cmp.table.set_index(["model", "quantity"])
+    assert t.loc[("dry", "gamma"), "experiment"] == pytest.approx(0.98, rel=1e-6)
+    assert t.loc[("dry", "l_e_over_l"), "experiment"] == pytest.approx(0.75, rel=1e-6)
+    assert t.loc[("dry", "r"), "experiment"] == pytest.approx(0.2 / 0.15, rel=1e-6)
+    assert t.loc[("wet", "gamma"), "simulation"] == pytest.approx(math.sqrt(3), rel=1e-6)
+    assert t.loc[("wet", "l_e_over_l"), "simulation"] == pytest.approx(3.0, rel=1e-6)
+    assert t.loc[("wet", "c_times_l"), "simulation"] == pytest.approx(2e-4, rel=1e-5)
+    c_prime = 2 * 2e-4 / (math.sqrt(3) * 0.002)
+    assert t.loc[("wet", "c_prime"), "simulation"] == pytest.approx(c_prime, rel=1e-5)
+    # the wet model cannot beat the dry one by much on exactly dry data, and vice versa
+    assert t.loc[("wet", "aic"), "simulation"] < t.loc[("dry", "aic"), "simulation"]
+    dev = cmp.deviation
+    assert set(dev["label"]) == {"experiment", "simulation"}
+
+
+def test_normalised_deviation_is_in_grain_units():
+    table = _profiles(EXP, 8.0, units="cm", n=400, shifts=(0.0,))
+    fit = compare_tables(table, table, exp_grain_size=0.2, sim_grain_size=0.2, models=("dry",)).fits["experiment_dry"]
+    cm = normalised_deviation(table, fit, grain_size=1.0, n_bins=40)
+    grains = normalised_deviation(table, fit, grain_size=0.2, n_bins=40)
+    np.testing.assert_allclose(grains["h"], cm["h"] / 0.2, rtol=1e-12)
+    np.testing.assert_allclose(grains["mean"], cm["mean"] / 0.2, rtol=1e-12, atol=1e-12)
+    # δ/l = (l_e/l) ln(h_m/h). A bin holds points unevenly (geometric h), so its mean differs from the
+    # centre value by up to (l_e/l) Δln(h)/2 ≈ 0.75 * 0.026 / 2 ≈ 0.01 in the upper bins.
+    upper = grains[grains["h"] > 10.0]
+    np.testing.assert_allclose(upper["mean"], 0.75 * np.log((8.0 / 0.2) / upper["h"]), rtol=0.0, atol=0.01)
+
+
+def test_find_parameter_searches_nested_run_json():
+    run = {"parameters": {"scene": {"material": {"grain_size_cm": 0.2}}}}
+    assert find_parameter(run, "grain_size_cm") == 0.2
+    assert find_parameter(run, "eta") is None
+
+
+def _run_dir(path, table, command, params):
+    path.mkdir()
+    write_profiles(table, path / "profiles.csv")
+    RunRecord(command, parameters=params).write(path)
+    return path
+
+
+def test_compare_command(tmp_path, capsys):
+    exp = _run_dir(tmp_path / "exp", _profiles(EXP, 8.0, units="cm"), "analyze", {"grain_size_cm": 0.2})
+    sim = _run_dir(tmp_path / "sim", _profiles(SIM, 150.0, units="lattice"), "simulate", {"eta": 0.002})
+    out = tmp_path / "cmp"
+    assert main(["compare", str(exp), str(sim), "--out", str(out), "-q"]) == 0
+    loaded = load_run_dir(out)
+    assert loaded.kind == "comparison"
+    assert {"fit_experiment_dry", "fit_simulation_wet"} <= set(loaded.fits)
+    assert main(["report", str(out), "--out", str(tmp_path / "r.html"), "-q"]) == 0
+    assert "Experiment against simulation" in (tmp_path / "r.html").read_text()
+
+
+def test_compare_without_grain_size_is_one_line_error(tmp_path, capsys):
+    exp = _run_dir(tmp_path / "exp", _profiles(EXP, 8.0, units="cm"), "analyze", {})
+    sim = _run_dir(tmp_path / "sim", _profiles(SIM, 150.0, units="lattice"), "simulate", {"eta": 0.0})
+    assert main(["compare", str(exp), str(sim), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert "grain size is unknown" in err and err.count("\n") == 1
