@@ -22,6 +22,7 @@ import warnings
 from collections.abc import Callable
 
 import numpy as np
+import pandas as pd
 from scipy.optimize import curve_fit
 
 from pileimg.fit import fit_tail
@@ -77,6 +78,57 @@ def make_lmfit():
     return run
 
 
+def methods(repeat: int, *, quick: bool = False) -> list[tuple[str, Callable, int]]:
+    """(name, fit function, timing repeats) of every method, pileimg's and its peers'."""
+    out: list[tuple[str, Callable, int]] = [
+        ("pileimg linear (default)", pileimg_method(), repeat),
+        ("pileimg linear + h0 (varpro)", pileimg_method(fit_h0=True), 1),
+        ("pileimg odr", pileimg_method(method="odr", _sigma_h=True), 1),
+        ("pileimg nls in h(x)", pileimg_method(method="nls"), 1),
+        ("pileimg bootstrap B=100", pileimg_method(bootstrap=100), 1),
+    ]
+    if not quick:
+        out.append(("pileimg bootstrap B=1000", pileimg_method(bootstrap=1000), 1))
+    out.append(("scipy curve_fit", run_curve_fit, repeat))
+    lm = make_lmfit()
+    if lm is not None:
+        out.append(("lmfit Model.fit", lm, 1))
+    return out
+
+
+def work_precision(n: int, seeds: int, sigma_x: float, sigma_h: float, repeat: int, *, quick: bool = False) -> pd.DataFrame:
+    """One row per method: median wall time per fit, RMS relative errors and stderr calibration."""
+    data = [make_data(n, s, sigma_x, sigma_h) for s in range(seeds)]
+    rows = []
+    for name, fn, rep in methods(repeat, quick=quick):
+        times, errs, ses = [], {k: [] for k in TRUE}, []
+        for seed, (h, x) in enumerate(data):
+            best = math.inf
+            for _ in range(rep):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    t0 = time.perf_counter()
+                    vals, se = fn(h, x, sigma_x, sigma_h, seed)
+                    best = min(best, time.perf_counter() - t0)
+            times.append(best)
+            for k in TRUE:
+                errs[k].append(vals[k] / TRUE[k] - 1.0)
+            ses.append(se["l_e"] / TRUE["l_e"])
+        rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errs.items()}
+        rows.append(
+            {"method": name, "time_s": float(np.median(times)), "rms_rel_err_gamma": rms["gamma"],
+             "rms_rel_err_l_e": rms["l_e"], "rms_rel_err_h_m": rms["h_m"],
+             "stderr_over_err_l_e": float(np.mean(ses)) / rms["l_e"], "n_points": n, "seeds": seeds}
+        )
+    return pd.DataFrame(rows)
+
+
+def run(quick: bool = False) -> dict[str, pd.DataFrame]:
+    """The benchmark's tables (``pileimg bench`` calls this with ``quick=True``)."""
+    table = work_precision(10_000, 4 if quick else 10, 0.5, 0.05, 3 if quick else 5, quick=quick)
+    return {"work_precision": table}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=10_000, help="points per data set")
@@ -85,51 +137,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sigma-h", type=float, default=0.05)
     ap.add_argument("--repeat", type=int, default=5, help="timing repeats per seed (best of) for fast methods")
     args = ap.parse_args(argv)
-
-    methods: list[tuple[str, Callable, int]] = [
-        ("pileimg linear (default)", pileimg_method(), args.repeat),
-        ("pileimg linear + h0 (varpro)", pileimg_method(fit_h0=True), 1),
-        ("pileimg odr", pileimg_method(method="odr", _sigma_h=True), 1),
-        ("pileimg nls in h(x)", pileimg_method(method="nls"), 1),
-        ("pileimg bootstrap B=100", pileimg_method(bootstrap=100), 1),
-        ("pileimg bootstrap B=1000", pileimg_method(bootstrap=1000), 1),
-        ("scipy curve_fit", run_curve_fit, args.repeat),
-    ]
-    lm = make_lmfit()
-    if lm is not None:
-        methods.append(("lmfit Model.fit", lm, 1))
-    else:
+    if make_lmfit() is None:
         print("lmfit not installed: skipped", file=sys.stderr)
-
-    data = [make_data(args.n, s, args.sigma_x, args.sigma_h) for s in range(args.seeds)]
-    rows = []
-    for name, fn, rep in methods:
-        times, errs, ses = [], {k: [] for k in TRUE}, []
-        for seed, (h, x) in enumerate(data):
-            best = math.inf
-            for _ in range(rep):
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    t0 = time.perf_counter()
-                    vals, se = fn(h, x, args.sigma_x, args.sigma_h, seed)
-                    best = min(best, time.perf_counter() - t0)
-            times.append(best)
-            for k in TRUE:
-                errs[k].append(vals[k] / TRUE[k] - 1.0)
-            ses.append(se["l_e"] / TRUE["l_e"])
-        rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errs.items()}
-        rows.append((name, float(np.median(times)), rms, float(np.mean(ses)) / rms["l_e"]))
+    table = work_precision(args.n, args.seeds, args.sigma_x, args.sigma_h, args.repeat)
 
     print(f"# dry tail, gamma=sqrt(3), l_e=3, h_m=100; n={args.n} points, sigma_x={args.sigma_x}, "
           f"sigma_h={args.sigma_h}, {args.seeds} seeds")
     hdr = f"{'method':<30} {'time/fit [ms]':>13} {'rms err gamma':>13} {'rms err l_e':>12} {'rms err h_m':>12} {'stderr/err l_e':>14}"
     print(hdr)
     print("-" * len(hdr))
-    for name, t, rms, cal in rows:
-        print(f"{name:<30} {t * 1e3:>13.3f} {rms['gamma']:>13.3e} {rms['l_e']:>12.3e} {rms['h_m']:>12.3e} {cal:>14.2f}")
-    t_lin = rows[0][1]
-    t_cf = next(t for name, t, _, _ in rows if name == "scipy curve_fit")
-    print(f"\nspeed ratio curve_fit / pileimg linear = {t_cf / t_lin:.1f}x (goal >= 10x)")
+    for r in table.itertuples():
+        print(f"{r.method:<30} {r.time_s * 1e3:>13.3f} {r.rms_rel_err_gamma:>13.3e} {r.rms_rel_err_l_e:>12.3e} "
+              f"{r.rms_rel_err_h_m:>12.3e} {r.stderr_over_err_l_e:>14.2f}")
+    t = table.set_index("method")["time_s"]
+    print(f"\nspeed ratio curve_fit / pileimg linear = {t['scipy curve_fit'] / t['pileimg linear (default)']:.1f}x (goal >= 10x)")
     return 0
 
 

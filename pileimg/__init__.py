@@ -13,6 +13,9 @@ from pileimg.errors import ConfigError, FitError, InputError, PileimgError  # no
 from pileimg.profiles import COLUMNS, SIDES, ProfileTable, make_profile_table  # noqa: E402
 from pileimg.models import DryTail, OverhangError, WetTail  # noqa: E402
 from pileimg.fit import FitResult, fit_profiles, fit_tail  # noqa: E402
+from pileimg.scene import Scene, load_scene  # noqa: E402
+from pileimg.average import deviation_profile  # noqa: E402
+from pileimg.align import Alignment, align_profiles  # noqa: E402
 
 logging.getLogger("pileimg").addHandler(logging.NullHandler())
 
@@ -32,4 +35,9 @@ __all__ = [
     "FitResult",
     "fit_tail",
     "fit_profiles",
+    "Scene",
+    "load_scene",
+    "deviation_profile",
+    "Alignment",
+    "align_profiles",
 ]

@@ -62,12 +62,25 @@ def run_benchmarks(
     *,
     only: Sequence[str] | None = None,
     quick: bool = True,
-    progress: bool = False,
     on_start: Callable[[str], None] | None = None,
 ) -> list[Path]:
     """Run benchmark scripts, write ``bench_<table>.csv`` and ``bench_<table>.png``, and ``run.json``.
 
-    Returns the written paths.
+    Parameters
+    ----------
+    out_dir : path
+        Output directory.
+    only : sequence of str, optional
+        Names from :data:`BENCHMARKS` (default: all).
+    quick : bool
+        Run each script at its few-minutes size.
+    on_start : callable, optional
+        Called with each benchmark's name as it starts (progress display).
+
+    Returns
+    -------
+    list of Path
+        The files written.
     """
     from pileimg import plots
     from pileimg.io.atomic import write_bytes_atomic

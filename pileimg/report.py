@@ -68,11 +68,18 @@ def _table_html(df: pd.DataFrame, *, max_rows: int = 60) -> str:
     return f"<table><tr>{head}</tr>{''.join(rows)}</table>{more}"
 
 
-def params_table(fit: Mapping[str, Any]) -> pd.DataFrame:
-    """A fit JSON's parameters as a table: name, value, stderr, ci95 low, ci95 high."""
+def _per_profile(name: str) -> bool:
+    return "[" in name and name.endswith("]")
+
+
+def params_table(fit: Mapping[str, Any], *, per_profile: bool = True) -> pd.DataFrame:
+    """A fit JSON's parameters as a table: name, value, stderr, ci95 low, ci95 high.
+
+    With ``per_profile=False`` the per-profile entries (``h_m[label]``) are left out.
+    """
     rows = []
     for name, p in (fit.get("params") or {}).items():
-        if not isinstance(p, Mapping):
+        if not isinstance(p, Mapping) or (not per_profile and _per_profile(name)):
             continue
         ci = p.get("ci95") or [None, None]
         rows.append(
@@ -154,7 +161,17 @@ def _fit_sections(r: RunOutputs, unit: str) -> str:
         facts = {k: fit.get(k) for k in ("n_points", "redchi", "aic", "bic", "runtime_s") if k in fit}
         if facts:
             out.append(_table_html(pd.DataFrame({"quantity": list(facts), "value": list(facts.values())})))
-        out.append(_table_html(params_table(fit)))
+        out.append(_table_html(params_table(fit, per_profile=False)))
+        per = params_table(fit)
+        per = per[per["parameter"].map(_per_profile)]
+        if len(per):
+            v = per["value"].astype(float)
+            se = per["stderr"].astype(float)
+            out.append(
+                f'<p>{len(per)} per-profile parameters ({_e(", ".join(sorted({n.split("[")[0] for n in per["parameter"]})))}): '
+                f"values {_fmt(float(v.min()))} to {_fmt(float(v.max()))}, median stderr {_fmt(float(se.median()))}; "
+                "every value with its ci95 is in the fit JSON.</p>"
+            )
     for dataset, names in _model_groups(r.fits).items():
         if len(names) < 2:
             continue

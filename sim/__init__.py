@@ -58,3 +58,8 @@ __all__ += [
     "SimResult",
     "Snapshot",
 ]
+
+# an ensemble written to an output directory (pileimg simulate)
+from sim.rundir import simulate_to_dir, write_lattice  # noqa: E402
+
+__all__ += ["simulate_to_dir", "write_lattice"]

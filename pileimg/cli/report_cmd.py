@@ -86,18 +86,47 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _demo(args: argparse.Namespace) -> int:
-    from pileimg.demo import run_demo
+def _stage_bar(args: argparse.Namespace, names: list[str], desc: str):  # type: ignore[no-untyped-def]
+    """A tqdm bar over named stages (None with -q or off a terminal) and its on_stage callback."""
+    if not show_progress(args):
+        return None, None
+    from tqdm import tqdm
 
-    report = run_demo(args.out, seed=args.seed, progress=show_progress(args))
+    bar = tqdm(total=len(names), desc=desc, unit="stage", leave=False)
+    started: list[str] = []
+
+    def on_stage(name: str) -> None:
+        if started:
+            bar.update(1)
+        started.append(name)
+        bar.set_postfix_str(name)
+
+    return bar, on_stage
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from pileimg.demo import DEMO_STAGES, run_demo
+
+    bar, on_stage = _stage_bar(args, list(DEMO_STAGES), "demo")
+    try:
+        report = run_demo(args.out, seed=args.seed, on_stage=on_stage)
+    finally:
+        if bar is not None:
+            bar.close()
     print(f"report: {report}")
     return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from pileimg.bench import run_benchmarks
+    from pileimg.bench import BENCHMARKS, run_benchmarks
 
-    written = run_benchmarks(args.out, only=args.only, progress=show_progress(args))
+    names = args.only or list(BENCHMARKS)
+    bar, on_stage = _stage_bar(args, names, "bench")
+    try:
+        written = run_benchmarks(args.out, only=names, on_start=on_stage)
+    finally:
+        if bar is not None:
+            bar.close()
     for path in written:
         print(path)
     return 0

@@ -2,6 +2,7 @@
 
 from pileimg.io.atomic import atomic_path, write_bytes_atomic, write_json_atomic, write_text_atomic
 from pileimg.io.tables import read_profiles, read_table, write_profiles, write_table
+from pileimg.io.tables import CsvTableWriter
 from pileimg.io.frames import Frame, FrameReader, field_row_to_frame_row, read_frames, write_frames, write_video
 
 __all__ = [
@@ -13,6 +14,7 @@ __all__ = [
     "read_table",
     "write_profiles",
     "write_table",
+    "CsvTableWriter",
     "Frame",
     "FrameReader",
     "field_row_to_frame_row",

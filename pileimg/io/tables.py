@@ -17,7 +17,7 @@ from pileimg.errors import InputError
 from pileimg.io.atomic import atomic_path, write_text_atomic
 from pileimg.profiles import ProfileTable, validate_profile_frame
 
-__all__ = ["read_profiles", "write_profiles", "read_table", "write_table"]
+__all__ = ["read_profiles", "write_profiles", "read_table", "write_table", "CsvTableWriter"]
 
 _META_PREFIX = "# pileimg-meta: "
 _PARQUET_KEY = b"pileimg"
@@ -96,3 +96,67 @@ def read_profiles(path: str | os.PathLike[str]) -> ProfileTable:
 def write_profiles(table: ProfileTable, path: str | os.PathLike[str]) -> Path:
     """Write a profile table to CSV or Parquet (chosen by suffix), atomically."""
     return write_table(table.data, path, meta=table.meta)
+
+
+class CsvTableWriter:
+    """Write a CSV table in chunks (constant memory), atomically, in the format of :func:`write_table`.
+
+    The file appears under its name only when the writer is closed without an
+    error; an exception inside the ``with`` block leaves any previous file intact.
+
+    Parameters
+    ----------
+    path : str or path
+        Target ``.csv`` file.
+    columns : sequence of str
+        Column names, in order; every chunk must have them.
+    meta : dict, optional
+        Metadata for the ``# pileimg-meta:`` first line.
+
+    Examples
+    --------
+    >>> with CsvTableWriter(path, columns=["frame", "y"]) as w:  # doctest: +SKIP
+    ...     w.write(pd.DataFrame({"frame": [0], "y": [1.5]}))
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, columns: list[str] | tuple[str, ...],
+                 meta: dict | None = None) -> None:
+        import contextlib
+
+        self.path = Path(path)
+        if _format_of(self.path) != "csv":
+            raise InputError(f"{self.path}: CsvTableWriter writes .csv files only")
+        self.columns = list(columns)
+        self.n_rows = 0
+        self._stack = contextlib.ExitStack()
+        tmp = self._stack.enter_context(atomic_path(self.path))
+        self._fh = self._stack.enter_context(tmp.open("w", encoding="utf-8", newline=""))
+        self._fh.write(_META_PREFIX + json.dumps(meta or {}, sort_keys=True) + "\n")
+        self._fh.write(",".join(self.columns) + "\n")
+
+    def write(self, df: pd.DataFrame) -> None:
+        """Append the rows of *df* (its columns in the writer's order)."""
+        if len(df):
+            df[self.columns].to_csv(self._fh, header=False, index=False, lineterminator="\n")
+            self.n_rows += len(df)
+
+    def close(self) -> Path:
+        """Finish the file and move it into place."""
+        self._stack.close()
+        return self.path
+
+    def abort(self) -> None:
+        """Discard the file being written (the target is left as it was)."""
+        try:
+            self._stack.__exit__(RuntimeError, RuntimeError("aborted"), None)
+        except RuntimeError:
+            pass
+
+    def __enter__(self) -> "CsvTableWriter":
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

@@ -1,0 +1,198 @@
+"""Image-analysis speed and accuracy: frames/s per stage, and surface error against time per sub-pixel method.
+
+Frames are 1200 x 1000 px, 8-bit grey, rendered by :mod:`pileimg.synthetic` (a heap of 2 mm grains at
+40 px/cm with noise, blur and an illumination gradient). Everything runs on one thread
+(``cv2.setNumThreads(1)``) and ``time_s`` is CPU time of this process per frame
+(``time.process_time``), so the rates are per core. Decoding is timed on an MJPG AVI of the same
+frames, written with :func:`pileimg.io.write_video`.
+
+Run ``python benchmarks/image_bench.py`` (or ``--quick``); ``pileimg bench`` calls :func:`run` with
+``quick=True``. Tables returned:
+
+``stages``
+    one row per stage: ``method`` (stage), ``time_s`` (per frame), ``frames_per_s``, ``surface_error_rms_px``
+    (the error column; NaN where a stage does not produce a surface).
+``subpixel``
+    one row per (method, scene): ``method``, ``scene``, ``time_s`` (per frame, whole extraction),
+    ``ms_per_frame``, ``surface_error_rms_px``, ``valid_fraction``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from pileimg.geometry import BaseLine, find_apex, split_sides, to_base_frame
+from pileimg.io.frames import Frame, FrameReader, write_video
+from pileimg.pipeline import ExtractOptions, ProfileExtractor
+from pileimg.scene import scene_from_mapping
+from pileimg.surface import SUBPIXEL_METHODS, as_heap_bright, coarse_surface, extract_surface, refine_surface, segment_heap
+from pileimg.synthetic import HeapScene, render_sequence
+
+W, H = 1200, 1000
+BASE_Y = 940.0
+
+
+def _scene(**kw) -> HeapScene:
+    base = dict(width=W, height=H, h_m_cm=10.0, base_y_px=BASE_Y, noise_sigma=4.0, blur_sigma_px=1.0,
+                illumination_gradient=(0.3, 0.1), cell_x_px=(20.0, 1180.0))
+    base.update(kw)
+    return HeapScene(**base)
+
+
+def _frames(scene: HeapScene, n: int, seed: int = 0):
+    shifts = np.linspace(0.0, 20.0, n)
+    return list(render_sequence(scene, shifts, seed=seed))
+
+
+def _score(y: np.ndarray, valid: np.ndarray, truth) -> tuple[float, float]:
+    yt = truth.y_true_px
+    cols = np.arange(yt.size)
+    m = np.isfinite(yt) & (truth.base_y_of_x - yt > 4.0) & (np.abs(cols - truth.apex_x_px) > 3)
+    ok = m & valid
+    e = (y - yt)[ok]
+    return float(np.sqrt(np.mean(e * e))) if e.size else float("nan"), float(ok.sum() / max(1, m.sum()))
+
+
+def _time(fn, reps: int) -> float:
+    """CPU seconds per call of this process (one thread): a per-core figure that other processes
+    on a shared machine do not inflate as much as wall time."""
+    fn()  # warm caches
+    t0 = time.process_time()
+    for _ in range(reps):
+        fn()
+    return (time.process_time() - t0) / reps
+
+
+def run(quick: bool = False) -> dict[str, pd.DataFrame]:
+    """Measure; returns ``{"stages": ..., "subpixel": ...}`` (see the module docstring)."""
+    cv2.setNumThreads(1)
+    n_frames = 4 if quick else 12
+    reps = 3 if quick else 10
+    textured = _scene(grain_size_cm=0.2)
+    frames = _frames(textured, n_frames)
+    imgs = [f[0] for f in frames]
+    truths = [f[1] for f in frames]
+
+    # --- stages, default method --------------------------------------------------------------
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        video = Path(tmp) / "bench.avi"
+        write_video((im for im in imgs * (2 if quick else 5)), video, fps=25.0)
+        n_dec = 0
+        t0 = time.process_time()
+        for _ in FrameReader(video, gray=True):
+            n_dec += 1
+        t_dec = (time.process_time() - t0) / max(n_dec, 1)
+    rows.append({"method": "decode (MJPG avi, grey)", "time_s": t_dec, "surface_error_rms_px": float("nan")})
+
+    g = [as_heap_bright(im, heap_brighter=True) for im in imgs]
+    k = [0]
+
+    def seg() -> None:
+        segment_heap(g[k[0] % n_frames], grain_px=8.0, base_row=BASE_Y)
+        k[0] += 1
+
+    t_seg = _time(seg, reps * n_frames)
+    rows.append({"method": "segmentation (coarse mask)", "time_s": t_seg, "surface_error_rms_px": float("nan")})
+    coarse = []
+    for im in g:
+        mask, f = segment_heap(im, grain_px=8.0, base_row=BASE_Y)
+        coarse.append(coarse_surface(mask, f, W) + (f,))
+    floor = np.full(W, BASE_Y)
+
+    def refine() -> None:
+        i = k[0] % n_frames
+        yc, has, f = coarse[i]
+        refine_surface(g[i], yc - 0.5 * f, has, half_window=3 * f + 6, floor=floor)
+        k[0] += 1
+
+    t_ref = _time(refine, reps * n_frames)
+    rows.append({"method": "sub-pixel refinement (linear)", "time_s": t_ref, "surface_error_rms_px": float("nan")})
+    surfs = [extract_surface(im, base_y=BASE_Y, grain_px=8.0) for im in imgs]
+    base = BaseLine.horizontal(BASE_Y)
+
+    def geom() -> None:
+        s = surfs[k[0] % n_frames]
+        v = s.valid
+        u, h = to_base_frame(s.columns[v], s.y[v], base=base, px_per_cm_x=40.0, px_per_cm_y=40.0,
+                             correct_tilt=False, pivot_column=600.0)
+        ua, _ = find_apex(u[h > 0.025], h[h > 0.025])
+        split_sides(u, h, u_apex=ua, h_min=0.025)
+        k[0] += 1
+
+    t_geo = _time(geom, reps * n_frames)
+    rows.append({"method": "geometry (base frame, apex, sides)", "time_s": t_geo, "surface_error_rms_px": float("nan")})
+
+    def extract() -> None:
+        extract_surface(imgs[k[0] % n_frames], base_y=BASE_Y, grain_px=8.0)
+        k[0] += 1
+
+    t_ext = _time(extract, reps * n_frames)
+    err = np.mean([_score(s.y, s.valid, t)[0] for s, t in zip(surfs, truths)])
+    rows.append({"method": "extraction total (surface, default)", "time_s": t_ext, "surface_error_rms_px": err})
+    sc = scene_from_mapping({"scene": {"px_per_cm": 40.0, "heap_brightness": "brighter", "base_y_px": BASE_Y,
+                                       "sides": ["left", "right"]}, "material": {"grain_size_cm": 0.2}})
+    ex = ProfileExtractor(sc, ExtractOptions())
+
+    def per_frame() -> None:
+        i = k[0] % n_frames
+        ex.process(Frame(index=i, image=imgs[i], field=None, source="bench"))
+        k[0] += 1
+
+    t_all = _time(per_frame, reps * n_frames)
+    rows.append({"method": "per frame: surface + profiles (pipeline)", "time_s": t_all, "surface_error_rms_px": err})
+    stages = pd.DataFrame(rows)
+    stages["frames_per_s"] = 1.0 / stages["time_s"]
+
+    # --- error against time, per sub-pixel method and scene ------------------------------------
+    scenes = {
+        "moderate noise (sigma 4, blur 1)": _scene(),
+        "2 mm grains + noise 4": textured,
+    }
+    if not quick:
+        scenes["strong noise (sigma 12, blur 1.5)"] = _scene(noise_sigma=12.0, blur_sigma_px=1.5)
+        scenes["grains + JPEG q75"] = _scene(grain_size_cm=0.2, jpeg_quality=75)
+    sub = []
+    for name, hs in scenes.items():
+        fr = frames if hs is textured else _frames(hs, n_frames, seed=1)
+        for method in SUBPIXEL_METHODS:
+            errs, fracs = [], []
+            for im, tr in fr:
+                s = extract_surface(im, method=method, base_y=BASE_Y, grain_px=8.0 if hs.grain_size_cm else None)
+                e, fv = _score(s.y, s.valid, tr)
+                errs.append(e)
+                fracs.append(fv)
+            j = [0]
+
+            def one(method: str = method, fr: list = fr, hs: HeapScene = hs) -> None:
+                im = fr[j[0] % len(fr)][0]
+                extract_surface(im, method=method, base_y=BASE_Y, grain_px=8.0 if hs.grain_size_cm else None)
+                j[0] += 1
+
+            t = _time(one, reps * len(fr))
+            sub.append({"method": method, "scene": name, "time_s": t, "ms_per_frame": 1e3 * t,
+                        "surface_error_rms_px": float(np.mean(errs)), "valid_fraction": float(np.mean(fracs))})
+    return {"stages": stages, "subpixel": pd.DataFrame(sub)}
+
+
+def main() -> None:
+    """Print the tables."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="fewer frames and repetitions")
+    args = p.parse_args()
+    tables = run(quick=args.quick)
+    pd.set_option("display.width", 160)
+    for name, df in tables.items():
+        print(f"\n== {name} ({W}x{H} px, 8-bit, 1 thread) ==")
+        print(df.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+
+
+if __name__ == "__main__":
+    main()

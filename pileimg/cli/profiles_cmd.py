@@ -1,0 +1,210 @@
+"""``pileimg profiles`` and ``pileimg analyze``: lab frames to surface profiles, and on to the tail fit."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from pileimg.errors import InputError, PileimgError
+
+__all__ = ["register", "parse_frames"]
+
+log = logging.getLogger(__name__)
+
+_PROFILES_EPILOG = """\
+outputs (in DIR, or DIR/<input name>/ for several inputs):
+  surface.csv    frame, column, y_px, valid: the raw surface per column (frame rows, px)
+  profiles.csv   sample, time, side, h, x: x(h) per side in cm (time in frames)
+  frames.csv     per frame: status (ok / skipped and why), apex, ROI-edge flag
+  frame.png      the first analysed frame;  run.json: provenance, stages run and skipped
+
+examples:
+  pileimg profiles heap.avi --scene scene.toml --out run1
+  pileimg profiles heap.avi --scene scene.toml --out run1 --frames 100:2000:10 --method erf
+  pileimg profiles a.avi b.avi c.avi --scene scene.toml --out batch --jobs 3
+"""
+
+_ANALYZE_EPILOG = """\
+outputs: those of 'pileimg profiles' plus
+  alignment.csv        frame, sample, time, side, shift_cm, residual_rms_cm (shift vs the first frame)
+  profiles_aligned.csv the profiles shifted onto the first frame's
+  deviation.csv        side, h, mean, std, count: delta(h) = x - (h_m - h)/gamma (the paper's Fig. 1c)
+  fit.json             the fit, as 'pileimg fit --json' writes it (cm)
+
+examples:
+  pileimg analyze data_samples/heap.avi --scene data_samples/scene.toml --out lead
+  pileimg analyze heap.avi --scene scene.toml --out wet --model wet --frames ::2
+"""
+
+
+def parse_frames(text: str | None) -> tuple[int, int | None, int]:
+    """Parse ``START:STOP:STEP`` (parts optional, like a Python slice; ``N`` alone is frame N)."""
+    if text is None or text.strip() == "":
+        return 0, None, 1
+    parts = text.split(":")
+    try:
+        if len(parts) == 1:
+            n = int(parts[0])
+            return n, n + 1, 1
+        if len(parts) > 3:
+            raise ValueError
+        start = int(parts[0]) if parts[0].strip() else 0
+        stop = int(parts[1]) if parts[1].strip() else None
+        step = int(parts[2]) if len(parts) == 3 and parts[2].strip() else 1
+    except ValueError:
+        raise InputError(f"--frames {text!r}: expected START:STOP:STEP with integers, e.g. 0:1000:5") from None
+    if start < 0 or (stop is not None and stop < start) or step < 1:
+        raise InputError(f"--frames {text!r}: need 0 <= START <= STOP and STEP >= 1")
+    return start, stop, step
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``profiles`` and ``analyze`` sub-commands."""
+    from pileimg.cli import add_common
+    from pileimg.surface import DEFAULT_METHOD, SUBPIXEL_METHODS
+
+    for name, helptext, epilog in (
+        ("profiles", "frames -> surface y(column) and profiles x(h) per side (cm)", _PROFILES_EPILOG),
+        ("analyze", "profiles + alignment, averaging delta(h) and the tail fit", _ANALYZE_EPILOG),
+    ):
+        p = subparsers.add_parser(
+            name, help=helptext, description=helptext[0].upper() + helptext[1:] + ".", epilog=epilog,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        p.add_argument("inputs", nargs="+", metavar="INPUT",
+                       help="video (avi, mp4, mkv, mpg, dv, ...), image, image directory or multi-page TIFF")
+        p.add_argument("--scene", required=True, metavar="TOML", help="scene file ([scene] px_per_cm, heap_brightness, ...)")
+        p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+        p.add_argument("--frames", metavar="START:STOP:STEP", default=None,
+                       help="frame selection by index, like a Python slice (default: all)")
+        p.add_argument("--method", choices=SUBPIXEL_METHODS, default=DEFAULT_METHOD,
+                       help=f"sub-pixel surface method (default: {DEFAULT_METHOD})")
+        p.add_argument("--h-min-px", type=float, default=1.0, metavar="PX",
+                       help="points less than this above the base are plate, not heap (default: 1)")
+        p.add_argument("--jobs", type=int, default=1, metavar="N",
+                       help="inputs processed in parallel through joblib (default: 1)")
+        p.add_argument("--resume", action="store_true",
+                       help="continue an interrupted run from its checkpoint in DIR/.partial")
+        if name == "analyze":
+            p.add_argument("--model", choices=("dry", "wet"), default="dry", help="tail model (default: dry)")
+            p.add_argument("--bin-width", type=float, default=None, metavar="CM",
+                           help="bin width of delta(h) in cm (default: half a grain, else 1/50 of the height)")
+        add_common(p)
+        p.set_defaults(func=_run, command_name=name)
+
+
+def _one(source: str, scene_path: str, out: str, opts: dict[str, Any], name: str, model: str,
+         bin_width: float | None, progress: bool, level: int, resume: bool = False) -> dict[str, Any]:
+    """Process one input (also in a joblib worker); errors come back as data."""
+    from pileimg.pipeline import ExtractOptions, run_analyze, run_profiles
+    from pileimg.scene import load_scene
+
+    logging.getLogger("pileimg").setLevel(level)
+    bar = None
+    try:
+        scene = load_scene(scene_path)
+        options = ExtractOptions(**opts)
+        cb = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(desc=Path(source).name, unit="frame", leave=False, file=sys.stderr)
+            cb = bar.update
+        if name == "analyze":
+            res = run_analyze(source, scene, out, options=options, model=model, bin_width=bin_width, progress=cb,
+                              resume=resume)
+            pr = res["profiles_run"]
+            fit = res["fit"]
+            extra = {"gamma": float(fit.params["gamma"].value), "l_e": float(fit.params["l_e"].value)}
+        else:
+            pr = run_profiles(source, scene, out, options=options, progress=cb, resume=resume)
+            extra = {}
+        return {"input": source, "out": out, "ok": True, "frames": pr.n_frames, "analysed": pr.n_ok,
+                "skipped": pr.n_skipped, "touching_roi_edge": pr.n_touching, "truncated": pr.truncated,
+                "last_good_index": pr.last_good_index, **extra}
+    except PileimgError as exc:
+        return {"input": source, "out": out, "ok": False, "error": str(exc)}
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _run(args: argparse.Namespace) -> int:
+    from pileimg.cli import show_progress
+    from pileimg.provenance import RunRecord
+    from pileimg.scene import load_scene
+
+    name = args.command_name
+    start, stop, step = parse_frames(args.frames)
+    if args.jobs < 1:
+        raise InputError(f"--jobs must be >= 1, got {args.jobs}")
+    load_scene(args.scene)  # fail early, with one line, on a bad scene
+    for src in args.inputs:
+        if not Path(src).exists():
+            raise InputError(f"{src}: no such file or directory")
+    opts = {"method": args.method, "h_min_px": args.h_min_px, "start": start, "stop": stop, "step": step}
+    model = getattr(args, "model", "dry")
+    bin_width = getattr(args, "bin_width", None)
+    out = Path(args.out)
+    level = logging.getLogger("pileimg").level
+    progress = show_progress(args)
+    if len(args.inputs) == 1:
+        r = _one(args.inputs[0], args.scene, str(out), opts, name, model, bin_width, progress, level, args.resume)
+        if not r["ok"]:
+            raise InputError(r["error"])
+        _summary(r)
+        return 0
+    # a batch: one sub-directory per input (names made unique), a batch run.json on top
+    outs, seen = [], set()
+    for src in args.inputs:
+        stem = Path(src).stem or Path(src).name
+        cand, k = stem, 1
+        while cand in seen:
+            k += 1
+            cand = f"{stem}_{k}"
+        seen.add(cand)
+        outs.append(str(out / cand))
+    record = RunRecord(command=name, parameters={"inputs": list(args.inputs), "scene_file": args.scene, **opts,
+                                                 "model": model, "bin_width": bin_width, "jobs": args.jobs})
+    with record.timer.stage("batch"):
+        if args.jobs == 1:
+            results = [_one(s, args.scene, o, opts, name, model, bin_width, progress, level, args.resume)
+                       for s, o in zip(args.inputs, outs)]
+        else:
+            from joblib import Parallel, delayed
+
+            jobs = Parallel(n_jobs=args.jobs, return_as="generator")(
+                delayed(_one)(s, args.scene, o, opts, name, model, bin_width, False, level, args.resume)
+                for s, o in zip(args.inputs, outs)
+            )
+            if progress:
+                from tqdm import tqdm
+
+                jobs = tqdm(jobs, total=len(outs), desc=name, unit="input", file=sys.stderr)
+            results = list(jobs)
+    record.ran("batch", f"{len(outs)} inputs, {args.jobs} job(s)")
+    record.extra["results"] = results
+    record.write(out)
+    failed = [r for r in results if not r["ok"]]
+    for r in results:
+        if r["ok"]:
+            _summary(r)
+    for r in failed:
+        print(f"pileimg {name}: error: {r['error']}", file=sys.stderr)
+    return 2 if failed else 0
+
+
+def _summary(r: dict[str, Any]) -> None:
+    msg = f"{r['input']}: {r['analysed']} of {r['frames']} frame(s) analysed -> {r['out']}"
+    if r.get("skipped"):
+        msg += f" ({r['skipped']} skipped, see frames.csv)"
+    if r.get("truncated"):
+        msg += f" (truncated input: last good frame {r['last_good_index']})"
+    if r.get("touching_roi_edge"):
+        msg += f" ({r['touching_roi_edge']} touch the ROI edge)"
+    if "gamma" in r:
+        msg += f"; gamma = {r['gamma']:.4g}, l_e = {r['l_e']:.4g} cm"
+    print(msg)

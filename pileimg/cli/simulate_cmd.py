@@ -1,0 +1,181 @@
+"""``pileimg simulate``: an ensemble of lattice-gas heaps, written to an output directory.
+
+Writes into ``--out DIR``:
+
+* ``profiles.csv`` and ``profiles.parquet``: right and left x(h) of every sample (lattice units,
+  ``time`` in steps), final and at the ``--snapshots`` particle counts;
+* ``kinks.csv``: kink density rho(h) and blocked-surface density rho_0(h) of the final heaps;
+* ``counters.csv``: per-sample counters (injection waits, wall losses, hops, steps, ...);
+* ``lattice_<k>.npz``: the final lattice of sample k (``sim.lattice.SimState.from_npz`` reads
+  it), with its seed, the parameters and the snapshots;
+* ``run.json``: version, git SHA, all parameters, seeds, library versions (numba included),
+  timings and counters;
+* ``checkpoints/checkpoint_<k>.npz`` with ``--checkpoint-every`` (``--resume`` continues them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Any
+
+
+from pileimg.cli import add_common, show_progress
+from pileimg.errors import InputError
+
+log = logging.getLogger(__name__)
+
+_EXAMPLES = """examples:
+  # a small dry heap, 4 samples on all cores
+  pileimg simulate --size 128 --particles 4000 --samples 4 --seed 1 --out out/sim
+  # the paper's dry run: L = 512, 80 000 particles, one every 8 steps, 16 samples
+  pileimg simulate --size 512 --particles 80000 --inject-every 8 --samples 16 --seed 7 --out out/paper
+  # wet sand, time series for the horizontal-shift check, checkpoints every 100 000 steps
+  pileimg simulate --size 256 --particles 20000 --eta 0.005 --snapshots 5000,10000,15000 \\
+      --checkpoint-every 100000 --seed 3 --out out/wet
+  # continue a run that was killed
+  pileimg simulate --size 256 --particles 20000 --eta 0.005 --snapshots 5000,10000,15000 \\
+      --checkpoint-every 100000 --seed 3 --out out/wet --resume
+  # the same ensemble on a Dask cluster
+  pileimg simulate --size 256 --particles 20000 --samples 32 --seed 3 --backend dask \\
+      --dask-scheduler tcp://10.0.0.5:8786 --out out/cluster
+"""
+
+
+def _snapshot_list(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.replace(" ", "").split(",") if v)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated particle counts, got {text!r}") from exc
+    return values
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``simulate`` sub-command."""
+    from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES
+
+    p = sub.add_parser(
+        "simulate",
+        help="run the lattice-gas heap simulator (ensembles, checkpoints)",
+        description=(
+            "Grow 2-D heaps with the lattice-gas automaton of Alonso & Herrmann (1996), as specified in MODEL.md, "
+            "and write their x(h) profiles, kink densities, final lattices and run.json. Lengths are lattice units "
+            "(nearest-neighbour distance 1); h is measured from the plate (row 0 at h = sqrt(3)/2), x from the source column."
+        ),
+        epilog=_EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    m = p.add_argument_group("model")
+    m.add_argument("--size", type=int, default=512, metavar="L", help="box of L x L sites, L >= 16 (default 512)")
+    m.add_argument("--particles", type=int, default=80_000, metavar="N", help="particles to inject (default 80000)")
+    m.add_argument("--inject-every", type=int, default=8, metavar="K", help="one particle every K steps (default 8)")
+    m.add_argument("--p", type=float, default=0.5, metavar="P", help="dissipation probability in [0, 1] (default 0.5)")
+    m.add_argument("--g", type=float, default=0.5, metavar="G", help="gravity probability in (0, 1] (default 0.5)")
+    m.add_argument("--eta", type=float, default=0.0, metavar="E", help="wet sand: blocking probability in [0, 1] (default 0, dry)")
+    m.add_argument("--s", type=float, default=0.5, metavar="S", help="free-flight steering of downward movers (default 0.5)")
+    m.add_argument("--g-up", type=float, default=None, metavar="GU", help="free-flight steering of upward movers (default: G)")
+    m.add_argument("--side-walls", choices=("reflect", "open"), default="reflect", help="reflecting or open (removing) side walls")
+    m.add_argument("--collision-table", choices=tuple(COLLISION_TABLES), default="reconstructed", help="free-collision table variant")
+    m.add_argument("--redistribution", choices=tuple(REDISTRIBUTION_RULES), default="uniform-free", help="redistribution target rule")
+    m.add_argument("--no-supported-join", action="store_true", help="switch off rule 11 (supported free rest particles join the heap)")
+    m.add_argument("--max-steps", type=int, default=None, metavar="STEPS", help="hard cap on steps per sample (default 2*N*K + 100*L)")
+    r = p.add_argument_group("run")
+    r.add_argument("--samples", type=int, default=1, metavar="M", help="independent samples (default 1)")
+    r.add_argument("--seed", type=int, default=0, metavar="SEED", help="root seed; samples use SeedSequence(SEED).spawn(M) (default 0)")
+    r.add_argument("--kernel", choices=("fast", "dense"), default="fast", help="fast active-set kernel or dense reference (identical results)")
+    r.add_argument("--jobs", type=int, default=-1, metavar="J", help="worker processes (joblib; -1 = all cores, 1 = this process)")
+    r.add_argument("--backend", choices=("auto", "sequential", "loky", "dask"), default="auto",
+                   help="where samples run: auto = sequential for --jobs 1 or one sample, else loky processes")
+    r.add_argument("--dask-scheduler", default=None, metavar="ADDRESS", help="scheduler address for --backend dask (default: a local cluster)")
+    r.add_argument("--snapshots", type=_snapshot_list, default=(), metavar="N1,N2,...",
+                   help="particle counts at which profiles are also recorded (time series for the horizontal-shift check)")
+    r.add_argument("--kink-bin", type=float, default=4.0, metavar="W", help="height bin of kinks.csv in lattice units (default 4)")
+    r.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS", help="checkpoint each sample every STEPS steps")
+    r.add_argument("--resume", action="store_true", help="continue from the checkpoints in DIR/checkpoints (same parameters and seed)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    add_common(p)
+    p.set_defaults(func=_run)
+
+
+def params_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`sim.params.SimParams` of parsed arguments (validated there)."""
+    from sim.params import SimParams
+
+    return SimParams(
+        L=args.size,
+        particles=args.particles,
+        inject_every=args.inject_every,
+        p=args.p,
+        g=args.g,
+        eta=args.eta,
+        s=args.s,
+        g_up=args.g_up,
+        side_walls=args.side_walls,
+        collision_table=args.collision_table,
+        redistribution=args.redistribution,
+        supported_rest_joins_heap=not args.no_supported_join,
+        max_steps=args.max_steps,
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
+    from sim.rundir import simulate_to_dir
+
+    params = params_from_args(args)
+    backend = args.backend
+    if backend == "auto":
+        backend = "sequential" if args.jobs == 1 or args.samples == 1 else "loky"
+    bar = on_sample = on_progress = None
+    if show_progress(args):
+        from tqdm import tqdm
+
+        # Particles injected, over all samples: per chunk in this process, per sample in workers.
+        bar = tqdm(total=args.samples * params.particles, unit="particle", desc="simulate", leave=False)
+        done: dict[int, int] = {}
+
+        def on_progress(index: int, state: Any) -> None:
+            n = int(state.counter("injected"))
+            bar.update(n - done.get(index, 0))
+            done[index] = n
+
+        def on_sample(sample: Any) -> None:
+            bar.update(params.particles - done.get(sample.index, 0))
+            done[sample.index] = params.particles
+
+    client = cluster = None
+    try:
+        if backend == "dask":
+            client, cluster = _dask_client(args.dask_scheduler, args.jobs)
+        simulate_to_dir(
+            params, args.out, samples=args.samples, seed=args.seed, kernel=args.kernel, backend=backend,
+            n_jobs=args.jobs, snapshot_at=args.snapshots, kink_bin=args.kink_bin,
+            checkpoint_every=args.checkpoint_every, resume=args.resume, client=client,
+            on_sample=on_sample, on_progress=on_progress,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    return 0
+
+
+def _dask_client(address: str | None, jobs: int) -> tuple[Any, Any]:
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise InputError("--backend dask needs dask.distributed (pip install 'dask[distributed]')") from exc
+    if address:
+        try:
+            return Client(address, timeout="10s"), None
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"--dask-scheduler {address}: cannot connect ({type(exc).__name__})") from exc
+    import os
+
+    n = (os.cpu_count() or 1) if jobs < 1 else jobs
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster), cluster
+

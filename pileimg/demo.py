@@ -1,0 +1,132 @@
+"""``pileimg demo``: the whole flow on the bundled ``data_samples`` and a small simulation.
+
+1. Analyse the lead-sphere video (profiles, alignment, averaging, dry fit) and
+   fit the wet model too, for the AIC comparison.
+2. Run a small dry lattice-gas ensemble.
+3. Compare experiment and simulation in grain units.
+4. A quick error-against-run-time table of the fitter.
+5. One self-contained HTML report of all of it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from pileimg.errors import InputError
+
+__all__ = ["DEMO_SIMULATION", "DEMO_STAGES", "data_samples_dir", "run_demo"]
+
+log = logging.getLogger(__name__)
+
+#: The demo's simulation: small enough for seconds on one core, big enough for a tail.
+DEMO_SIMULATION = {"L": 256, "particles": 20000, "inject_every": 8, "samples": 4}
+
+
+#: The stages of the demo, in order.
+DEMO_STAGES = ("experiment", "simulation", "compare", "bench", "report")
+
+
+def data_samples_dir() -> Path:
+    """The bundled ``data_samples/`` folder (``$PILEIMG_DATA_SAMPLES`` overrides)."""
+    env = os.environ.get("PILEIMG_DATA_SAMPLES")
+    here = Path(env) if env else Path(__file__).resolve().parent.parent / "data_samples"
+    if not (here / "scene.toml").is_file():
+        raise InputError(f"data samples not found at {here} (reinstall pileimg from its source tree, or set PILEIMG_DATA_SAMPLES)")
+    return here
+
+
+def run_demo(
+    out_dir: str | os.PathLike[str],
+    *,
+    seed: int = 2024,
+    on_stage: Callable[[str], None] | None = None,
+) -> Path:
+    """Run the demo into *out_dir* and return the path of ``report.html``.
+
+    Parameters
+    ----------
+    out_dir : path
+        Output directory; gets ``experiment/``, ``simulation/``, ``compare/``, ``bench/``,
+        ``report.html`` and ``run.json``.
+    seed : int
+        Root seed of the simulation ensemble.
+    on_stage : callable, optional
+        Called with each stage's name as it starts.
+    """
+    from pileimg.compare import compare_run_dirs
+    from pileimg.fit import fit_profiles
+    from pileimg.io.atomic import write_json_atomic, write_text_atomic
+    from pileimg.io.rundir import load_run_dir
+    from pileimg.io.tables import read_profiles, write_table
+    from pileimg.pipeline import run_analyze
+    from pileimg.provenance import RunRecord
+    from pileimg.report import render_report
+    from pileimg.scene import load_scene
+    from sim.rundir import simulate_to_dir
+    from sim.params import SimParams
+
+    out = Path(out_dir)
+    data = data_samples_dir()
+    video = data / "heap.avi"
+    record = RunRecord(
+        "demo",
+        parameters={"data_samples": str(data), "video": video.name, "simulation": DEMO_SIMULATION},
+        seed=seed,
+    )
+
+    def stage(name: str) -> None:
+        log.info("demo: %s", name)
+        if on_stage is not None:
+            on_stage(name)
+
+    stage("experiment")
+    exp_dir = out / "experiment"
+    with record.timer.stage("experiment"):
+        scene = load_scene(data / "scene.toml")
+        run_analyze(video, scene, exp_dir, model="dry")
+        # the same points the dry fit of run_analyze used, so that the AICs compare
+        measured = read_profiles(exp_dir / "profiles.csv")
+        wet = fit_profiles(measured, model="wet", grain_size=scene.material.grain_size_cm)
+        write_json_atomic(exp_dir / "fit_wet.json", wet.summary())
+    record.ran("experiment", f"analyze {video.name} with {data.name}/scene.toml; dry and wet fits")
+
+    stage("simulation")
+    sim_dir = out / "simulation"
+    sim = DEMO_SIMULATION
+    with record.timer.stage("simulation"):
+        params = SimParams(L=sim["L"], particles=sim["particles"], inject_every=sim["inject_every"])
+        simulate_to_dir(params, sim_dir, samples=sim["samples"], seed=seed, backend="sequential")
+    record.ran("simulation", f"{sim['samples']} dry samples, L = {sim['L']}, {sim['particles']} particles")
+
+    stage("compare")
+    cmp_dir = out / "compare"
+    with record.timer.stage("compare"):
+        compare_run_dirs(exp_dir, sim_dir, out_dir=cmp_dir, model="both")
+    record.ran("compare", "same fitter on experiment and simulation, in grain units")
+
+    stage("bench")
+    bench_dir = out / "bench"
+    with record.timer.stage("bench"):
+        from pileimg.bench import load_benchmark
+
+        try:
+            tables = load_benchmark("fit").run(quick=True)
+        except InputError as exc:
+            tables = {}
+            record.skipped("bench", str(exc))
+        else:
+            for name, table in tables.items():
+                write_table(table, bench_dir / f"bench_fit_{name}.csv")
+            RunRecord("bench", parameters={"benchmarks": ["fit"], "quick": True}).write(bench_dir)
+            record.ran("bench", "quick fit work-precision table")
+
+    stage("report")
+    with record.timer.stage("report"):
+        runs = [load_run_dir(d) for d in (exp_dir, sim_dir, cmp_dir, bench_dir) if d.is_dir()]
+        report = write_text_atomic(out / "report.html", render_report(runs, title="pileimg demo: lead spheres and the lattice gas"))
+    record.ran("report", "report.html from the run directories")
+    record.write(out)
+    return report

@@ -1,0 +1,199 @@
+"""The scene file: what the camera saw and what the analysis needs to know.
+
+A scene is a TOML file such as::
+
+    [scene]
+    px_per_cm = 40.0              # or px_per_cm_x / px_per_cm_y for non-square pixels
+    heap_brightness = "brighter"  # or "darker": the pile against the background
+    # optional:
+    base_y_px = 812.5             # the plate's surface row (px, full frame); detected when absent
+    roi = [40, 100, 1160, 900]    # x0, y0, x1, y1 (px, full frame, half-open)
+    background = "empty_cell.png" # relative to the scene file
+    interlaced = true             # split each frame into its two fields
+    sides = ["left", "right"]     # default: ["right"] only (the paper's x > 0)
+    notes = "lead spheres, run 3"
+
+    [material]
+    grain_size_cm = 0.2
+
+Every key a stage depends on is optional except the two required ones, and a
+stage whose key is absent does not run (see :mod:`pileimg.pipeline`).  Unknown
+keys are a :class:`~pileimg.errors.ConfigError` that names them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pileimg.config import from_mapping, read_toml
+from pileimg.errors import ConfigError
+
+__all__ = ["Scene", "SceneSection", "MaterialSection", "load_scene", "scene_from_mapping"]
+
+_BRIGHTNESS = ("brighter", "darker")
+_SIDES = ("left", "right")
+
+
+@dataclass(frozen=True)
+class SceneSection:
+    """The ``[scene]`` table. Lengths in px of the full (not field-split) frame."""
+
+    heap_brightness: str
+    px_per_cm: float | None = None
+    px_per_cm_x: float | None = None
+    px_per_cm_y: float | None = None
+    base_y_px: float | None = None
+    roi: tuple[int, ...] | None = None
+    background: str | None = None
+    interlaced: bool = False
+    sides: tuple[str, ...] | None = None
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        if self.heap_brightness not in _BRIGHTNESS:
+            raise ValueError(f"heap_brightness must be 'brighter' or 'darker', got {self.heap_brightness!r}")
+        if self.px_per_cm is not None and (self.px_per_cm_x is not None or self.px_per_cm_y is not None):
+            raise ValueError("give either px_per_cm or px_per_cm_x and px_per_cm_y, not both")
+        if self.px_per_cm is None and (self.px_per_cm_x is None or self.px_per_cm_y is None):
+            raise ValueError("missing px_per_cm (or both px_per_cm_x and px_per_cm_y)")
+        for name in ("px_per_cm", "px_per_cm_x", "px_per_cm_y"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        if self.base_y_px is not None and not (math.isfinite(self.base_y_px) and self.base_y_px >= 0):
+            raise ValueError(f"base_y_px must be a non-negative number, got {self.base_y_px!r}")
+        if self.roi is not None:
+            if len(self.roi) != 4:
+                raise ValueError(f"roi must be [x0, y0, x1, y1], got {list(self.roi)!r}")
+            x0, y0, x1, y1 = self.roi
+            if min(self.roi) < 0 or x1 <= x0 or y1 <= y0:
+                raise ValueError(f"roi must satisfy 0 <= x0 < x1 and 0 <= y0 < y1, got {list(self.roi)!r}")
+        if self.sides is not None:
+            bad = [s for s in self.sides if s not in _SIDES]
+            if bad or not self.sides or len(set(self.sides)) != len(self.sides):
+                raise ValueError(f"sides must be a non-empty list of distinct 'left'/'right', got {list(self.sides)!r}")
+
+
+@dataclass(frozen=True)
+class MaterialSection:
+    """The ``[material]`` table."""
+
+    grain_size_cm: float | None = None
+
+    def __post_init__(self) -> None:
+        g = self.grain_size_cm
+        if g is not None and not (math.isfinite(g) and g > 0):
+            raise ValueError(f"grain_size_cm must be a positive number, got {g!r}")
+
+
+@dataclass(frozen=True)
+class _TopLevel:
+    scene: dict[str, Any]
+    material: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene.
+
+    Attributes
+    ----------
+    scene : SceneSection
+        The ``[scene]`` table.
+    material : MaterialSection
+        The ``[material]`` table (all optional).
+    base_dir : pathlib.Path or None
+        Folder relative paths (``background``) are resolved against: the scene file's folder.
+    """
+
+    scene: SceneSection
+    material: MaterialSection = field(default_factory=MaterialSection)
+    base_dir: Path | None = None
+
+    @property
+    def px_per_cm_x(self) -> float:
+        """Horizontal scale (px/cm)."""
+        return float(self.scene.px_per_cm if self.scene.px_per_cm is not None else self.scene.px_per_cm_x)  # type: ignore[arg-type]
+
+    @property
+    def px_per_cm_y(self) -> float:
+        """Vertical scale (px/cm) of the full frame."""
+        return float(self.scene.px_per_cm if self.scene.px_per_cm is not None else self.scene.px_per_cm_y)  # type: ignore[arg-type]
+
+    @property
+    def heap_is_brighter(self) -> bool:
+        """True when the pile is brighter than the background."""
+        return self.scene.heap_brightness == "brighter"
+
+    @property
+    def sides(self) -> tuple[str, ...]:
+        """Sides to analyse; ``("right",)`` unless the scene asks for more."""
+        return self.scene.sides if self.scene.sides is not None else ("right",)
+
+    @property
+    def background_path(self) -> Path | None:
+        """The empty-cell image, resolved against the scene's folder, or None."""
+        if self.scene.background is None:
+            return None
+        p = Path(self.scene.background)
+        if not p.is_absolute() and self.base_dir is not None:
+            p = self.base_dir / p
+        return p
+
+    @property
+    def grain_px(self) -> float | None:
+        """Grain diameter in px (horizontal scale), or None when not given."""
+        g = self.material.grain_size_cm
+        return None if g is None else g * self.px_per_cm_x
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (for ``run.json``): only the keys the file set, plus derived scales."""
+        out: dict[str, Any] = {
+            k: (list(v) if isinstance(v, tuple) else v)
+            for k, v in vars(self.scene).items()
+            if v is not None and not (k == "notes" and v == "")
+        }
+        out["px_per_cm_x_effective"] = self.px_per_cm_x
+        out["px_per_cm_y_effective"] = self.px_per_cm_y
+        out["sides_effective"] = list(self.sides)
+        if self.material.grain_size_cm is not None:
+            out["grain_size_cm"] = self.material.grain_size_cm
+        if self.base_dir is not None:
+            out["base_dir"] = str(self.base_dir)
+        return out
+
+
+def scene_from_mapping(values: Mapping[str, Any], *, base_dir: str | os.PathLike[str] | None = None,
+                       where: str = "scene") -> Scene:
+    """Build a :class:`Scene` from a parsed TOML mapping.
+
+    Raises
+    ------
+    ConfigError
+        Unknown tables or keys (named), missing required keys, bad values.
+    """
+    if not isinstance(values, Mapping):
+        raise ConfigError(f"{where}: expected a table, got {type(values).__name__}")
+    if "scene" not in values:
+        unknown = [k for k in values if k not in ("scene", "material")]
+        if unknown:
+            raise ConfigError(f"{where}: unknown table {unknown[0]!r} (allowed: material, scene)")
+        raise ConfigError(f"{where}: missing required table [scene] (with px_per_cm and heap_brightness)")
+    top = from_mapping(_TopLevel, values, where=where)
+    for name, table in (("scene", top.scene), ("material", top.material)):
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"{where}: [{name}] must be a table")
+    scene = from_mapping(SceneSection, top.scene, where=f"{where} [scene]")
+    material = from_mapping(MaterialSection, top.material, where=f"{where} [material]")
+    return Scene(scene=scene, material=material, base_dir=Path(base_dir) if base_dir is not None else None)
+
+
+def load_scene(path: str | os.PathLike[str]) -> Scene:
+    """Read and validate a scene TOML file; relative paths in it resolve against its folder."""
+    p = Path(path)
+    return scene_from_mapping(read_toml(p), base_dir=p.resolve().parent, where=str(p))

@@ -1,0 +1,748 @@
+"""Heap segmentation and the sub-pixel surface y(column).
+
+Coordinates: pixel centres at integer positions, row 0's top edge at y = -0.5,
+y grows downwards (image rows).  The surface of a column is the row where the
+heap coverage of that pixel column crosses 50% (the area-equivalent step
+edge), which is what every sub-pixel method below estimates.
+
+The extraction runs coarse to fine, so that it costs a few ms per megapixel:
+
+1. *Segmentation* on a copy shrunk by ``scale`` (area averaging, which also
+   smooths grain texture and noise): a per-column minimum-error threshold
+   (so a horizontal illumination gradient does not matter), smoothed along x;
+   columns without a clear two-level split (no heap) are left out;
+   morphological opening/closing; the heap is the largest connected component
+   reaching the base (the bottom of the region, or the plate row when known).
+2. *Sub-pixel edge* in a narrow band of full-resolution rows around the coarse
+   edge, vectorised over all columns: local background and heap levels per
+   column, then one of :data:`SUBPIXEL_METHODS`.
+
+Columns where the answer is not trustworthy (no heap, too little contrast, the
+band leaving the image, a failed fit) get ``valid = False`` and ``y = NaN``:
+they are flagged, never filled in.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage, special
+
+from pileimg.errors import InputError
+
+__all__ = [
+    "SUBPIXEL_METHODS",
+    "DEFAULT_METHOD",
+    "Surface",
+    "as_heap_bright",
+    "subtract_background",
+    "segment_heap",
+    "coarse_surface",
+    "refine_surface",
+    "extract_surface",
+]
+
+log = logging.getLogger(__name__)
+
+#: Sub-pixel methods: ``threshold`` (integer crossing of the mid level, reported
+#: at the pixel boundary), ``linear`` (linear interpolation of the mid-level
+#: crossing), ``area`` (area-equivalent step edge: the coverage summed over a
+#: window, which is the definition of the surface), ``parabola`` (vertex of a
+#: parabola through the peak of the vertical gradient) and ``erf``
+#: (least-squares fit of a Gaussian-blurred step).
+SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf")
+#: The default: ``linear`` is unbiased for a symmetric blurred edge, robust to
+#: grain texture below the edge, and the fastest sub-pixel method
+#: (see ``benchmarks/image_bench.py`` for error against time).
+DEFAULT_METHOD = "linear"
+
+
+@dataclass(frozen=True)
+class Surface:
+    """The surface of one frame.
+
+    Attributes
+    ----------
+    y : ndarray, shape (W,)
+        Surface row per column (px, frame coordinates); NaN where not valid.
+    valid : ndarray of bool, shape (W,)
+        Whether ``y`` can be trusted.
+    columns : ndarray of int, shape (W,)
+        Frame column of each entry (the ROI's columns).
+    contrast : ndarray, shape (W,)
+        Heap minus background level per column (grey levels); NaN without heap.
+    method : str
+        Sub-pixel method used.
+    touches_top, touches_left, touches_right : bool
+        The heap reaches that edge of the region of interest (the profile may be cut).
+    noise : float
+        Robust estimate of the background noise (grey levels, std).
+    """
+
+    y: np.ndarray
+    valid: np.ndarray
+    columns: np.ndarray
+    contrast: np.ndarray
+    method: str
+    touches_top: bool = False
+    touches_left: bool = False
+    touches_right: bool = False
+    noise: float = float("nan")
+
+    @property
+    def touches_edge(self) -> bool:
+        """The heap reaches the top, left or right edge of the region of interest."""
+        return self.touches_top or self.touches_left or self.touches_right
+
+    @property
+    def n_valid(self) -> int:
+        """Number of valid columns."""
+        return int(np.count_nonzero(self.valid))
+
+
+def _to_gray(image: np.ndarray) -> np.ndarray:
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] in (3, 4):
+        # RGB order, as pileimg.io.frames delivers it
+        if a.dtype != np.uint8 and a.dtype != np.float32:
+            a = a.astype(np.float32)
+        a = cv2.cvtColor(np.ascontiguousarray(a[..., :3]), cv2.COLOR_RGB2GRAY)
+    if a.ndim != 2:
+        raise InputError(f"expected a 2-D grey image or an (H, W, 3) colour image, got shape {a.shape}")
+    if a.shape[0] < 8 or a.shape[1] < 8:
+        raise InputError(f"image too small for surface extraction: {a.shape}")
+    return a
+
+
+def as_heap_bright(image: np.ndarray, *, heap_brighter: bool) -> np.ndarray:
+    """Grey image with the heap brighter than the background.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W) or (H, W, 3)
+        uint8 or float image (colour is RGB).
+    heap_brighter : bool
+        Whether the heap is already the brighter part.
+
+    Returns
+    -------
+    ndarray, shape (H, W)
+        uint8 stays uint8 (inverted as ``255 - image``); anything else is float32, negated.
+    """
+    a = _to_gray(image)
+    if a.dtype == np.uint8:
+        return a if heap_brighter else cv2.bitwise_not(a)
+    a = a.astype(np.float32, copy=False)
+    if not np.all(np.isfinite(a)):
+        raise InputError("image has NaN or infinite values")
+    return a if heap_brighter else -a
+
+
+def subtract_background(image: np.ndarray, background: np.ndarray, *, heap_brighter: bool) -> np.ndarray:
+    """Background correction: the frame minus the empty-cell image.
+
+    Parameters
+    ----------
+    image, background : ndarray, shape (H, W) or (H, W, 3)
+        The frame and an image of the empty cell under the same lighting.
+    heap_brighter : bool
+        Whether the heap is brighter than the background.
+
+    Returns
+    -------
+    ndarray of float32, shape (H, W)
+        ``image - background`` with the heap positive (sign flipped for darker
+        heaps): uneven lighting, glass marks and the plate cancel out.
+    """
+    a = _to_gray(image).astype(np.float32)
+    b = _to_gray(background).astype(np.float32)
+    if a.shape != b.shape:
+        raise InputError(f"background image has shape {b.shape[::-1]} (W, H) but frames are {a.shape[::-1]}")
+    d = a - b
+    return d if heap_brighter else -d
+
+
+def _column_threshold(small: np.ndarray, min_fraction: float = 0.02
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Background/heap threshold of every column at once (minimum-error thresholding).
+
+    Kittler & Illingworth's minimum-error threshold (two Gaussian classes of
+    unequal size and spread) of each column, vectorised over columns.  Unlike
+    Otsu's, it separates a small, uniform background (the dark strip above a
+    tall heap) from a large, textured or layered heap.  Mixed pixels on an
+    edge (where the vertical step exceeds a quarter of the column's range) are
+    left out of the class statistics: they belong to neither class, and
+    would otherwise make a perfectly flat class win by its zero variance.
+
+    Parameters
+    ----------
+    small : ndarray, shape (n, W)
+        Coarse heap-bright image (rows above the base).
+    min_fraction : float
+        Smallest fraction of a column either class may hold.
+
+    Returns
+    -------
+    thr, sep, sd0, w_heap : ndarray, shape (W,)
+        Threshold, separation of the class means, std of the lower (background) class,
+        fraction of the column in the upper (heap) class.
+    """
+    a = small.astype(np.float64)
+    n_rows, w = a.shape
+    rng_c = a.max(axis=0) - a.min(axis=0)
+    if n_rows >= 3:
+        step = np.zeros_like(a)
+        step[1:-1] = np.abs(a[2:] - a[:-2]) * 0.5
+        mixed = step > 0.25 * rng_c[None, :]
+        a = np.where(mixed, np.nan, a)
+    s = np.sort(a, axis=0)  # NaN (mixed pixels) last
+    n = np.sum(np.isfinite(s), axis=0)
+    s0 = np.where(np.isfinite(s), s, 0.0)
+    c = np.cumsum(s0, axis=0)
+    c2 = np.cumsum(s0 * s0, axis=0)
+    cols = np.arange(w)
+    last = np.maximum(n - 1, 0)
+    tot, tot2 = c[last, cols][None, :], c2[last, cols][None, :]
+    nn = n.astype(np.float64)[None, :]
+    k = np.arange(1, n_rows, dtype=np.float64)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m0 = c[:-1] / k
+        m1 = (tot - c[:-1]) / (nn - k)
+        v0 = c2[:-1] / k - m0 * m0
+        v1 = (tot2 - c2[:-1]) / (nn - k) - m1 * m1
+        w0 = k / nn
+        w1 = 1.0 - w0
+        floor = 0.1  # grey levels^2: quantisation of flat, clipped classes
+        crit = w0 * np.log(np.maximum(v0, floor)) + w1 * np.log(np.maximum(v1, floor)) - 2.0 * (
+            w0 * np.log(w0) + w1 * np.log(w1)
+        )
+    kmin = np.maximum(1, np.ceil(min_fraction * nn))
+    crit[(k < kmin) | (k > nn - kmin)] = np.inf
+    # a split between equal values is meaningless
+    crit[~(s[1:] > s[:-1])] = np.inf
+    crit[~np.isfinite(crit)] = np.inf
+    kb = np.argmin(crit, axis=0)
+    bad = ~np.isfinite(crit[kb, cols])
+    kb1 = np.minimum(kb + 1, n_rows - 1)
+    # cut halfway between the background mean and the heap's lower quartile: a faint glow
+    # just above the background does not count as heap, darker heap layers do
+    q = np.minimum(kb1 + np.maximum(n - kb1, 0) // 4, np.maximum(n - 1, 0))
+    thr = 0.5 * (m0[kb, cols] + s0[q, cols])
+    sep = m1[kb, cols] - m0[kb, cols]
+    sd0 = np.sqrt(np.maximum(v0[kb, cols], 0.1))
+    sep[bad] = 0.0
+    thr[bad] = np.inf
+    w_heap = 1.0 - (kb + 1.0) / np.maximum(n, 1)
+    return thr.astype(np.float32), sep.astype(np.float32), sd0.astype(np.float32), w_heap
+
+
+def _auto_scale(shape: tuple[int, int], grain_px: float | None) -> int:
+    if grain_px is not None and grain_px > 0:
+        f = int(round(grain_px / 2.0))
+    else:
+        f = 4
+    # keep at least ~48 coarse rows and columns
+    f = min(f, max(1, min(shape) // 48))
+    return int(max(1, min(f, 8)))
+
+
+def segment_heap(
+    image: np.ndarray,
+    *,
+    scale: int | None = None,
+    grain_px: float | None = None,
+    base_row: float | None = None,
+    min_separation: float = 5.0,
+) -> tuple[np.ndarray, int]:
+    """Coarse heap mask of a heap-bright image.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        Grey image with the heap brighter (see :func:`as_heap_bright`).
+    scale : int, optional
+        Shrink factor of the coarse grid (px per coarse px); default from ``grain_px`` (about half a grain), else 4.
+    grain_px : float, optional
+        Grain diameter (px).
+    base_row : float, optional
+        Row of the plate surface (px, image coordinates); the heap must reach it.
+        Default: the bottom of the image.
+    min_separation : float
+        A column holds heap only if its two classes are separated by this
+        many standard deviations of the background class (pure noise gives about 2.5).
+
+    Returns
+    -------
+    mask : ndarray of bool, shape (ceil(H/scale), ceil(W/scale))
+        The heap on the coarse grid (one connected component).
+    scale : int
+        The shrink factor used.
+    """
+    img = np.asarray(image)
+    h, w = img.shape
+    f = scale if scale is not None else _auto_scale((h, w), grain_px)
+    if f < 1:
+        raise InputError(f"scale must be >= 1, got {f}")
+    hs, ws = -(-h // f), -(-w // f)
+    if f in (2, 4, 8):
+        # Gaussian pyramid: a grain-scale low-pass and decimation, twice as fast as area averaging
+        small = img
+        for _ in range(int(round(math.log2(f)))):
+            small = cv2.pyrDown(small)
+    elif f > 1:
+        pad_h, pad_w = hs * f - h, ws * f - w
+        src = img if (pad_h == 0 and pad_w == 0) else cv2.copyMakeBorder(img, 0, pad_h, 0, pad_w, cv2.BORDER_REPLICATE)
+        small = cv2.resize(src, (ws, hs), interpolation=cv2.INTER_AREA)
+    else:
+        small = img
+    small = small.astype(np.float32, copy=False)
+    bottom = hs - 1 if base_row is None else int(np.clip(math.floor(base_row / f), 0, hs - 1))
+    rows = small[: bottom + 1]
+    # the light changes slowly along x: thresholds on every `cstep`-th column are enough (speed)
+    cstep = max(1, ws // 64)
+    xs = np.arange(0, ws, cstep)
+    rstep = max(1, rows.shape[0] // 64)
+    thr, sep, sd0, w_heap = _column_threshold(rows[::rstep, xs])
+    # sd floor 0.5 grey level: uint8 rounding of the shrunk image quantises flat backgrounds
+    bimodal = sep > min_separation * np.maximum(sd0, 0.5)
+    if bimodal.any():
+        # a split inside the background (a light gradient on a very flat background) is far
+        # weaker than the heap's contrast seen in the other columns
+        bimodal &= sep > 0.3 * float(np.percentile(sep[bimodal], 90))
+    # thresholds of columns with plenty of both classes are trusted; other columns (a thin
+    # foot, bare plate, no heap) take their neighbours' value unless their own split agrees
+    strong = bimodal & (w_heap >= 0.1) & (w_heap <= 0.95)
+    if not strong.any():
+        strong = bimodal
+    if strong.sum() < max(2, xs.size // 100):  # a heap spans more than a few stray columns
+        return np.zeros((hs, ws), dtype=bool), f
+    k = max(3, (xs.size // 40) | 1)
+    idx = np.flatnonzero(strong)
+    thr_s = np.interp(np.arange(xs.size), idx, thr[idx]).astype(np.float32)
+    thr_s = ndimage.median_filter(thr_s, size=k, mode="nearest")
+    tol = 0.25 * float(np.median(sep[strong]))
+    own = bimodal & (np.abs(thr - thr_s) <= tol)
+    thr_f = np.interp(np.arange(ws), xs, np.where(own, thr, thr_s)).astype(np.float32)
+    raw = small > thr_f[None, :]
+    raw[bottom + 1 :] = False
+    m = raw.view(np.uint8)
+    # opening with a horizontal 3-px line: removes specks and thin vertical lines (glass-edge
+    # reflections) but keeps the thin foot of the heap; closing fills gaps between grains
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((1, 3), np.uint8))
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return np.zeros((hs, ws), dtype=bool), f
+    area = stats[1:, cv2.CC_STAT_AREA]
+    low = stats[1:, cv2.CC_STAT_TOP] + stats[1:, cv2.CC_STAT_HEIGHT] - 1
+    tol = max(2, hs // 50)
+    reach = low >= bottom - tol
+    cand = np.flatnonzero(reach) if reach.any() else np.arange(n - 1)
+    best = int(cand[np.argmax(area[cand])]) + 1
+    return labels == best, f
+
+
+def coarse_surface(mask: np.ndarray, scale: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """First heap row per column of a coarse mask, mapped to full-resolution rows.
+
+    Returns
+    -------
+    y0 : ndarray, shape (width,)
+        Approximate surface row (px, centre of the coarse cell's top edge region).
+    has : ndarray of bool, shape (width,)
+        Whether the column holds heap.
+    """
+    has_c = mask.any(axis=0)
+    top_c = np.argmax(mask, axis=0)
+    # the coarse edge row r holds the 50% crossing somewhere in [r*f - f/2, r*f + f/2 + f/2]
+    y_c = top_c * scale - 0.5 + 0.5 * scale
+    cols = np.minimum(np.arange(width) // scale, mask.shape[1] - 1)
+    return y_c[cols].astype(np.float64), has_c[cols] & (top_c[cols] > 0)
+
+
+def _smooth3(a: np.ndarray, passes: int) -> np.ndarray:
+    for _ in range(passes):
+        b = a.copy()
+        b[1:-1] = 0.25 * a[:-2] + 0.5 * a[1:-1] + 0.25 * a[2:]
+        a = b
+    return a
+
+
+def _gather(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, width: int) -> np.ndarray:
+    """``img[rows, c]`` averaged over columns ``c - width//2 .. c + width//2`` (clipped), as float32."""
+    w = img.shape[1]
+    flat = np.ascontiguousarray(img).ravel()
+    base = rows * w  # flat indexing: a 1-D take is several times faster than 2-D fancy indexing
+    half = max(0, int(width) // 2)
+    if half == 0:
+        return flat[base + cols[None, :]].astype(np.float32)
+    acc = np.zeros(rows.shape, dtype=np.float32)
+    for d in range(-half, half + 1):
+        acc += flat[base + np.clip(cols + d, 0, w - 1)[None, :]]
+    return acc * np.float32(1.0 / (2 * half + 1))
+
+
+def _first_crossing(band: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index ``i >= 1`` of the first sample from the top at or above ``t`` per column, and whether there is one."""
+    above = band >= t[None, :]
+    i1 = np.argmax(above, axis=0)
+    found = above.any(axis=0) & (i1 > 0)
+    return np.clip(i1, 1, band.shape[0] - 1), found
+
+
+def refine_surface(
+    image: np.ndarray,
+    y0: np.ndarray,
+    has: np.ndarray,
+    *,
+    method: str = DEFAULT_METHOD,
+    half_window: int = 12,
+    smooth_columns: int = 3,
+    smooth_passes: int = 1,
+    level_offset: int = 3,
+    min_contrast: float = 6.0,
+    erf_iterations: int = 8,
+    floor: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Sub-pixel surface in a band around a first guess, all columns at once.
+
+    The band is first searched for the crossing of the level midway between
+    its top (background) and bottom (heap) ends. Then the background and heap
+    levels are re-measured *locally*, ``level_offset`` px above and below that
+    crossing (grain texture and a plate below the heap change the heap level
+    a few px away), and the method runs on a window of ``+-level_offset`` px.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        Heap-bright grey image.
+    y0 : ndarray, shape (W,)
+        First guess of the surface row per column (px), good to about ``half_window / 2``.
+    has : ndarray of bool, shape (W,)
+        Columns to measure.
+    method : str
+        One of :data:`SUBPIXEL_METHODS`.
+    half_window : int
+        Half height (px) of the band searched around ``y0``.
+    smooth_columns : int
+        Columns averaged (in the same rows) around each column: noise down by
+        its square root; unbiased where the surface is locally straight.
+    smooth_passes : int
+        Passes of a [1, 2, 1]/4 vertical filter before the crossing search
+        (symmetric, so unbiased).
+    level_offset : int
+        Distance (px) from the crossing at which the local levels are measured;
+        about 2 blur sigmas plus 1.
+    min_contrast : float
+        Minimum heap-minus-background level, in units of the background noise std.
+    erf_iterations : int
+        Gauss-Newton iterations of the ``erf`` fit.
+    floor : ndarray, shape (W,), optional
+        Row of the plate surface per column (px). Heap levels are measured
+        only above it, and pixels below it count as heap, so a plate of another
+        brightness does not bias the thin foot of the heap; columns with less
+        than about 2.5 px of heap above it are not valid (flagged).
+
+    Returns
+    -------
+    y : ndarray, shape (W,)
+        Surface row (px), NaN where not valid.
+    valid : ndarray of bool, shape (W,)
+    contrast : ndarray, shape (W,)
+        Local heap minus background level (grey levels); NaN where not measured.
+    noise : float
+        Median background noise std of the raw image (grey levels).
+    """
+    if method not in SUBPIXEL_METHODS:
+        raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
+    img = np.asarray(image)
+    h, w = img.shape
+    y0 = np.asarray(y0, dtype=np.float64)
+    has = np.asarray(has, dtype=bool)
+    hw = int(half_window)
+    k = int(max(1, level_offset))
+    if h < 2 * hw + 3:
+        raise InputError(f"image of {h} rows is too short for a refinement band of +-{hw} px")
+    cols = np.arange(w)
+    top = np.rint(np.where(np.isfinite(y0), y0, 0.0)).astype(np.int64) - hw
+    inside = has & (top >= 0) & (top + 2 * hw < h)
+    top = np.clip(top, 0, h - 2 * hw - 1)
+    rows = top[None, :] + np.arange(2 * hw + 1)[:, None]
+    # smooth a band `smooth_passes` rows taller on each side, so every kept row is filtered
+    # alike wherever the band starts (shift equivariance)
+    sp = int(max(0, smooth_passes))
+    rows_x = np.clip(top[None, :] + np.arange(-sp, 2 * hw + 1 + sp)[:, None], 0, h - 1)
+    band = _smooth3(_gather(img, rows_x, cols, smooth_columns), sp)[sp : sp + 2 * hw + 1]
+    m = max(2, hw // 4)
+    # noise of the raw image, from the band's unsmoothed top rows (background)
+    raw_top = _gather(img, rows[: max(4, hw // 2)], cols, 1)
+    noise_c = raw_top.std(axis=0, ddof=1)
+    noise = float(np.median(noise_c[inside])) if inside.any() else float("nan")
+    n_b = band.shape[0]
+    if floor is not None:
+        # last band row lying wholly above the plate
+        fl = np.floor(np.asarray(floor, dtype=np.float64) - top - 0.5)
+        last = np.clip(np.where(np.isfinite(fl), fl, n_b - 1), -1, n_b - 1).astype(np.int64)
+    else:
+        last = np.full(w, n_b - 1, dtype=np.int64)
+    b0 = np.median(band[:m], axis=0)
+    # first heap level: the band's lowest rows above the plate
+    low_rows = np.clip(last[None, :] - np.arange(m)[:, None], 0, n_b - 1)
+    a0 = np.median(band.ravel()[low_rows * w + cols[None, :]], axis=0)
+    i1, found = _first_crossing(band, 0.5 * (a0 + b0))
+    # local levels around the crossing, then the crossing again
+    # iterate to a fixed point, so the result does not depend on where the band starts
+    bflat = band.ravel()
+    win_off = np.arange(2 * k + 2)[:, None]
+    for _ in range(4):
+        i_prev = i1
+        ib = np.clip(i1 - 1 - k, 1, n_b - 1)
+        ia = np.clip(np.minimum(i1 + k, last - 1), 0, n_b - 2)  # near the plate: as low as possible
+        b = 0.5 * (bflat[ib * w + cols] + bflat[(ib - 1) * w + cols])
+        a = 0.5 * (bflat[ia * w + cols] + bflat[np.clip(np.minimum(ia + 1, last), 0, n_b - 1) * w + cols])
+        t = 0.5 * (a + b)
+        lo = np.clip(i1 - 1 - k, 0, n_b - 2 * k - 2)
+        win = lo[None, :] + win_off
+        pw = bflat[win * w + cols]
+        j1, f2 = _first_crossing(pw, t)
+        i1 = lo + j1
+        if np.array_equal(i1, i_prev):
+            break
+    # flag, don't guess: the heap level must be measurable k px below the edge, above the plate
+    found &= f2 & (i1 - 1 - k >= 1) & (i1 + k + 1 < n_b) & (last >= i1 + 2)
+    contrast = a - b
+    sd_ref = max(noise, 0.5) if math.isfinite(noise) else 0.5
+    ok = inside & found & (contrast > min_contrast * sd_ref / math.sqrt(max(1, smooth_columns)))
+    p1 = bflat[i1 * w + cols]
+    p0 = bflat[(i1 - 1) * w + cols]
+    denom = p1 - p0
+    frac = np.where(denom > 0, (t - p0) / np.where(denom > 0, denom, 1.0), 0.5)
+    y_lin = top + (i1 - 1) + frac
+    if method == "threshold":
+        y = top + i1 - 0.5
+    elif method == "linear":
+        y = y_lin
+    elif method == "area":
+        # area-equivalent step edge of the window: exact for any symmetric or
+        # asymmetric blur and for sloped edges (the definition of the surface)
+        lo = np.clip(i1 - 1 - k, 0, n_b - 2 * k - 2)
+        win = lo[None, :] + np.arange(2 * k + 2)[:, None]
+        cov = np.clip((band[win, cols] - b) / np.where(contrast > 0, contrast, 1.0), 0.0, 1.0)
+        cov[win > last[None, :]] = 1.0
+        y = top + lo - 0.5 + np.sum(1.0 - cov, axis=0)
+    elif method == "parabola":
+        g = np.diff(band, axis=0)  # g[i] lies between rows i and i + 1
+        lo = np.clip(i1 - 3, 0, g.shape[0] - 5)
+        win = lo[None, :] + np.arange(5)[:, None]
+        gw = g[win, cols]
+        j = np.argmax(gw, axis=0)
+        jc = np.clip(j, 1, 3)
+        gm, g0, gp = gw[jc - 1, cols], gw[jc, cols], gw[jc + 1, cols]
+        den = gm - 2 * g0 + gp
+        d = np.where(den < 0, 0.5 * (gm - gp) / np.where(den < 0, den, -1.0), 0.0)
+        ok &= (j >= 1) & (j <= 3) & (np.abs(d) <= 1.0)
+        y = top + lo + jc + 0.5 + d
+    else:  # erf
+        lo = np.clip(i1 - 1 - k, 0, n_b - 2 * k - 2)
+        win = lo[None, :] + np.arange(2 * k + 2)[:, None]
+        data = np.where(win > last[None, :], a[None, :], band[win, cols])
+        y, fit_ok = _erf_fit(data, (top + lo).astype(np.float64), y_lin, a, b,
+                             iterations=erf_iterations)
+        ok &= fit_ok
+    ok &= np.isfinite(y)
+    y = np.where(ok, y, np.nan)
+    return y, ok, np.where(inside, contrast, np.nan), noise
+
+
+def _erf_fit(
+    data: np.ndarray, row0: np.ndarray, y_init: np.ndarray, a: np.ndarray, b: np.ndarray, *, iterations: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised Gauss-Newton fit of ``b + (a - b) * Phi((y - y0) / s)`` per column.
+
+    ``data`` (n, W) holds rows ``row0 + 0 .. n-1`` of each column.
+    """
+    n, w = data.shape
+    d64 = data.astype(np.float64)
+    yy = row0[None, :] + np.arange(n, dtype=np.float64)[:, None]
+    y_safe = np.where(np.isfinite(y_init), y_init, row0 + 0.5 * n)
+    p = np.stack([y_safe, np.full(w, 1.0), b.astype(np.float64), (a - b).astype(np.float64)], axis=1)
+    eye = np.eye(4)[None] * 1e-9
+    step = np.zeros_like(p)
+    inv_sqrt2pi = 1.0 / math.sqrt(2.0 * math.pi)
+    for _ in range(iterations):
+        s = np.clip(p[:, 1], 0.2, None)
+        u = (yy - p[:, 0]) / s
+        phi = np.exp(-0.5 * u * u) * inv_sqrt2pi
+        cdf = 0.5 * (1.0 + special.erf(u / math.sqrt(2.0)))
+        r = d64 - (p[:, 2] + p[:, 3] * cdf)
+        j0 = -p[:, 3] * phi / s
+        j1 = j0 * u
+        jac = (j0, j1, np.ones_like(u), cdf)
+        jtj = np.empty((w, 4, 4))
+        jtr = np.empty((w, 4))
+        for i in range(4):
+            jtr[:, i] = np.sum(jac[i] * r, axis=0)
+            for j in range(i, 4):
+                v = np.sum(jac[i] * jac[j], axis=0)
+                jtj[:, i, j] = v
+                jtj[:, j, i] = v
+        jtj *= 1.0 + 1e-3 * np.eye(4)[None]  # Levenberg damping
+        jtj += eye
+        try:
+            step = np.linalg.solve(jtj, jtr[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return np.full(w, np.nan), np.zeros(w, dtype=bool)
+        step[:, 0] = np.clip(step[:, 0], -1.0, 1.0)
+        step[:, 1] = np.clip(step[:, 1], -0.5 * p[:, 1], 0.5 * p[:, 1])
+        p = p + step
+    ok = (
+        np.all(np.isfinite(p), axis=1)
+        & (np.abs(step[:, 0]) < 0.02)
+        & (p[:, 1] > 0.2)
+        & (p[:, 1] < n / 2.0)
+        & (p[:, 3] > 0)
+        & (np.abs(p[:, 0] - y_safe) < 1.5)
+    )
+    return p[:, 0], ok
+
+
+def _consistent(y: np.ndarray, valid: np.ndarray, *, tol: float, half: int = 3, min_agree: int = 3) -> np.ndarray:
+    """Columns that agree with their neighbours: at least ``min_agree`` of the valid columns
+    within ``+-half`` lie within ``tol`` px of it.
+
+    A surface is continuous at the scale of a few columns; an isolated crossing (a glass-edge
+    reflection, a stray grain above the heap; up to ``min_agree`` columns wide) is flagged rather
+    than kept.
+    """
+    yv = np.where(valid, y, np.nan)
+    n = yv.size
+    agree = np.zeros(n, dtype=np.int32)
+    with np.errstate(invalid="ignore"):
+        for d in range(1, half + 1):
+            close = np.abs(yv[d:] - yv[:-d]) <= tol  # NaN compares False
+            agree[d:] += close
+            agree[:-d] += close
+    return valid & (agree >= min_agree)
+
+
+def extract_surface(
+    image: np.ndarray,
+    *,
+    heap_brighter: bool = True,
+    method: str = DEFAULT_METHOD,
+    roi: tuple[int, int, int, int] | None = None,
+    base_y: float | np.ndarray | None = None,
+    grain_px: float | None = None,
+    scale: int | None = None,
+    half_window: int | None = None,
+    min_contrast: float = 6.0,
+    smooth_columns: int = 3,
+    smooth_passes: int = 1,
+    level_offset: int = 3,
+) -> Surface:
+    """Find the heap surface y(column) of one frame to sub-pixel precision.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W) or (H, W, 3)
+        The frame (uint8 or float; colour is RGB). A background-corrected float
+        image (:func:`subtract_background`) is heap-bright already.
+    heap_brighter : bool
+        Whether the heap is brighter than the background.
+    method : str
+        Sub-pixel method, one of :data:`SUBPIXEL_METHODS` (default :data:`DEFAULT_METHOD`).
+    roi : (x0, y0, x1, y1), optional
+        Region of interest (px, half-open); default the whole frame.
+    base_y : float or ndarray of shape (W,), optional
+        Row of the plate surface (px, frame coordinates), one value or one per
+        frame column (a tilted base); the heap is the component reaching it, and
+        heap levels are measured above it. Default: the bottom of the ROI.
+    grain_px : float, optional
+        Grain diameter (px): sets the coarse grid (about half a grain per coarse px).
+    scale : int, optional
+        Coarse grid factor; overrides ``grain_px``.
+    half_window : int, optional
+        Half height (px) of the refinement band; default ``3 * scale + 6``.
+    min_contrast : float
+        Minimum heap/background contrast of a valid column, in noise std.
+    smooth_columns : int
+        Columns averaged around each column before the search (noise; see :func:`refine_surface`).
+    smooth_passes : int
+        Vertical [1, 2, 1] smoothing passes before the sub-pixel search.
+    level_offset : int
+        Distance (px) from the edge of the local level measurements; about 2 blur sigmas + 1.
+
+    Returns
+    -------
+    Surface
+        ``y`` and ``valid`` for every ROI column, in frame coordinates.
+
+    Raises
+    ------
+    InputError
+        Bad image, ROI outside the frame, unknown method, or no heap found.
+    """
+    if method not in SUBPIXEL_METHODS:
+        raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
+    img = as_heap_bright(image, heap_brighter=heap_brighter)
+    H, W = img.shape
+    x0, y0r, x1, y1 = (0, 0, W, H) if roi is None else (int(v) for v in roi)
+    if not (0 <= x0 < x1 <= W and 0 <= y0r < y1 <= H):
+        raise InputError(f"roi {[x0, y0r, x1, y1]} lies outside the {W}x{H} frame")
+    sub = img[y0r:y1, x0:x1]
+    base_local = None
+    floor = None
+    if base_y is not None:
+        by = np.asarray(base_y, dtype=np.float64)
+        if by.ndim == 0:
+            floor = np.full(x1 - x0, float(by) - y0r)
+        elif by.shape == (W,):
+            floor = by[x0:x1] - y0r
+        else:
+            raise InputError(f"base_y must be a number or have one value per frame column ({W}), got shape {by.shape}")
+        if not np.all(np.isfinite(floor)):
+            raise InputError("base_y has NaN or infinite values")
+        base_local = float(floor.max())
+        if not (0 < base_local <= sub.shape[0] + 0.5):
+            raise InputError(
+                f"base row {base_local + y0r:.1f} px lies outside the region of interest (rows {y0r}..{y1})"
+            )
+    mask, f = segment_heap(sub, scale=scale, grain_px=grain_px, base_row=base_local)
+    if not mask.any():
+        raise InputError("no heap in frame (no bright/dark two-level columns reach the base)")
+    hw = int(half_window) if half_window is not None else 3 * f + 6
+    hw = max(3, min(hw, sub.shape[0] // 2 - 2))
+    yc, has = coarse_surface(mask, f, sub.shape[1])
+    # the opening erodes narrow tops (the apex) by up to ~f px: centre the band a little higher
+    y, valid, contrast, noise = refine_surface(
+        sub, yc - 0.5 * f, has, method=method, half_window=hw, min_contrast=min_contrast, smooth_columns=smooth_columns,
+        smooth_passes=smooth_passes, level_offset=level_offset,
+        floor=floor,
+    )
+    if floor is not None:
+        # the plate itself is not surface; a crossing below the base row is a misfit
+        valid &= ~(y > floor + 0.5)
+    valid &= _consistent(y, valid, tol=max(8.0, 2.0 * f))
+    y = np.where(valid, y, np.nan)
+    if not valid.any():
+        raise InputError("no heap in frame (no column with a measurable background-to-heap edge)")
+    # edges touched by heap above the plate (a bare plate reaching the sides is normal)
+    hs = mask.shape[0]
+    bottom_c = hs - 1 if base_local is None else int(min(hs - 1, math.floor(base_local / f)))
+    above = mask[: max(1, bottom_c - max(2, hs // 50))]
+    top_row_hit = mask[0].any()
+    return Surface(
+        y=y + y0r,
+        valid=valid,
+        columns=np.arange(x0, x1),
+        contrast=contrast,
+        method=method,
+        touches_top=bool(top_row_hit),
+        touches_left=bool(above[:, 0].any()),
+        touches_right=bool(above[:, -1].any()),
+        noise=noise,
+    )

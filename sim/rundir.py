@@ -1,0 +1,209 @@
+"""An ensemble run written to an output directory (what ``pileimg simulate`` produces).
+
+Writes ``profiles.csv`` / ``.parquet``, ``kinks.csv``, ``counters.csv``,
+``lattice_<k>.npz`` and ``run.json`` (see :func:`simulate_to_dir`). All files go
+through :mod:`pileimg.io`, atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Callable, Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pileimg.errors import InputError
+from sim.ensembles import EnsembleResult, SampleResult, run_ensemble
+from sim.lattice import COUNTERS, SimState
+from sim.params import SimParams
+
+__all__ = ["simulate_to_dir", "write_lattice"]
+
+log = logging.getLogger(__name__)
+
+
+def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: SimParams) -> Path:
+    """Write one sample's final lattice, seed, parameters and snapshots as ``.npz`` (atomically).
+
+    ``sim.lattice.SimState.from_npz`` reads the state back.
+    """
+    from pileimg.io.atomic import atomic_path
+
+    counters = np.array([sample.counters[k] for k in COUNTERS], dtype=np.int64)
+    arrays = SimState(sample.cells, sample.flags, sample.step, sample.next_injection, counters).to_arrays()
+    L = params.L
+    arrays.update(
+        sample=np.array(sample.index, dtype=np.int64),
+        seed=np.array(sample.seed, dtype=np.uint64),
+        params_json=np.array(json.dumps(params.to_dict(), sort_keys=True)),
+        snap_n=np.array([s.n_injected for s in sample.snapshots], dtype=np.int64),
+        snap_step=np.array([s.step for s in sample.snapshots], dtype=np.int64),
+        snap_cells=np.array([s.cells for s in sample.snapshots], dtype=np.uint8).reshape(-1, L, L),
+        snap_flags=np.array([s.flags for s in sample.snapshots], dtype=np.uint8).reshape(-1, L, L),
+    )
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+    return Path(path)
+
+
+def simulate_to_dir(
+    params: SimParams,
+    out_dir: str | os.PathLike[str],
+    *,
+    samples: int,
+    seed: int,
+    kernel: str = "fast",
+    backend: str = "auto",
+    n_jobs: int = -1,
+    snapshot_at: Sequence[int] = (),
+    kink_bin: float = 4.0,
+    checkpoint_every: int | None = None,
+    resume: bool = False,
+    client: Any = None,
+    on_sample: Callable[[SampleResult], None] | None = None,
+    on_progress: Callable[[int, SimState], None] | None = None,
+) -> EnsembleResult:
+    """Run an ensemble (:func:`sim.ensembles.run_ensemble`) and write its outputs into *out_dir*.
+
+    Parameters
+    ----------
+    params : SimParams
+        The model.
+    out_dir : path
+        Output directory (created).
+    samples, seed : int
+        Number of samples and root seed (``SeedSequence(seed).spawn(samples)``).
+    kernel : {"fast", "dense"}
+    backend : {"auto", "sequential", "loky", "dask"}
+        ``"auto"``: sequential for one job or one sample, else loky processes.
+    n_jobs : int
+        Worker processes (joblib convention).
+    snapshot_at : sequence of int
+        Particle counts at which profiles are also recorded.
+    kink_bin : float
+        Height bin of ``kinks.csv`` (lattice units).
+    checkpoint_every : int, optional
+        Checkpoint each sample every this many steps into ``out_dir/checkpoints``.
+    resume : bool
+        Continue from those checkpoints.
+    client : dask.distributed.Client, optional
+        For ``backend="dask"``.
+    on_sample : callable, optional
+        Called with each finished sample (progress display).
+    on_progress : callable, optional
+        ``on_progress(index, state)`` after each chunk of steps (sequential backend only).
+
+    Raises
+    ------
+    InputError
+        Bad options (reported before anything runs).
+    """
+    from pileimg.io.tables import write_profiles, write_table
+    from pileimg.provenance import RunRecord
+
+    if samples < 1:
+        raise InputError(f"samples (--samples) must be >= 1, got {samples}")
+    if not 0 <= seed < 2**64:
+        raise InputError(f"seed (--seed) must be in [0, 2**64), got {seed}")
+    if n_jobs == 0:
+        raise InputError("n_jobs (--jobs) must be a positive number or -1 (all cores), got 0")
+    if kink_bin <= 0:
+        raise InputError(f"kink_bin (--kink-bin) must be > 0, got {kink_bin}")
+    if checkpoint_every is not None and checkpoint_every < 1:
+        raise InputError(f"checkpoint_every (--checkpoint-every) must be >= 1 step, got {checkpoint_every}")
+    bad = [n for n in snapshot_at if not 1 <= n <= params.particles]
+    if bad:
+        raise InputError(f"snapshot_at (--snapshots) must be particle counts in [1, {params.particles}], got {bad[0]}")
+    if backend == "auto":
+        backend = "sequential" if n_jobs == 1 or samples == 1 else "loky"
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_dir = out / "checkpoints" if (checkpoint_every is not None or resume) else None
+    if resume and not (ckpt_dir is not None and ckpt_dir.is_dir()):
+        log.warning("resume: no checkpoints in %s; starting afresh", out / "checkpoints")
+
+    record = RunRecord(
+        command="simulate",
+        parameters={
+            **params.to_dict(),
+            "g_up_value": params.g_up_value,
+            "max_steps_value": params.max_steps_value,
+            "samples": samples,
+            "kernel": kernel,
+            "backend": backend,
+            "jobs": n_jobs,
+            "snapshots": list(snapshot_at),
+            "kink_bin": kink_bin,
+            "checkpoint_every": checkpoint_every,
+            "resume": resume,
+            "h_origin": "plate; row j at h = (j + 1) * sqrt(3)/2",
+            "x_origin": "source column (row L-1, column L//2)",
+        },
+        seed=seed,
+    )
+
+    def each(sample: SampleResult) -> None:
+        log.info("sample %d done: %d steps, %.2f s", sample.index, sample.step, sample.wall_s)
+        if on_sample is not None:
+            on_sample(sample)
+
+    with record.timer.stage("simulate"):
+        ens = run_ensemble(
+            params, n_samples=samples, seed=seed, kernel=kernel, backend=backend, n_jobs=n_jobs,
+            snapshot_at=snapshot_at, checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
+            resume=resume, client=client, on_sample=each, on_progress=on_progress,
+        )
+    record.ran("simulate", f"{samples} sample(s), {backend} backend, {kernel} kernel")
+    if resume:
+        resumed = [s.index for s in ens.samples if s.resumed_from_step is not None]
+        record.ran("resume", f"samples {resumed} resumed from checkpoints" if resumed else "no checkpoint found; ran afresh")
+    else:
+        record.skipped("resume", "not asked for")
+
+    with record.timer.stage("measure"):
+        table = ens.profiles()
+        try:
+            kinks = ens.kinks(bin_width=kink_bin)
+        except InputError as exc:  # a heap too small to have two adjacent surface rows
+            kinks = None
+            record.skipped("kinks", str(exc))
+        counters = ens.counters()
+    with record.timer.stage("write"):
+        write_profiles(table, out / "profiles.csv")
+        write_profiles(table, out / "profiles.parquet")
+        if kinks is not None:
+            write_table(kinks, out / "kinks.csv", meta={"units": {"h": "lattice", "rho": "1/lattice", "rho0": "1/lattice"}, "bin_width": kink_bin})
+            record.ran("kinks", f"rho(h), rho0(h) in bins of {kink_bin} lattice units")
+        write_table(counters, out / "counters.csv")
+        for s in ens.samples:
+            write_lattice(out / f"lattice_{s.index}.npz", s, params)
+
+    errors = ens.conservation_errors()
+    if errors:
+        raise RuntimeError("conservation broken: " + "; ".join(errors))
+    totals = {k: int(counters[k].sum()) for k in (*COUNTERS, "steps")}
+    record.extra.update(
+        {
+            "numba_version": metadata.version("numba"),
+            "sample_seeds": [str(s.seed) for s in ens.samples],
+            "counters": {"total": totals, "per_sample": [{"sample": s.index, **s.counters} for s in ens.samples]},
+            "completed": [s.completed for s in ens.samples],
+            "sample_wall_s": [s.wall_s for s in ens.samples],
+            "resumed_from_step": [s.resumed_from_step for s in ens.samples],
+            "cpu_s_total": float(sum(s.wall_s for s in ens.samples)),
+            "conservation": "injected == on lattice + removed for every sample",
+        }
+    )
+    record.write(out)
+    if not all(s.completed for s in ens.samples):
+        log.warning("some samples hit the step cap before the heap settled: see run.json 'completed'")
+    log.info("wrote %s", out)
+    return ens
