@@ -21,7 +21,7 @@ import pandas as pd
 from pileimg.average import deviation_profile
 from pileimg.errors import InputError
 from pileimg.fit import FitResult, fit_profiles
-from pileimg.profiles import ProfileTable
+from pileimg.profiles import ProfileTable, profile_labels
 
 __all__ = ["Comparison", "compare_tables", "compare_run_dirs", "find_parameter", "normalised_deviation"]
 
@@ -64,11 +64,6 @@ def _quantity(fit: FitResult, name: str, grain: float) -> tuple[float, float, fl
     return get(name)
 
 
-def _labels(df: pd.DataFrame) -> np.ndarray:
-    # Same labels as pileimg.fit.fit_profiles gives its profiles.
-    return (df["sample"].astype(str) + "/" + df["time"].map(lambda t: f"{float(t):g}") + "/" + df["side"].astype(str)).to_numpy()
-
-
 def normalised_deviation(table: ProfileTable, fit: FitResult, *, grain_size: float, n_bins: int = 25) -> pd.DataFrame:
     """δ(h)/l in bins of h/l for every profile of *table*, each with its fitted h_m.
 
@@ -85,7 +80,7 @@ def normalised_deviation(table: ProfileTable, fit: FitResult, *, grain_size: flo
     """
     df = table.data
     h_m_by_group = fit.h_m
-    h_m = np.array([h_m_by_group.get(g, math.nan) for g in _labels(df)]) if len(fit.groups) > 1 else np.full(len(df), next(iter(h_m_by_group.values())))
+    h_m = np.array([h_m_by_group.get(g, math.nan) for g in profile_labels(df)]) if len(fit.groups) > 1 else np.full(len(df), next(iter(h_m_by_group.values())))
     keep = np.isfinite(h_m)
     h = df["h"].to_numpy(float)[keep] / grain_size
     x = df["x"].to_numpy(float)[keep] / grain_size

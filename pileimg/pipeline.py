@@ -786,9 +786,10 @@ def run_analyze(
     write_profiles(res["aligned"], out / "profiles_aligned.csv")
     write_table(res["deviation"], out / "deviation.csv", meta={"units": {"h": "cm", "mean": "cm", "std": "cm"}})
     write_json_atomic(out / "fit.json", res["fit"].summary())
+    write_table(res["fit"].residual_table(), out / "residuals.csv", meta={"units": {"h": "cm", "residual": "cm"}})
     record.extra["fit_warnings"] = res["fit_warnings"]
     record.extra["outputs"] = sorted({*record.extra.get("outputs", []), "alignment.csv", "profiles_aligned.csv",
-                                      "deviation.csv", "fit.json"})
+                                      "deviation.csv", "fit.json", "residuals.csv"})
     record.write(out)
     res["profiles_run"] = pr
     return res

@@ -29,7 +29,7 @@ import pandas as pd
 
 from pileimg.errors import InputError
 
-__all__ = ["COLUMNS", "SIDES", "ProfileTable", "make_profile_table", "validate_profile_frame"]
+__all__ = ["COLUMNS", "SIDES", "ProfileTable", "make_profile_table", "profile_labels", "time_label", "validate_profile_frame"]
 
 COLUMNS: tuple[str, ...] = ("sample", "time", "side", "h", "x")
 SIDES: tuple[str, ...] = ("left", "right")
@@ -163,3 +163,23 @@ def make_profile_table(
     full_meta: dict[str, Any] = dict(meta or {})
     full_meta["units"] = {"h": units, "x": units, "time": time_unit, **full_meta.get("units", {})}
     return ProfileTable(validate_profile_frame(df), full_meta)
+
+
+def profile_labels(df: pd.DataFrame) -> np.ndarray:
+    """The label ``"sample/time/side"`` of each row's profile (as :func:`pileimg.fit.fit_profiles` names them).
+
+    Parameters
+    ----------
+    df : DataFrame
+        A profile table's data.
+
+    Returns
+    -------
+    ndarray of str, shape (len(df),)
+    """
+    return (df["sample"].astype(str) + "/" + df["time"].map(time_label) + "/" + df["side"].astype(str)).to_numpy()
+
+
+def time_label(t: float) -> str:
+    """Shortest exact label of a time (``100``, ``0.25``, ``1234567``): distinct times never collide."""
+    return repr(float(t)).removesuffix(".0")

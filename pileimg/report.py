@@ -230,7 +230,7 @@ def _run_section(r: RunOutputs, index: int) -> str:
         figs.append(_img(ax, "Deviation from the straight line δ(h), mean ± std per bin, with the fitted curve"))
     resid = _residuals(r)
     if resid is not None:
-        figs.append(_img(plots.plot_residuals(resid[0], resid[1], unit=unit), "Fit residuals"))
+        figs.append(_img(plots.plot_residuals(resid[0], resid[1], unit=unit), "Residuals x − x_model of the fit, against height"))
     if r.kinks is not None and len(r.kinks) and "rho" in r.kinks:
         rho0 = r.kinks["rho0"].to_numpy() if "rho0" in r.kinks else None
         figs.append(_img(plots.plot_kink_density(r.kinks["h"].to_numpy(), r.kinks["rho"].to_numpy(), rho0=rho0), "Kink density ρ(h) against 1/(r h)"))
@@ -270,11 +270,10 @@ def _deviation_h_m(r: RunOutputs, fit: Mapping[str, Any] | None) -> float | None
 
 
 def _residuals(r: RunOutputs) -> tuple[np.ndarray, np.ndarray] | None:
-    for fit in r.fits.values():
-        res = fit.get("residuals")
-        if isinstance(res, Mapping) and "h" in res and "x" in res:
-            return np.asarray(res["h"], float), np.asarray(res["x"], float)
-    return None
+    res = r.residuals
+    if res is None or not len(res) or not {"h", "residual"} <= set(res.columns):
+        return None
+    return res["h"].to_numpy(float), res["residual"].to_numpy(float)
 
 
 def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: str = "pileimg report") -> str:

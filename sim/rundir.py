@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 from collections.abc import Callable, Sequence
 from importlib import metadata
@@ -50,6 +51,38 @@ def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: Si
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
     return Path(path)
+
+
+def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_width: float) -> None:
+    """Eq. (3) with γ = √3 on the final profiles (the paper's Fig. 3): fit.json, residuals.csv, deviation.csv."""
+    import warnings
+
+    from pileimg.average import deviation_profile
+    from pileimg.fit import fit_profiles
+    from pileimg.io.atomic import write_json_atomic
+    from pileimg.io.tables import write_table
+    from pileimg.profiles import profile_labels
+
+    final = ens.final_profiles()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fit = fit_profiles(final, model="dry", gamma=math.sqrt(3.0), units="lattice")
+    except InputError as exc:
+        record.skipped("fit", f"dry fit of the final profiles impossible: {exc}")
+        return
+    assert not isinstance(fit, dict)
+    h_m_of = fit.h_m
+    df = final.data
+    h_m = np.array([h_m_of.get(label, math.nan) for label in profile_labels(df)])
+    ok = np.isfinite(h_m)
+    deviation = deviation_profile(df["h"].to_numpy(float)[ok], df["x"].to_numpy(float)[ok], gamma=math.sqrt(3.0), h_m=h_m[ok], bin_width=bin_width)
+    write_json_atomic(out / "fit.json", fit.summary())
+    write_table(fit.residual_table(), out / "residuals.csv", meta={"units": {"h": "lattice", "residual": "lattice"}})
+    write_table(deviation, out / "deviation.csv", meta={"units": {"h": "lattice", "mean": "lattice", "std": "lattice"}})
+    record.ran("fit", f"eq. (3) with gamma = sqrt(3) on {len(fit.groups)} final profiles"
+               f"{' (' + '; '.join(str(w.message) for w in caught) + ')' if caught else ''}")
+    record.ran("average", f"delta(h) with each profile's fitted h_m, bins of {bin_width:g} lattice units")
 
 
 def simulate_to_dir(
@@ -185,6 +218,9 @@ def simulate_to_dir(
         write_table(counters, out / "counters.csv")
         for s in ens.samples:
             write_lattice(out / f"lattice_{s.index}.npz", s, params)
+
+    with record.timer.stage("fit"):
+        _fit_final_profiles(ens, out, record, bin_width=kink_bin)
 
     errors = ens.conservation_errors()
     if errors:

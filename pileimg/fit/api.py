@@ -16,7 +16,7 @@ from pileimg.fit.derived import derive_params
 from pileimg.fit.linear import CoefFit, linear_fit
 from pileimg.fit.result import FitResult, FitWarning, UncertaintyWarning
 from pileimg.models import turning_points_coef
-from pileimg.profiles import ProfileTable
+from pileimg.profiles import ProfileTable, profile_labels, time_label
 
 __all__ = ["fit_tail", "fit_profiles", "METHODS", "MODELS"]
 
@@ -335,7 +335,7 @@ def fit_tail(
         model=model, method=method_name, params=params, coef=coef, groups=list(data.labels),
         residuals=fit.residuals, chi2=fit.chi2, dof=fit.dof, n_points=int(data.h.size),
         runtime_s=time.perf_counter() - t0, units=_units(units), absolute_sigma=absolute,
-        n_fitted=n_fitted, loglike=loglike, info=info,
+        n_fitted=n_fitted, loglike=loglike, info=info, fitted_h=data.h.copy(), fitted_group=data.gidx.copy(),
     )
     log.info("fit %s/%s: %d points, %d profile(s), chi2/dof = %.4g", model, method_name, res.n_points, data.G, res.redchi)
     return res
@@ -396,15 +396,7 @@ def fit_profiles(
     if by is not None:
         out: dict[str, FitResult] = {}
         for value, sub in df.groupby(by, sort=True, observed=True):
-            label = _time_label(value) if by == "time" else str(value)
+            label = time_label(value) if by == "time" else str(value)
             out[label] = fit_profiles(ProfileTable(sub.reset_index(drop=True), table.meta), model=model, **kw)
         return out
-    labels = (
-        df["sample"].astype(str) + "/" + df["time"].map(_time_label) + "/" + df["side"].astype(str)
-    ).to_numpy()
-    return fit_tail(df["h"].to_numpy(float), df["x"].to_numpy(float), model=model, groups=labels, **kw)
-
-
-def _time_label(t: float) -> str:
-    """Shortest exact label of a time (``100``, ``0.25``, ``1234567``): distinct times never collide."""
-    return repr(float(t)).removesuffix(".0")
+    return fit_tail(df["h"].to_numpy(float), df["x"].to_numpy(float), model=model, groups=profile_labels(df), **kw)

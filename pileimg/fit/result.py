@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from pileimg.errors import InputError
@@ -120,6 +121,10 @@ class FitResult:
     info : dict
         Options and diagnostics (``gamma_fixed``, ``eta``, ``grain_size``, ``hmin``,
         ``n_dropped``, ``overhang``, ``warnings``, bootstrap settings, ...).
+    fitted_h : ndarray, shape (n,), optional
+        Heights of the fitted points (after ``hmin``), in the order of :attr:`residuals`.
+    fitted_group : ndarray of int, shape (n,), optional
+        Index into :attr:`groups` of each fitted point.
     """
 
     model: str
@@ -137,6 +142,8 @@ class FitResult:
     n_fitted: int = 0
     loglike: float = math.nan
     info: dict[str, Any] = field(default_factory=dict)
+    fitted_h: NDArray[np.float64] | None = None
+    fitted_group: NDArray[np.intp] | None = None
 
     # --- goodness of fit -------------------------------------------------------------------
     @property
@@ -192,6 +199,14 @@ class FitResult:
         c = self.coef
         return x_of_h_coef(s, float(c["A"][gi]), float(c["B"]), float(c["C"]), float(c["D"]))
 
+    def residual_table(self) -> pd.DataFrame:
+        """Residuals ``x - x_model`` of the fitted points: columns ``profile, h, residual`` (length unit)."""
+        n = np.asarray(self.residuals).size
+        h = np.full(n, np.nan) if self.fitted_h is None else np.asarray(self.fitted_h, dtype=float)
+        g = np.zeros(n, dtype=np.intp) if self.fitted_group is None else np.asarray(self.fitted_group, dtype=np.intp)
+        labels = np.asarray(self.groups, dtype=object)[g] if self.groups else np.full(n, "", dtype=object)
+        return pd.DataFrame({"profile": labels, "h": h, "residual": np.asarray(self.residuals, dtype=float)})
+
     # --- output ----------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
         """The ``pileimg fit --json`` document (JSON-ready; NaN written as null)."""
@@ -246,6 +261,8 @@ class FitResult:
             "coef": _jsonable(self.coef),
             "groups": list(self.groups),
             "residuals": [float(v) for v in np.asarray(self.residuals, dtype=float)],
+            "fitted_h": None if self.fitted_h is None else [float(v) for v in np.asarray(self.fitted_h, dtype=float)],
+            "fitted_group": None if self.fitted_group is None else [int(v) for v in np.asarray(self.fitted_group)],
             "chi2_exact": float(self.chi2),
             "n_fitted": int(self.n_fitted),
             "loglike": _num(self.loglike),
@@ -277,6 +294,8 @@ class FitResult:
             n_fitted=int(doc["n_fitted"]),
             loglike=_unnum(doc.get("loglike")),
             info=doc.get("info", {}),
+            fitted_h=None if doc.get("fitted_h") is None else np.asarray(doc["fitted_h"], dtype=float),
+            fitted_group=None if doc.get("fitted_group") is None else np.asarray(doc["fitted_group"], dtype=np.intp),
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:

@@ -34,6 +34,7 @@ class RunOutputs:
     frame: np.ndarray | None = None
     alignment: pd.DataFrame | None = None
     deviation: pd.DataFrame | None = None
+    residuals: pd.DataFrame | None = None
     fits: dict[str, dict[str, Any]] = field(default_factory=dict)
     kinks: pd.DataFrame | None = None
     compare: pd.DataFrame | None = None
@@ -86,6 +87,7 @@ def load_run_dir(path: str | os.PathLike[str]) -> RunOutputs:
     out.surface = _csv(d / "surface.csv")
     out.alignment = _csv(d / "alignment.csv")
     out.deviation = _csv(d / "deviation.csv")
+    out.residuals = _csv(d / "residuals.csv")
     out.kinks = _csv(d / "kinks.csv")
     out.compare = _csv(d / "compare.csv")
     out.compare_deviation = _csv(d / "compare_deviation.csv")

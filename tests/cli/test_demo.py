@@ -42,7 +42,8 @@ def test_demo_writes_report_and_machine_readable_outputs(demo_dir):
     assert report.is_file() and report.stat().st_size > 50_000
     text = report.read_text(encoding="utf-8")
     for section in ("Frame", "after horizontal alignment", "Deviation from the straight line", "Model comparison (AIC)",
-                    "Kink density", "Stages run", "Error against run time", "Provenance", "Experiment against simulation"):
+                    "Kink density", "Stages run", "Error against run time", "Provenance", "Experiment against simulation",
+                    "Residuals x − x_model"):
         assert section in text, section
     run = json.loads((demo_dir / "run.json").read_text())
     assert run["command"] == "demo" and run["seed"] is not None

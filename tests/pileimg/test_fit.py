@@ -341,3 +341,24 @@ def test_ill_conditioned_design_falls_back_to_svd():
     # Both are least-squares solutions: the fitted curves agree even where coefficients are ill determined.
     np.testing.assert_allclose(res.predict_x(h), X @ ref, rtol=0, atol=1e-11)
     assert_all_finite(res)
+
+
+def test_residual_table_matches_the_model_and_survives_json():
+    from pileimg.fit import FitResult, fit_tail
+    from pileimg.models import DryTail
+
+    rng = np.random.default_rng(3)
+    h = np.tile(np.geomspace(0.05, 7.5, 50), 2)
+    groups = np.repeat(["a", "b"], 50)
+    x = DryTail(0.98, 0.15, 8.0).x_of_h(h) + np.where(groups == "b", 0.4, 0.0) + rng.normal(0, 0.01, h.size)
+    res = fit_tail(h, x, groups=groups, hmin=0.1)
+    table = res.residual_table()
+    keep = h >= 0.1
+    assert len(table) == keep.sum() == res.n_points
+    for label in ("a", "b"):
+        rows = table[table["profile"] == label]
+        sel = keep & (groups == label)
+        np.testing.assert_allclose(rows["h"], h[sel])
+        np.testing.assert_allclose(rows["residual"], x[sel] - res.predict_x(h[sel], group=label), atol=1e-12)
+    back = FitResult.from_json(res.to_json()).residual_table()
+    assert back.equals(table)

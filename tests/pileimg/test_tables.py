@@ -94,3 +94,10 @@ def test_not_a_table_file(tmp_path):
 
 def test_columns_constant():
     assert COLUMNS == ("sample", "time", "side", "h", "x")
+
+
+def test_profile_labels_are_exact_for_large_step_counts():
+    from pileimg.profiles import profile_labels
+
+    table = make_profile_table(np.ones(3), np.ones(3), time=np.array([1234567.0, 1234568.0, 0.25]), sample="s")
+    assert list(profile_labels(table.data)) == ["s/1234567/right", "s/1234568/right", "s/0.25/right"]
