@@ -196,8 +196,8 @@ def plot_work_precision(
     Parameters
     ----------
     table : DataFrame
-        Columns ``method``, ``time_s`` and an error column (the first column whose
-        name contains ``err`` when *error_column* is not given).
+        Columns ``method``, ``time_s`` and an error column (when *error_column* is not
+        given: the first column whose name contains ``err``, else ``ci95_width``).
     """
     ax = ax or new_axes()
     col = error_column or _error_column(table)
@@ -214,13 +214,12 @@ def plot_work_precision(
 
 
 def _error_column(table: pd.DataFrame) -> str:
-    for c in table.columns:
-        if "err" in str(c).lower() and pd.api.types.is_numeric_dtype(table[c]):
-            return str(c)
-    numeric = [c for c in table.columns if c not in ("method", "time_s") and pd.api.types.is_numeric_dtype(table[c])]
-    if not numeric:
-        raise ValueError("work-precision table needs a numeric error column")
-    return str(numeric[0])
+    """The accuracy column of a work-precision table: an ``*err*`` column, else a ``ci95_width*`` one."""
+    for key in ("err", "ci95_width"):
+        for c in table.columns:
+            if key in str(c).lower() and pd.api.types.is_numeric_dtype(table[c]) and table[c].notna().any():
+                return str(c)
+    raise ValueError("work-precision table has no error column (a name with 'err' or 'ci95_width')")
 
 
 def _colormap(n: int) -> Sequence[Any]:

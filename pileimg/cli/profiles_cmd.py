@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 from pathlib import Path
 from typing import Any
 
-from pileimg.errors import InputError, PileimgError
+from pileimg.errors import InputError
 
 __all__ = ["register", "parse_frames"]
 
@@ -25,6 +26,7 @@ examples:
   pileimg profiles heap.avi --scene scene.toml --out run1
   pileimg profiles heap.avi --scene scene.toml --out run1 --frames 100:2000:10 --method erf
   pileimg profiles a.avi b.avi c.avi --scene scene.toml --out batch --jobs 3
+  pileimg analyze *.avi --scene scene.toml --out batch --jobs 8 --backend dask --dask-scheduler tcp://10.0.0.5:8786
 """
 
 _ANALYZE_EPILOG = """\
@@ -86,6 +88,10 @@ def register(subparsers: Any) -> None:
                        help="points less than this above the base are plate, not heap (default: 1)")
         p.add_argument("--jobs", type=int, default=1, metavar="N",
                        help="inputs processed in parallel through joblib (default: 1)")
+        p.add_argument("--backend", choices=("loky", "dask"), default="loky",
+                       help="where parallel inputs run: joblib worker processes here, or a Dask cluster (default: loky)")
+        p.add_argument("--dask-scheduler", default=None, metavar="ADDRESS",
+                       help="scheduler address for --backend dask (default: a local cluster of --jobs workers)")
         p.add_argument("--resume", action="store_true",
                        help="continue an interrupted run from its checkpoint in DIR/.partial")
         if name == "analyze":
@@ -96,45 +102,9 @@ def register(subparsers: Any) -> None:
         p.set_defaults(func=_run, command_name=name)
 
 
-def _one(source: str, scene_path: str, out: str, opts: dict[str, Any], name: str, model: str,
-         bin_width: float | None, progress: bool, level: int, resume: bool = False) -> dict[str, Any]:
-    """Process one input (also in a joblib worker); errors come back as data."""
-    from pileimg.pipeline import ExtractOptions, run_analyze, run_profiles
-    from pileimg.scene import load_scene
-
-    logging.getLogger("pileimg").setLevel(level)
-    bar = None
-    try:
-        scene = load_scene(scene_path)
-        options = ExtractOptions(**opts)
-        cb = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(desc=Path(source).name, unit="frame", leave=False, file=sys.stderr)
-            cb = bar.update
-        if name == "analyze":
-            res = run_analyze(source, scene, out, options=options, model=model, bin_width=bin_width, progress=cb,
-                              resume=resume)
-            pr = res["profiles_run"]
-            fit = res["fit"]
-            extra = {"gamma": float(fit.params["gamma"].value), "l_e": float(fit.params["l_e"].value)}
-        else:
-            pr = run_profiles(source, scene, out, options=options, progress=cb, resume=resume)
-            extra = {}
-        return {"input": source, "out": out, "ok": True, "frames": pr.n_frames, "analysed": pr.n_ok,
-                "skipped": pr.n_skipped, "touching_roi_edge": pr.n_touching, "truncated": pr.truncated,
-                "last_good_index": pr.last_good_index, **extra}
-    except PileimgError as exc:
-        return {"input": source, "out": out, "ok": False, "error": str(exc)}
-    finally:
-        if bar is not None:
-            bar.close()
-
-
 def _run(args: argparse.Namespace) -> int:
+    from pileimg.batch import process_input, run_batch
     from pileimg.cli import show_progress
-    from pileimg.provenance import RunRecord
     from pileimg.scene import load_scene
 
     name = args.command_name
@@ -146,55 +116,48 @@ def _run(args: argparse.Namespace) -> int:
         if not Path(src).exists():
             raise InputError(f"{src}: no such file or directory")
     opts = {"method": args.method, "h_min_px": args.h_min_px, "start": start, "stop": stop, "step": step}
-    model = getattr(args, "model", "dry")
-    bin_width = getattr(args, "bin_width", None)
-    out = Path(args.out)
-    level = logging.getLogger("pileimg").level
+    kw = dict(command=name, options=opts, model=getattr(args, "model", "dry"), bin_width=getattr(args, "bin_width", None),
+              resume=args.resume)
     progress = show_progress(args)
     if len(args.inputs) == 1:
-        r = _one(args.inputs[0], args.scene, str(out), opts, name, model, bin_width, progress, level, args.resume)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(desc=Path(args.inputs[0]).name, unit="frame", leave=False, file=sys.stderr)
+        try:
+            r = process_input(args.inputs[0], args.scene, args.out, progress=bar.update if bar else None, **kw)
+        finally:
+            if bar is not None:
+                bar.close()
         if not r["ok"]:
             raise InputError(r["error"])
         _summary(r)
         return 0
-    # a batch: one sub-directory per input (names made unique), a batch run.json on top
-    outs, seen = [], set()
-    for src in args.inputs:
-        stem = Path(src).stem or Path(src).name
-        cand, k = stem, 1
-        while cand in seen:
-            k += 1
-            cand = f"{stem}_{k}"
-        seen.add(cand)
-        outs.append(str(out / cand))
-    record = RunRecord(command=name, parameters={"inputs": list(args.inputs), "scene_file": args.scene, **opts,
-                                                 "model": model, "bin_width": bin_width, "jobs": args.jobs})
-    with record.timer.stage("batch"):
-        if args.jobs == 1:
-            results = [_one(s, args.scene, o, opts, name, model, bin_width, progress, level, args.resume)
-                       for s, o in zip(args.inputs, outs)]
-        else:
-            from joblib import Parallel, delayed
+    bar = None
+    if progress:
+        from tqdm import tqdm
 
-            jobs = Parallel(n_jobs=args.jobs, return_as="generator")(
-                delayed(_one)(s, args.scene, o, opts, name, model, bin_width, False, level, args.resume)
-                for s, o in zip(args.inputs, outs)
-            )
-            if progress:
-                from tqdm import tqdm
+        bar = tqdm(total=len(args.inputs), desc=name, unit="input", file=sys.stderr)
+    backend = "sequential" if args.jobs == 1 else args.backend
+    try:
+        with contextlib.ExitStack() as stack:
+            client = None
+            if backend == "dask":
+                from pileimg.parallel import dask_cluster
 
-                jobs = tqdm(jobs, total=len(outs), desc=name, unit="input", file=sys.stderr)
-            results = list(jobs)
-    record.ran("batch", f"{len(outs)} inputs, {args.jobs} job(s)")
-    record.extra["results"] = results
-    record.write(out)
-    failed = [r for r in results if not r["ok"]]
+                client = stack.enter_context(dask_cluster(args.dask_scheduler, n_workers=args.jobs))
+            results = run_batch(args.inputs, args.scene, args.out, jobs=args.jobs, backend=backend, client=client,
+                                on_result=(lambda r: bar.update(1)) if bar else None, **kw)
+    finally:
+        if bar is not None:
+            bar.close()
     for r in results:
         if r["ok"]:
             _summary(r)
-    for r in failed:
-        print(f"pileimg {name}: error: {r['error']}", file=sys.stderr)
-    return 2 if failed else 0
+        else:
+            print(f"pileimg {name}: error: {r['error']}", file=sys.stderr)
+    return 2 if any(not r["ok"] for r in results) else 0
 
 
 def _summary(r: dict[str, Any]) -> None:

@@ -16,6 +16,7 @@ Writes into ``--out DIR``:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 from pathlib import Path
 from typing import Any
@@ -143,39 +144,20 @@ def _run(args: argparse.Namespace) -> int:
             bar.update(params.particles - done.get(sample.index, 0))
             done[sample.index] = params.particles
 
-    client = cluster = None
     try:
-        if backend == "dask":
-            client, cluster = _dask_client(args.dask_scheduler, args.jobs)
-        simulate_to_dir(
-            params, args.out, samples=args.samples, seed=args.seed, kernel=args.kernel, backend=backend,
-            n_jobs=args.jobs, snapshot_at=args.snapshots, kink_bin=args.kink_bin,
-            checkpoint_every=args.checkpoint_every, resume=args.resume, client=client,
-            on_sample=on_sample, on_progress=on_progress,
-        )
+        with contextlib.ExitStack() as stack:
+            client = None
+            if backend == "dask":
+                from pileimg.parallel import dask_cluster
+
+                client = stack.enter_context(dask_cluster(args.dask_scheduler, n_workers=args.jobs))
+            simulate_to_dir(
+                params, args.out, samples=args.samples, seed=args.seed, kernel=args.kernel, backend=backend,
+                n_jobs=args.jobs, snapshot_at=args.snapshots, kink_bin=args.kink_bin,
+                checkpoint_every=args.checkpoint_every, resume=args.resume, client=client,
+                on_sample=on_sample, on_progress=on_progress,
+            )
     finally:
         if bar is not None:
             bar.close()
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
     return 0
-
-
-def _dask_client(address: str | None, jobs: int) -> tuple[Any, Any]:
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError as exc:
-        raise InputError("--backend dask needs dask.distributed (pip install 'dask[distributed]')") from exc
-    if address:
-        try:
-            return Client(address, timeout="10s"), None
-        except (OSError, TimeoutError) as exc:
-            raise InputError(f"--dask-scheduler {address}: cannot connect ({type(exc).__name__})") from exc
-    import os
-
-    n = (os.cpu_count() or 1) if jobs < 1 else jobs
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-    return Client(cluster), cluster
-
