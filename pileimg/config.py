@@ -7,33 +7,17 @@ required key or a value of the wrong type.
 from __future__ import annotations
 
 import dataclasses
-import os
-import tomllib
 import types
 import typing
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any, TypeVar
 
 from pileimg.errors import ConfigError
+from pileimg.io.files import read_toml
 
 __all__ = ["read_toml", "from_mapping"]
 
 T = TypeVar("T")
-
-
-def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Parse a TOML file; a missing or malformed file is a :class:`ConfigError`."""
-    p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{p}: no such file") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read ({exc.strerror})") from exc
 
 
 def from_mapping(cls: type[T], values: Mapping[str, Any], *, where: str) -> T:

@@ -191,17 +191,19 @@ def _column_threshold(small: np.ndarray, min_fraction: float = 0.02
         Threshold, separation of the class means, std of the lower (background) class,
         fraction of the column in the upper (heap) class.
     """
-    a = small.astype(np.float64)
+    # the arithmetic is that of the textbook form, written with fewer passes and temporaries
+    a = small.astype(np.float64)  # a fresh copy: modified in place below
     n_rows, w = a.shape
-    rng_c = a.max(axis=0) - a.min(axis=0)
     if n_rows >= 3:
-        step = np.zeros_like(a)
-        step[1:-1] = np.abs(a[2:] - a[:-2]) * 0.5
-        mixed = step > 0.25 * rng_c[None, :]
-        a = np.where(mixed, np.nan, a)
+        rng_c = a.max(axis=0) - a.min(axis=0)
+        step = np.abs(a[2:] - a[:-2])
+        step *= 0.5
+        a[1:-1][step > 0.25 * rng_c[None, :]] = np.nan
     s = np.sort(a, axis=0)  # NaN (mixed pixels) last
-    n = np.sum(np.isfinite(s), axis=0)
-    s0 = np.where(np.isfinite(s), s, 0.0)
+    fin = np.isfinite(s)
+    n = np.count_nonzero(fin, axis=0)
+    s0 = s.copy()
+    s0[~fin] = 0.0
     c = np.cumsum(s0, axis=0)
     c2 = np.cumsum(s0 * s0, axis=0)
     cols = np.arange(w)
@@ -209,11 +211,13 @@ def _column_threshold(small: np.ndarray, min_fraction: float = 0.02
     tot, tot2 = c[last, cols][None, :], c2[last, cols][None, :]
     nn = n.astype(np.float64)[None, :]
     k = np.arange(1, n_rows, dtype=np.float64)[:, None]
+    c_, c2_ = c[:-1], c2[:-1]
     with np.errstate(divide="ignore", invalid="ignore"):
-        m0 = c[:-1] / k
-        m1 = (tot - c[:-1]) / (nn - k)
-        v0 = c2[:-1] / k - m0 * m0
-        v1 = (tot2 - c2[:-1]) / (nn - k) - m1 * m1
+        nk = nn - k
+        m0 = c_ / k
+        m1 = (tot - c_) / nk
+        v0 = c2_ / k - m0 * m0
+        v1 = (tot2 - c2_) / nk - m1 * m1
         w0 = k / nn
         w1 = 1.0 - w0
         floor = 0.1  # grey levels^2: quantisation of flat, clipped classes
@@ -221,18 +225,20 @@ def _column_threshold(small: np.ndarray, min_fraction: float = 0.02
             w0 * np.log(w0) + w1 * np.log(w1)
         )
     kmin = np.maximum(1, np.ceil(min_fraction * nn))
-    crit[(k < kmin) | (k > nn - kmin)] = np.inf
-    # a split between equal values is meaningless
-    crit[~(s[1:] > s[:-1])] = np.inf
-    crit[~np.isfinite(crit)] = np.inf
+    # classes too small, a split between equal values (meaningless), or no criterion
+    excl = (k < kmin) | (k > nn - kmin)
+    excl |= ~(s[1:] > s[:-1])
+    excl |= ~np.isfinite(crit)
+    crit[excl] = np.inf
     kb = np.argmin(crit, axis=0)
     bad = ~np.isfinite(crit[kb, cols])
     kb1 = np.minimum(kb + 1, n_rows - 1)
     # cut halfway between the background mean and the heap's lower quartile: a faint glow
     # just above the background does not count as heap, darker heap layers do
     q = np.minimum(kb1 + np.maximum(n - kb1, 0) // 4, np.maximum(n - 1, 0))
-    thr = 0.5 * (m0[kb, cols] + s0[q, cols])
-    sep = m1[kb, cols] - m0[kb, cols]
+    m0k = m0[kb, cols]
+    thr = 0.5 * (m0k + s0[q, cols])
+    sep = m1[kb, cols] - m0k
     sd0 = np.sqrt(np.maximum(v0[kb, cols], 0.1))
     sep[bad] = 0.0
     thr[bad] = np.inf
@@ -334,15 +340,22 @@ def segment_heap(
     # reflections) but keeps the thin foot of the heap; closing fills gaps between grains
     m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((1, 3), np.uint8))
     m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    # plain labelling is several times faster than WithStats; the only statistics needed
+    # (which components reach the base, and their areas when several do) are cheap to get here
+    n, labels = cv2.connectedComponents(m, connectivity=8)
     if n <= 1:
         return np.zeros((hs, ws), dtype=bool), f
-    area = stats[1:, cv2.CC_STAT_AREA]
-    low = stats[1:, cv2.CC_STAT_TOP] + stats[1:, cv2.CC_STAT_HEIGHT] - 1
     tol = max(2, hs // 50)
-    reach = low >= bottom - tol
-    cand = np.flatnonzero(reach) if reach.any() else np.arange(n - 1)
-    best = int(cand[np.argmax(area[cand])]) + 1
+    # a component reaches the base when its lowest row is at or below `bottom - tol`
+    cand = np.unique(labels[max(0, bottom - tol) :])
+    cand = cand[cand > 0]
+    if cand.size == 0:
+        cand = np.arange(1, n)
+    if cand.size == 1:
+        best = int(cand[0])
+    else:
+        area = np.bincount(labels.ravel(), minlength=n)
+        best = int(cand[np.argmax(area[cand])])  # the first of equal areas, as before
     return labels == best, f
 
 

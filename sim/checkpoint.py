@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from pileimg.errors import ConfigError, InputError
-from pileimg.io.atomic import atomic_path
+from pileimg.io.files import load_npz, save_npz
 from sim.lattice import SimState
 from sim.params import SimParams
 
@@ -110,10 +110,7 @@ def save_checkpoint(path: str | os.PathLike[str], ckpt: Checkpoint) -> Path:
     arrays["snap_step"] = np.array([s.step for s in ckpt.snapshots], dtype=np.int64)
     arrays["snap_cells"] = np.array([s.cells for s in ckpt.snapshots], dtype=np.uint8).reshape(-1, L, L)
     arrays["snap_flags"] = np.array([s.flags for s in ckpt.snapshots], dtype=np.uint8).reshape(-1, L, L)
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-    return Path(path)
+    return save_npz(path, arrays)
 
 
 def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
@@ -125,13 +122,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
         Missing, unreadable or foreign file.
     """
     p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-    except FileNotFoundError as exc:
-        raise InputError(f"{p}: no such checkpoint") from exc
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{p}: not a readable checkpoint ({exc})".splitlines()[0]) from exc
+    d = load_npz(p, what="checkpoint")
     missing = [k for k in (*_STATE_KEYS, "format", "params_json", "seed", "kernel", "snapshot_at") if k not in d]
     if missing:
         raise InputError(f"{p}: not a pileimg simulator checkpoint (missing {missing[0]!r})")

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from pileimg.errors import InputError
-from pileimg.io.atomic import atomic_path
+from pileimg.io.files import load_npz, save_npz
 
 __all__ = [
     "REST",
@@ -274,18 +274,9 @@ class SimState:
 
     def to_npz(self, path: str | os.PathLike[str]) -> Path:
         """Write the state to a compressed ``.npz`` atomically; return the path."""
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **self.to_arrays())
-        return Path(path)
+        return save_npz(path, self.to_arrays())
 
     @classmethod
     def from_npz(cls, path: str | os.PathLike[str]) -> SimState:
         """Read a state written by ``to_npz``."""
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return cls.from_arrays({k: z[k] for k in z.files})
-        except FileNotFoundError as exc:
-            raise InputError(f"{path}: no such file") from exc
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{path}: not a simulator state ({exc})") from exc
+        return cls.from_arrays(load_npz(path, what="simulator state"))

@@ -270,7 +270,8 @@ def kink_density(
     rh, rb = np.concatenate(row_h), np.concatenate(row_b).astype(float)
     if h_max is not None:
         keep, keep_r = sh <= h_max, rh <= h_max
-        sh, se, rh, rb = sh[keep], se[keep], rh[keep], rb[keep]
+        sh, se = sh[keep], se[keep]
+        rh, rb = rh[keep_r], rb[keep_r]  # rows and steps are different arrays
     if sh.size == 0:
         raise InputError("kink_density: no pair of adjacent surface rows to measure")
     n_bins = int(np.floor(max(sh.max(), rh.max()) / bin_width)) + 1

@@ -33,7 +33,7 @@ def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: Si
 
     ``sim.lattice.SimState.from_npz`` reads the state back.
     """
-    from pileimg.io.atomic import atomic_path
+    from pileimg.io.files import save_npz
 
     counters = np.array([sample.counters[k] for k in COUNTERS], dtype=np.int64)
     arrays = SimState(sample.cells, sample.flags, sample.step, sample.next_injection, counters).to_arrays()
@@ -47,10 +47,7 @@ def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: Si
         snap_cells=np.array([s.cells for s in sample.snapshots], dtype=np.uint8).reshape(-1, L, L),
         snap_flags=np.array([s.flags for s in sample.snapshots], dtype=np.uint8).reshape(-1, L, L),
     )
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-    return Path(path)
+    return save_npz(path, arrays)
 
 
 def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_width: float) -> None:

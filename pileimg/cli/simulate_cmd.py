@@ -23,7 +23,6 @@ from typing import Any
 
 
 from pileimg.cli import add_common, show_progress
-from pileimg.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -14,6 +14,7 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from pileimg.errors import InputError
+from pileimg.io.files import read_text
 from pileimg.io.atomic import write_text_atomic
 from pileimg.models import x_of_h_coef
 
@@ -305,10 +306,7 @@ class FitResult:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "FitResult":
         """Read a result written by :meth:`save`."""
-        p = Path(path)
-        if not p.is_file():
-            raise InputError(f"{p}: no such file")
-        return cls.from_json(p.read_text(encoding="utf-8"))
+        return cls.from_json(read_text(path))
 
 
 def _jsonable(obj: Any) -> Any:

@@ -109,7 +109,7 @@ def test_bad_files_and_options(tmp_path) -> None:
     bad.write_bytes(b"not a zip")
     with pytest.raises(InputError, match="not a readable checkpoint"):
         load_checkpoint(bad)
-    with pytest.raises(InputError, match="no such checkpoint"):
+    with pytest.raises(InputError, match=r"no such file \(expected a checkpoint\)"):
         load_checkpoint(tmp_path / "missing.npz")
     np.savez(tmp_path / "other.npz", a=np.zeros(3))
     with pytest.raises(InputError, match="not a pileimg simulator checkpoint"):

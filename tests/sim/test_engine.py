@@ -125,7 +125,7 @@ def test_bad_arguments_raise_input_errors(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         SimState.from_npz(tmp_path / "missing.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(InputError, match="not a simulator state"):
+    with pytest.raises(InputError, match="not a readable simulator state"):
         SimState.from_npz(tmp_path / "junk.npz")
 
 

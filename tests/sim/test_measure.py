@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -212,3 +214,17 @@ def test_shift_collapse_detects_shape_change() -> None:
     assert out["shift"].iloc[0] == pytest.approx(0.0, abs=1e-12)
     with pytest.raises(InputError, match="two or more"):
         shift_collapse(tab.select(time=1.0))
+
+
+def test_kink_density_h_max_cuts_rows_and_steps_alike():
+    from sim.measure import Surface, kink_density
+
+    rows = np.arange(40)
+    h = (rows + 1) * math.sqrt(3) / 2
+    x = 40.0 - 0.5 * rows  # a perfect facet: no kinks
+    x[10] += 1.0  # one kink at row 10
+    surf = Surface(j=rows, h=h, x_right=x, x_left=x.copy(), blocked_right=np.zeros(40, bool), blocked_left=np.zeros(40, bool))
+    full = kink_density([surf], bin_width=8.0)
+    cut = kink_density([surf], bin_width=8.0, h_max=20.0)
+    assert cut["h"].max() <= 20.0 + 8.0
+    np.testing.assert_allclose(cut["rho"].to_numpy(), full["rho"].to_numpy()[: len(cut)])

@@ -1,0 +1,66 @@
+"""Plain files read and written safely: named arrays in ``.npz`` (lattices, checkpoints), text and TOML."""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from pileimg.errors import ConfigError, InputError
+from pileimg.io.atomic import atomic_path
+
+__all__ = ["save_npz", "load_npz", "read_text", "read_toml"]
+
+
+def save_npz(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> Path:
+    """Write *arrays* to a compressed ``.npz`` atomically and return the path."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **dict(arrays))
+    return Path(path)
+
+
+def load_npz(path: str | os.PathLike[str], *, what: str = "array file") -> dict[str, np.ndarray]:
+    """Every array of an ``.npz`` file (no pickles).
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file; the message calls it *what*.
+    """
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError as exc:
+        raise InputError(f"{p}: no such file (expected a {what})") from exc
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{p}: not a readable {what} ({exc})".splitlines()[0]) from exc
+
+
+def read_text(path: str | os.PathLike[str]) -> str:
+    """A UTF-8 text file's content; a missing or binary file is an :class:`InputError`."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    try:
+        return p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: not a UTF-8 text file") from exc
+
+
+def read_toml(path: str | os.PathLike[str]) -> dict:
+    """Parse a TOML file; a missing or malformed file is a :class:`ConfigError`."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{p}: no such file") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read ({exc.strerror})") from exc
