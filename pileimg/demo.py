@@ -30,12 +30,27 @@ DEMO_STAGES = ("experiment", "simulation", "compare", "bench", "report")
 
 
 def data_samples_dir() -> Path:
-    """The bundled ``data_samples/`` folder (``$PILEIMG_DATA_SAMPLES`` overrides)."""
+    """The bundled ``data_samples/`` folder.
+
+    ``$PILEIMG_DATA_SAMPLES`` overrides; a wheel install carries it as ``pileimg.data_samples``;
+    an editable install finds it beside the package in the source tree.
+    """
     env = os.environ.get("PILEIMG_DATA_SAMPLES")
-    here = Path(env) if env else Path(__file__).resolve().parent.parent / "data_samples"
-    if not (here / "scene.toml").is_file():
-        raise InputError(f"data samples not found at {here} (reinstall pileimg from its source tree, or set PILEIMG_DATA_SAMPLES)")
-    return here
+    candidates = [Path(env)] if env else []
+    try:
+        from importlib.resources import files
+
+        # a namespace package: resolve through a file in it, not the (multiplexed) folder
+        candidates.append(Path(str(files("pileimg.data_samples").joinpath("scene.toml"))).parent)
+    except ModuleNotFoundError:
+        pass  # editable install: the source tree's folder below
+    candidates.append(Path(__file__).resolve().parent.parent / "data_samples")
+    for here in candidates:
+        if (here / "scene.toml").is_file():
+            return here
+    raise InputError(
+        f"data samples not found (looked in {', '.join(str(c) for c in candidates)}); reinstall pileimg or set PILEIMG_DATA_SAMPLES"
+    )
 
 
 def run_demo(

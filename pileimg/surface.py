@@ -377,34 +377,116 @@ def coarse_surface(mask: np.ndarray, scale: int, width: int) -> tuple[np.ndarray
     return y_c[cols].astype(np.float64), has_c[cols] & (top_c[cols] > 0)
 
 
+def _iclip(a: np.ndarray, lo, hi) -> np.ndarray:
+    """``np.clip`` of an integer array (the same values), without its per-call overhead."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def _smooth3(a: np.ndarray, passes: int) -> np.ndarray:
+    """``passes`` [1, 2, 1]/4 filters along axis 0, keeping only the rows filtered every time.
+
+    Parameters
+    ----------
+    a : ndarray, shape (n, W)
+    passes : int
+
+    Returns
+    -------
+    ndarray, shape (n - 2 * passes, W)
+        Rows ``passes .. n - passes - 1`` of the filtered ``a``.
+    """
     for _ in range(passes):
-        b = a.copy()
-        b[1:-1] = 0.25 * a[:-2] + 0.5 * a[1:-1] + 0.25 * a[2:]
+        b = a[:-2] * 0.25
+        b += a[1:-1] * 0.5
+        b += a[2:] * 0.25
         a = b
     return a
 
 
-def _gather(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, width: int) -> np.ndarray:
-    """``img[rows, c]`` averaged over columns ``c - width//2 .. c + width//2`` (clipped), as float32."""
+def _flat_view(img: np.ndarray) -> tuple[np.ndarray, int]:
+    """A 1-D view of a 2-D image and its row stride (elements): ``img[r, c]`` is ``flat[r * stride + c]``.
+
+    A region of interest cut from a frame is viewed in place, not copied.
+    """
+    h, w = img.shape
+    item = img.itemsize
+    s0, s1 = img.strides
+    if img.flags.c_contiguous:
+        return img.ravel(), w
+    if s1 == item and s0 > 0 and s0 % item == 0 and s0 // item >= w:
+        stride = s0 // item
+        flat = np.lib.stride_tricks.as_strided(img, shape=((h - 1) * stride + w,), strides=(item,), writeable=False)
+        return flat, stride
+    return np.ascontiguousarray(img).ravel(), w
+
+
+def _gather(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Image samples at given rows of every column, averaged over neighbouring columns.
+
+    Parameters
+    ----------
+    img : ndarray, shape (H, W)
+    rows : ndarray of int, shape (n, W)
+        Row of each sample (``0 <= rows < H``), per column.
+    cols : ndarray of int, shape (W,)
+        ``arange(W)``.
+    width : int
+        Columns averaged: ``c - width//2 .. c + width//2``, clipped to the image.
+
+    Returns
+    -------
+    avg : ndarray of float32, shape (n, W)
+        The column average.
+    centre : ndarray, shape (n, W)
+        ``img[rows, cols]`` itself (the image's dtype).
+    """
     w = img.shape[1]
-    flat = np.ascontiguousarray(img).ravel()
-    base = rows * w  # flat indexing: a 1-D take is several times faster than 2-D fancy indexing
+    flat, stride = _flat_view(img)
+    # flat indexing: a 1-D take is several times faster than 2-D fancy indexing
+    idx = rows * stride + cols[None, :]
+    centre = np.take(flat, idx)
     half = max(0, int(width) // 2)
     if half == 0:
-        return flat[base + cols[None, :]].astype(np.float32)
-    acc = np.zeros(rows.shape, dtype=np.float32)
+        return centre.astype(np.float32), centre
+    exact_int = img.dtype == np.uint8 and half <= 128
+    # uint8 sums are exact in uint16, so one float conversion gives the float32 sum itself
+    acc = np.zeros(rows.shape, dtype=np.uint16 if exact_int else np.float32)
     for d in range(-half, half + 1):
-        acc += flat[base + np.clip(cols + d, 0, w - 1)[None, :]]
-    return acc * np.float32(1.0 / (2 * half + 1))
+        acc += centre if d == 0 else np.take(flat, idx + (np.clip(cols + d, 0, w - 1) - cols)[None, :])
+    return acc.astype(np.float32, copy=False) * np.float32(1.0 / (2 * half + 1)), centre
+
+
+def _median_rows(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=0)`` (the same values), by sorting networks for 2 to 4 rows.
+
+    Parameters
+    ----------
+    a : ndarray, shape (n, W)
+
+    Returns
+    -------
+    ndarray, shape (W,)
+    """
+    n = a.shape[0]
+    if n == 2:
+        return (a[0] + a[1]) / 2
+    if n == 3:
+        return np.maximum(np.minimum(a[0], a[1]), np.minimum(np.maximum(a[0], a[1]), a[2]))
+    if n == 4:
+        # the middle two of four: the larger pair minimum and the smaller pair maximum
+        lo = np.maximum(np.minimum(a[0], a[1]), np.minimum(a[2], a[3]))
+        hi = np.minimum(np.maximum(a[0], a[1]), np.maximum(a[2], a[3]))
+        return (lo + hi) / 2
+    return np.median(a, axis=0)
 
 
 def _first_crossing(band: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index ``i >= 1`` of the first sample from the top at or above ``t`` per column, and whether there is one."""
     above = band >= t[None, :]
     i1 = np.argmax(above, axis=0)
-    found = above.any(axis=0) & (i1 > 0)
-    return np.clip(i1, 1, band.shape[0] - 1), found
+    # argmax is 0 both when the first sample is above and when none is: either way no crossing
+    found = i1 > 0
+    return _iclip(i1, 1, band.shape[0] - 1), found
 
 
 def refine_surface(
@@ -483,16 +565,16 @@ def refine_surface(
     cols = np.arange(w)
     top = np.rint(np.where(np.isfinite(y0), y0, 0.0)).astype(np.int64) - hw
     inside = has & (top >= 0) & (top + 2 * hw < h)
-    top = np.clip(top, 0, h - 2 * hw - 1)
-    rows = top[None, :] + np.arange(2 * hw + 1)[:, None]
+    top = _iclip(top, 0, h - 2 * hw - 1)
     # smooth a band `smooth_passes` rows taller on each side, so every kept row is filtered
     # alike wherever the band starts (shift equivariance)
     sp = int(max(0, smooth_passes))
-    rows_x = np.clip(top[None, :] + np.arange(-sp, 2 * hw + 1 + sp)[:, None], 0, h - 1)
-    band = _smooth3(_gather(img, rows_x, cols, smooth_columns), sp)[sp : sp + 2 * hw + 1]
+    rows_x = _iclip(top[None, :] + np.arange(-sp, 2 * hw + 1 + sp)[:, None], 0, h - 1)
+    avg, centre = _gather(img, rows_x, cols, smooth_columns)
+    band = _smooth3(avg, sp)  # rows top .. top + 2 hw, float32
     m = max(2, hw // 4)
     # noise of the raw image, from the band's unsmoothed top rows (background)
-    raw_top = _gather(img, rows[: max(4, hw // 2)], cols, 1)
+    raw_top = centre[sp : sp + max(4, hw // 2)].astype(np.float32)
     noise_c = raw_top.std(axis=0, ddof=1)
     noise = float(np.median(noise_c[inside])) if inside.any() else float("nan")
     n_b = band.shape[0]
@@ -502,29 +584,39 @@ def refine_surface(
         last = np.clip(np.where(np.isfinite(fl), fl, n_b - 1), -1, n_b - 1).astype(np.int64)
     else:
         last = np.full(w, n_b - 1, dtype=np.int64)
-    b0 = np.median(band[:m], axis=0)
-    # first heap level: the band's lowest rows above the plate
-    low_rows = np.clip(last[None, :] - np.arange(m)[:, None], 0, n_b - 1)
-    a0 = np.median(band.ravel()[low_rows * w + cols[None, :]], axis=0)
-    i1, found = _first_crossing(band, 0.5 * (a0 + b0))
-    # local levels around the crossing, then the crossing again
-    # iterate to a fixed point, so the result does not depend on where the band starts
     bflat = band.ravel()
+    b0 = _median_rows(band[:m])
+    # first heap level: the band's lowest rows above the plate
+    low_rows = _iclip(last[None, :] - np.arange(m)[:, None], 0, n_b - 1)
+    a0 = _median_rows(bflat[low_rows * w + cols[None, :]])
+    i1, found = _first_crossing(band, 0.5 * (a0 + b0))
+    # local levels around the crossing, then the crossing again, iterated to a fixed point so
+    # the result does not depend on where the band starts. A column's update depends on its
+    # own crossing only, so once it repeats it stays: later passes visit the moving columns only
     win_off = np.arange(2 * k + 2)[:, None]
-    for _ in range(4):
-        i_prev = i1
-        ib = np.clip(i1 - 1 - k, 1, n_b - 1)
-        ia = np.clip(np.minimum(i1 + k, last - 1), 0, n_b - 2)  # near the plate: as low as possible
-        b = 0.5 * (bflat[ib * w + cols] + bflat[(ib - 1) * w + cols])
-        a = 0.5 * (bflat[ia * w + cols] + bflat[np.clip(np.minimum(ia + 1, last), 0, n_b - 1) * w + cols])
-        t = 0.5 * (a + b)
-        lo = np.clip(i1 - 1 - k, 0, n_b - 2 * k - 2)
-        win = lo[None, :] + win_off
-        pw = bflat[win * w + cols]
-        j1, f2 = _first_crossing(pw, t)
-        i1 = lo + j1
-        if np.array_equal(i1, i_prev):
+    sel = cols
+    a = b = t = f2 = None
+    for it in range(4):
+        i_s = i1 if it == 0 else i1[sel]
+        last_s = last if it == 0 else last[sel]
+        ib = _iclip(i_s - 1 - k, 1, n_b - 1)
+        ia = _iclip(np.minimum(i_s + k, last_s - 1), 0, n_b - 2)  # near the plate: as low as possible
+        b_s = 0.5 * (bflat[ib * w + sel] + bflat[(ib - 1) * w + sel])
+        a_s = 0.5 * (bflat[ia * w + sel] + bflat[_iclip(np.minimum(ia + 1, last_s), 0, n_b - 1) * w + sel])
+        t_s = 0.5 * (a_s + b_s)
+        lo = _iclip(i_s - 1 - k, 0, n_b - 2 * k - 2)
+        j1, f2_s = _first_crossing(bflat[(lo[None, :] + win_off) * w + sel], t_s)
+        new = lo + j1
+        if it == 0:
+            a, b, t, f2, i1 = a_s, b_s, t_s, f2_s, new
+            moved = new != i_s
+        else:
+            a[sel], b[sel], t[sel], f2[sel] = a_s, b_s, t_s, f2_s
+            moved = new != i_s
+            i1[sel] = new
+        if not moved.any():
             break
+        sel = sel[moved]
     # flag, don't guess: the heap level must be measurable k px below the edge, above the plate
     found &= f2 & (i1 - 1 - k >= 1) & (i1 + k + 1 < n_b) & (last >= i1 + 2)
     contrast = a - b
