@@ -150,7 +150,7 @@ def run_batch(
     record = RunRecord(command=command, parameters={"inputs": [str(s) for s in inputs], "scene_file": str(scene_path),
                                                     **dict(options or {}), "model": model, "bin_width": bin_width,
                                                     "jobs": jobs, "backend": backend})
-    kw = dict(command=command, options=dict(options or {}), model=model, bin_width=bin_width, resume=resume, log_level=level)
+    kw: dict[str, Any] = dict(command=command, options=dict(options or {}), model=model, bin_width=bin_width, resume=resume, log_level=level)
     results: list[dict[str, Any]] = []
 
     def collect(stream: Any) -> None:

@@ -105,6 +105,7 @@ def run_demo(
         # the same points the dry fit of run_analyze used, so that the AICs compare
         measured = read_profiles(exp_dir / "profiles.csv")
         wet = fit_profiles(measured, model="wet", grain_size=scene.material.grain_size_cm)
+        assert not isinstance(wet, dict)  # no by=: one joint fit
         write_json_atomic(exp_dir / "fit_wet.json", wet.summary())
     record.ran("experiment", f"analyze {video.name} with {data.name}/scene.toml; dry and wet fits")
 

@@ -42,7 +42,9 @@ def figure_png(ax: Axes, *, dpi: int = 100) -> bytes:
     import io
 
     buf = io.BytesIO()
-    ax.figure.savefig(buf, format="png", dpi=dpi)
+    fig = ax.get_figure(root=True)
+    assert fig is not None
+    fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()
 
 

@@ -6,7 +6,7 @@ import logging
 import math
 import time
 import warnings
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -368,6 +368,14 @@ def _fit_coef(data: _Data, *, method: str, fit_h0: bool, wet: bool, B_fixed: flo
     return nonlinear.fit_nls(data.h, data.x, data.gidx, data.G, sigma_h=sh, sigma_x=data.sigma, start=lin, absolute_sigma=absolute_sigma)
 
 
+
+
+@overload
+def fit_profiles(table: ProfileTable, *, model: str = ..., by: None = ..., **kw: Any) -> FitResult: ...
+
+
+@overload
+def fit_profiles(table: ProfileTable, *, model: str = ..., by: str, **kw: Any) -> dict[str, FitResult]: ...
 
 
 def fit_profiles(
