@@ -57,6 +57,9 @@ def _configs(quick: bool) -> list[tuple[str, dict, int]]:
         ("collision_table=none", {"collision_table": "none"}, small),
         ("no supported-rest join", {"supported_rest_joins_heap": False}, small),
         ("open side walls", {"side_walls": "open"}, small),
+        # redistribution variants closer to the paper's wording (benchmarks/sim_variants.py has more)
+        ("redistribution=blind-walk", {"redistribution": "blind-walk"}, small),
+        ("redistribution=free-not-down", {"redistribution": "free-not-down"}, small),
     ]
 
 

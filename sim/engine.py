@@ -23,7 +23,12 @@ from sim import reference
 from sim.lattice import SimState
 from sim.params import SimParams
 from sim.rng import check_seed
-from sim.rules import REDISTRIBUTION_RULES, CompiledTable, compile_table
+from sim.rules import (
+    REDISTRIBUTION_RULES,
+    WET_BLOCKING_RULES,
+    CompiledTable,
+    compile_table,
+)
 
 __all__ = ["Prepared", "prepare", "advance", "is_done", "simulate", "SimResult", "Snapshot", "KERNELS"]
 
@@ -47,6 +52,7 @@ class Prepared:
     source: int
     table: CompiledTable
     redist_rule: int
+    wet_rule: int
     g_up: float
 
 
@@ -81,6 +87,7 @@ def prepare(params: SimParams) -> Prepared:
         source=j * params.L + i,
         table=compile_table(params.collision_table, params.p),
         redist_rule=REDISTRIBUTION_RULES[params.redistribution],
+        wet_rule=WET_BLOCKING_RULES[params.wet_blocking],
         g_up=params.g_up_value,
     )
 
@@ -136,6 +143,7 @@ def _run_fast(
         t.out_extra,
         t.cum,
         prep.redist_rule,
+        prep.wet_rule,
         bool(params.supported_rest_joins_heap),
         params.max_hops,
         bool(stop_when_done),

@@ -67,6 +67,7 @@ _P_COLLIDE = 8
 _P_PLATE = 9
 _P_REDIST = 16
 _P_BLOCK = 17
+_P_STICK = 18  # sim.rules.P_STICK
 # counters
 _C_INJECTED, _C_REMOVED, _C_WAITS, _C_HOPS, _C_HEAPCOLL, _C_FREESTOP, _C_PLATESTOP, _C_BLOCKED, _C_GRAVITY = range(9)
 # kinds of extra rest particles
@@ -147,6 +148,7 @@ def fast_advance(
     out_extra,
     cum,
     redist_rule,
+    wet_rule,
     supported_join,
     max_hops,
     stop_when_done,
@@ -330,6 +332,31 @@ def fast_advance(
                 if (newc & _REST) != 0 and (cell & _REST) == 0:
                     g_n, f_n = _touch(s, c, f, nbr, glist, g_n, in_g, flist, f_n, in_f)
 
+        # ---- 10b. wet "contact" rule: a mover on a free site above a heap particle sticks (decide, then apply) ----
+        if wet_rule == 1 and eta > 0.0:
+            nd = 0
+            for idx in range(m_n):
+                s = mlist[idx]
+                cell = np.int64(c[s])
+                if (cell & 63) == 0 or (cell & _REST) != 0:
+                    continue
+                q4 = nbr[s, 4]
+                q5 = nbr[s, 5]
+                heap4 = q4 >= 0 and (c[q4] & _REST) != 0 and (f[q4] & _HEAP) != 0
+                heap5 = q5 >= 0 and (c[q5] & _REST) != 0 and (f[q5] & _HEAP) != 0
+                if (heap4 or heap5) and _uniform_keyed(key, s, _P_STICK) < eta:
+                    dec_site[nd] = s
+                    nd += 1
+            for d in range(nd):
+                s = dec_site[d]
+                cell = np.int64(c[s])
+                low = cell & (-cell)  # the mover with the lowest k sticks
+                c[s] = (cell & ~low) | _REST
+                f[s] = _HEAP | _BLOCKED
+            counters[_C_BLOCKED] += nd
+            for d in range(nd):
+                g_n, f_n = _touch(dec_site[d], c, f, nbr, glist, g_n, in_g, flist, f_n, in_f)
+
         # ---- 7. bottom plate: stop with p ----
         for idx in range(m_n):
             s = mlist[idx]
@@ -389,18 +416,24 @@ def fast_advance(
                         if (c[q] & _REST) == 0:
                             free_nb[n_free] = q
                             n_free += 1
-                            if k != 1 and k != 2:
+                            # preferred: not up (rule 1) or not down (rule 2)
+                            if (redist_rule == 1 and k != 1 and k != 2) or (redist_rule == 2 and k < 4):
                                 pref_nb[n_pref] = q
                                 n_pref += 1
                     hop += 1
                     if hop > max_hops:
                         scalars[2] = STATUS_MAX_HOPS
                         return done_steps
-                    if n_free > 0:
-                        if redist_rule == 1 and n_pref > 0:
-                            q = pref_nb[min(int(u * n_pref), n_pref - 1)]
-                        else:
-                            q = free_nb[min(int(u * n_free), n_free - 1)]
+                    q = -1
+                    if redist_rule == 3:  # blind walk: hop anywhere, stop where there is no rest particle
+                        nxt = in_nb[min(int(u * n_in), n_in - 1)]
+                        if (c[nxt] & _REST) == 0:
+                            q = nxt
+                    elif n_pref > 0:
+                        q = pref_nb[min(int(u * n_pref), n_pref - 1)]
+                    elif n_free > 0:
+                        q = free_nb[min(int(u * n_free), n_free - 1)]
+                    if q >= 0:
                         kind = kinds[e]
                         fl = 0
                         if kind != _K_FREE:

@@ -69,6 +69,9 @@ class SimParams:
         Name of the free-collision table in ``sim.rules.COLLISION_TABLES``.
     redistribution : str
         Name of the redistribution target rule in ``sim.rules.REDISTRIBUTION_RULES``.
+    wet_blocking : str
+        Name of the wet-sand blocking rule in ``sim.rules.WET_BLOCKING_RULES`` (acts only when
+        eta > 0): ``"landing"`` (default, MODEL.md step 10) or ``"contact"``.
     supported_rest_joins_heap : bool
         Reconstructed rule 11: a non-heap rest particle whose two lower neighbours are rest
         particles (or walls), or that lies on the plate, joins the heap.
@@ -89,12 +92,13 @@ class SimParams:
     side_walls: str = "reflect"
     collision_table: str = "reconstructed"
     redistribution: str = "uniform-free"
+    wet_blocking: str = "landing"
     supported_rest_joins_heap: bool = True
     max_hops: int = 10**6
     max_steps: int | None = None
 
     def __post_init__(self) -> None:
-        from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES
+        from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES, WET_BLOCKING_RULES
 
         _check_int("L", self.L, 16, 1 << 15)
         _check_int("particles", self.particles, 1)
@@ -119,6 +123,10 @@ class SimParams:
         if self.redistribution not in REDISTRIBUTION_RULES:
             raise InputError(
                 f"redistribution must be one of {tuple(REDISTRIBUTION_RULES)}, got {self.redistribution!r}"
+            )
+        if self.wet_blocking not in WET_BLOCKING_RULES:
+            raise InputError(
+                f"wet_blocking must be one of {tuple(WET_BLOCKING_RULES)}, got {self.wet_blocking!r}"
             )
         if not isinstance(self.supported_rest_joins_heap, bool):
             raise InputError(f"supported_rest_joins_heap must be true or false, got {self.supported_rest_joins_heap!r}")

@@ -27,6 +27,10 @@ where the spec fixes one (redistribution, in increasing site index).
    compiled collision table (``sim.rules``); with u(P_COLLIDE) the outcome is the first whose
    cumulative probability exceeds u. Particles that stop beyond the one rest bit become extra
    rest particles of kind "free".
+   5b. [10, option ``wet_blocking="contact"``, eta > 0] A site without a rest particle that
+   holds moving particles and has a heap particle as a lower neighbour (decided on the lattice
+   as it is now): if u(``sim.rules.P_STICK``) < eta its mover with the lowest k stops there
+   and joins the heap, blocked (counter ``blocked``).
 6. [7] Bottom plate. A particle in row 0 moving along k = 4 or 5 (in this order) is stopped
    with probability p (u(P_PLATE + k - 4) < p): it becomes the site's rest particle, a heap
    particle sustained by the bottom, or, if the site already has one, an extra of kind "plate".
@@ -36,8 +40,10 @@ where the spec fixes one (redistribution, in increasing site index).
    then plate; e = 0, 1, ... their index). Hop h of extra e uses u(origin site,
    ``redistribution_purpose(e, h)``): from the current site the particle goes to a neighbour
    chosen as ``candidates[int(u * n)]`` among the in-box neighbours (k order) that hold no rest
-   particle (rule "free-not-up": those with k not in {1, 2} if any); it lands there. If there
-   is none it hops to ``inbox[int(u * n)]`` and repeats. The lattice is updated as each
+   particle (rule "free-not-up": those with k not in {1, 2} if any; "free-not-down": those with
+   k not in {4, 5} if any); it lands there. If there is none it hops to ``inbox[int(u * n)]``
+   and repeats. Rule "blind-walk": it always hops to ``inbox[int(u * n)]`` and lands there if
+   that site holds no rest particle, else repeats from there. The lattice is updated as each
    particle lands. A heap-collision or plate extra lands as a heap particle (sustained if it
    lands in row 0); a heap-collision extra is blocked if u(origin, ``block_purpose(e)``) < eta.
    A free extra lands as a non-heap rest particle. More than ``max_hops`` hops -> error.
@@ -62,6 +68,7 @@ import numpy as np
 from pileimg.errors import InputError
 from sim import lattice as lat
 from sim import rng
+from sim.rules import P_STICK
 
 if TYPE_CHECKING:
     from sim.engine import Prepared
@@ -69,6 +76,11 @@ if TYPE_CHECKING:
 __all__ = ["dense_step", "dense_is_done", "release_extra"]
 
 _KIND_HEAPCOLL, _KIND_FREE, _KIND_PLATE = 0, 1, 2
+# redistribution rule codes (sim.rules.REDISTRIBUTION_RULES): preferred directions, and the blind walk
+_PREFERRED = {1: (0, 3, 4, 5), 2: (0, 1, 2, 3)}
+_BLIND_WALK = 3
+# lowest set bit of a 6-bit mover mask (the mover that sticks under wet_blocking="contact")
+_LOWBIT = np.array([m & -m for m in range(64)], dtype=np.uint8)
 
 
 def _bit(c: np.ndarray, k: int) -> np.ndarray:
@@ -111,8 +123,8 @@ def release_extra(
         u = rng.uniform(seed, t, origin, rng.redistribution_purpose(e, hop))
         inbox = [int(nbr[k, cur]) for k in range(6) if nbr[k, cur] >= 0]
         free = [int(nbr[k, cur]) for k in range(6) if nbr[k, cur] >= 0 and not c[nbr[k, cur]] & lat.REST]
-        if prep.redist_rule == 1:
-            pref = [int(nbr[k, cur]) for k in (0, 3, 4, 5) if nbr[k, cur] >= 0 and not c[nbr[k, cur]] & lat.REST]
+        if prep.redist_rule in _PREFERRED:
+            pref = [int(nbr[k, cur]) for k in _PREFERRED[prep.redist_rule] if nbr[k, cur] >= 0 and not c[nbr[k, cur]] & lat.REST]
             if pref:
                 free = pref
         hop += 1
@@ -120,8 +132,11 @@ def release_extra(
             raise InputError(
                 f"redistribution needed more than max_hops = {params.max_hops} hops (the lattice is full)"
             )
+        nxt = inbox[min(int(u * len(inbox)), len(inbox) - 1)]
+        if prep.redist_rule == _BLIND_WALK:  # hop anywhere; stop only if that site has no rest particle
+            free = [nxt] if not c[nxt] & lat.REST else []
         if free:
-            q = free[min(int(u * len(free)), len(free) - 1)]
+            q = free[min(int(u * len(free)), len(free) - 1)] if prep.redist_rule != _BLIND_WALK else nxt
             flags = 0
             if kind != _KIND_FREE:
                 flags = lat.HEAP | (lat.BOTTOM if q < prep.L else 0)
@@ -131,7 +146,7 @@ def release_extra(
             c[q] |= lat.REST
             f[q] = flags
             return hop, bool(flags & lat.BLOCKED)
-        cur = inbox[min(int(u * len(inbox)), len(inbox) - 1)]
+        cur = nxt
 
 
 def dense_step(state: lat.SimState, prep: Prepared, seed: int) -> None:
@@ -203,6 +218,18 @@ def dense_step(state: lat.SimState, prep: Prepared, seed: int) -> None:
         cnt[lat.C_FREESTOP] += int((extra + (new >> 6) - (cell >> 6)).sum())
         c[cand] = new
         n_free[cand] = extra
+
+    # 5b. wet "contact" rule: a mover on a free site above a heap particle sticks, blocked
+    if prep.wet_rule == 1 and params.eta > 0.0:
+        rest = (c & lat.REST) != 0
+        heap = rest & ((f & lat.HEAP) != 0)
+        cand = ((c & lat.MOVING_MASK) != 0) & ~rest & (_lower(prep, heap, 4) | _lower(prep, heap, 5))
+        u = np.ones(c.shape)
+        u[cand] = rng.uniform_array(seed, t, sites[cand], P_STICK)
+        stick = cand & (u < params.eta)
+        c[stick] = (c[stick] & ~_LOWBIT[c[stick] & lat.MOVING_MASK]) | np.uint8(lat.REST)
+        f[stick] = lat.HEAP | lat.BLOCKED
+        cnt[lat.C_BLOCKED] += int(stick.sum())
 
     # 6. bottom plate: stop with probability p (reflection happens in propagation)
     n_plate = np.zeros(c.shape, np.int64)

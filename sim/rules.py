@@ -19,6 +19,42 @@ The redistribution target rules (MODEL.md step 6) are named in ``REDISTRIBUTION_
 ``"free-not-up"``
     as above, but a free neighbour that is not above (k = 0, 3, 4, 5) is preferred; the two
     upper neighbours are chosen only when no other free neighbour exists.
+``"free-not-down"``
+    as ``"uniform-free"``, but a free neighbour that is not below (k = 0, 1, 2, 3) is
+    preferred; the two lower neighbours are chosen only when no other free neighbour exists.
+    Motivation: the paper's "redistributed randomly to one of the three empty NN sites" read
+    as "the empty sites that are not below the particle". At a kink of a 60° facet (a particle
+    sliding along k = 5 on the right side hits the top particle of an incomplete layer) the
+    empty neighbours are exactly k = 0, 1, 2 under both this rule and the default, one of which
+    (k = 2, on top of the layer) is stable; the rules differ where the hit particle has an
+    empty lower neighbour (an unstable heap particle, the heap's foot), where this rule never
+    sends the extra down into the gap (gravity, step 2, does that, with probability g/2).
+``"blind-walk"``
+    the paper's sentence taken literally: "the extra rest particles randomly hop to NN sites
+    until they find a site with no rest particle and there they stop". Every hop goes to a
+    uniformly chosen in-box neighbour, free or not; the particle stops at the first site
+    without a rest particle. At a kink the first hop lands on each of the three empty
+    neighbours with probability 1/6 and walks into the heap with probability 1/2, from where
+    it comes out at an empty site next to the surface.
+
+The wet-sand blocking rules (MODEL.md step 10) are named in ``WET_BLOCKING_RULES``:
+
+``"landing"`` (default)
+    a particle that joins the heap after a heap collision is blocked with probability eta
+    when it lands (MODEL.md step 10 as written).
+``"contact"``
+    as ``"landing"``, and in addition a moving particle on a site without a rest particle
+    that has a heap particle as a lower neighbour (a particle sliding along the heap surface)
+    sticks there with probability eta per step: it stops and joins the heap, blocked.
+    Motivation: the paper's argument for eq. (5), rho0 = c' eta h, assumes rho0 ∝ eta Phi,
+    i.e. that every particle of the flux Phi passing height h may be blocked there. Under
+    ``"landing"`` only particles that hit the heap can be blocked, and a particle sliding down
+    a 60° facet touches the heap only at kinks (about Phi rho ∝ const such events per unit
+    height), so rho0 cannot grow with h. ``"contact"`` counts the sliding contact with the
+    surface as the paper's "collision with the heap".
+
+``benchmarks/sim_variants.py`` measures the capture probability at an isolated kink and the
+tail of paper-size heaps for each rule (``docs/simulator.md``, "Variants closer to the paper").
 """
 
 from __future__ import annotations
@@ -30,6 +66,8 @@ import numpy as np
 __all__ = [
     "COLLISION_TABLES",
     "REDISTRIBUTION_RULES",
+    "WET_BLOCKING_RULES",
+    "P_STICK",
     "CompiledTable",
     "compile_table",
     "MAX_OUTCOMES",
@@ -62,7 +100,14 @@ COLLISION_TABLES: dict[str, tuple] = {
 }
 
 #: Redistribution target rules by name -> the code the kernels use.
-REDISTRIBUTION_RULES: dict[str, int] = {"uniform-free": 0, "free-not-up": 1}
+REDISTRIBUTION_RULES: dict[str, int] = {"uniform-free": 0, "free-not-up": 1, "free-not-down": 2, "blind-walk": 3}
+
+#: Wet-sand blocking rules by name -> the code the kernels use.
+WET_BLOCKING_RULES: dict[str, int] = {"landing": 0, "contact": 1}
+
+#: Random-number purpose of the "contact" sticking draw (one per site and step); its low byte
+#: differs from every purpose of ``sim.rng`` (those are < 16, or 16/17 plus multiples of 256).
+P_STICK = 18
 
 
 @dataclass(frozen=True)

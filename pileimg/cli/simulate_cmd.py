@@ -53,7 +53,7 @@ def _snapshot_list(text: str) -> tuple[int, ...]:
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``simulate`` sub-command."""
-    from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES
+    from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES, WET_BLOCKING_RULES
 
     p = sub.add_parser(
         "simulate",
@@ -78,6 +78,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     m.add_argument("--side-walls", choices=("reflect", "open"), default="reflect", help="reflecting or open (removing) side walls")
     m.add_argument("--collision-table", choices=tuple(COLLISION_TABLES), default="reconstructed", help="free-collision table variant")
     m.add_argument("--redistribution", choices=tuple(REDISTRIBUTION_RULES), default="uniform-free", help="redistribution target rule")
+    m.add_argument("--wet-blocking", choices=tuple(WET_BLOCKING_RULES), default="landing",
+                   help="when a particle is blocked with probability ETA: on landing (MODEL.md) or also while sliding in contact")
     m.add_argument("--no-supported-join", action="store_true", help="switch off rule 11 (supported free rest particles join the heap)")
     m.add_argument("--max-steps", type=int, default=None, metavar="STEPS", help="hard cap on steps per sample (default 2*N*K + 100*L)")
     r = p.add_argument_group("run")
@@ -114,6 +116,7 @@ def params_from_args(args: argparse.Namespace) -> Any:
         side_walls=args.side_walls,
         collision_table=args.collision_table,
         redistribution=args.redistribution,
+        wet_blocking=args.wet_blocking,
         supported_rest_joins_heap=not args.no_supported_join,
         max_steps=args.max_steps,
     )

@@ -18,8 +18,14 @@ from sim import lattice as lat
 from sim.engine import advance, prepare
 from sim.lattice import SimState
 from sim.params import SimParams
+from sim.rng import redistribution_purpose as rng_purpose
 from sim.rng import uniform
-from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES
+from sim.rules import (
+    COLLISION_TABLES,
+    P_STICK,
+    REDISTRIBUTION_RULES,
+    WET_BLOCKING_RULES,
+)
 
 KERNELS = ("fast", "dense")
 prob = st.one_of(st.sampled_from([0.0, 1.0]), st.floats(0.0, 1.0))
@@ -38,6 +44,7 @@ def _params(draw, L):
         side_walls=draw(st.sampled_from(["reflect", "open"])),
         collision_table=draw(st.sampled_from(sorted(COLLISION_TABLES))),
         redistribution=draw(st.sampled_from(sorted(REDISTRIBUTION_RULES))),
+        wet_blocking=draw(st.sampled_from(sorted(WET_BLOCKING_RULES))),
         supported_rest_joins_heap=draw(st.booleans()),
     )
 
@@ -331,3 +338,103 @@ def test_reflection_table_is_specular_on_edges_and_backwards_at_clashing_corners
     opened = lat.reflection_table(L, "open")
     assert [opened[k, site(5, 15)] for k in (0, 1, 5)] == [lat.REMOVE] * 3
     assert [opened[k, site(0, 7)] for k in (4, 5)] == [2, 1]
+
+
+# ---------------- redistribution rules (MODEL.md step 6 and its named variants) ----------------
+
+
+@pytest.mark.parametrize("rule", sorted(REDISTRIBUTION_RULES))
+def test_fast_equals_dense_for_every_redistribution_rule(rule):
+    L = 24
+    rng_ = np.random.default_rng(REDISTRIBUTION_RULES[rule])
+    start = _random_state(rng_, L, 0.55, 0.03)  # dense heap: long walks, several extras per site
+    params = SimParams(L=L, particles=L * L // 2, inject_every=2, eta=0.3, p=0.4, redistribution=rule)
+    end = _run_both(params, seed=77 + REDISTRIBUTION_RULES[rule], n_steps=60, start=start)
+    assert end.counter("hops") > end.counter("heap_collisions") > 0
+
+
+def _lone_heap_hit(rule: str, seed: int, kernel: str) -> tuple[int, int]:
+    """A particle moving -x hits a lone heap particle at (5, 8): where does the extra land?"""
+    s = _place(16, (5, 8, lat.REST | (1 << 3), lat.HEAP))
+    advance(s, _params_no_inject(g=1e-9, redistribution=rule, supported_rest_joins_heap=False), 1, seed=seed,
+            kernel=kernel)
+    assert s.counter("heap_collisions") == 1 and s.n_rest() == 2 and s.n_moving() == 0
+    (j, i), = [tuple(x) for x in np.argwhere(s.cells & lat.REST) if tuple(x) != (5, 8)]
+    return int(j), int(i)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_free_not_down_never_sends_the_extra_below_while_another_free_neighbour_exists(kernel):
+    rows = {rule: {_lone_heap_hit(rule, seed, kernel)[0] for seed in range(40)}
+            for rule in ("uniform-free", "free-not-down", "free-not-up")}
+    assert rows["free-not-down"] == {5, 6}
+    assert rows["free-not-up"] == {4, 5}
+    assert rows["uniform-free"] == {4, 5, 6}
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_blind_walk_hops_to_the_drawn_neighbour_free_or_not(kernel):
+    # row 0 full of heap; a particle moving -x sits on (0, 8): in-box neighbours (k order) 0, 1, 2, 3
+    params = _params_no_inject(g=1e-9, redistribution="blind-walk")
+    base = [(0, i, lat.REST, lat.HEAP | lat.BOTTOM) for i in range(16)]
+    first_free = walked = 0
+    for seed in range(30):
+        s = _place(16, *base, (0, 8, lat.REST | (1 << 3), lat.HEAP | lat.BOTTOM))
+        advance(s, params, 1, seed=seed, kernel=kernel)
+        u = uniform(seed, 0, 8, rng_purpose(0, 0))
+        k = (0, 1, 2, 3)[int(u * 4)]
+        if k in (1, 2):  # an upper neighbour is free: it lands there in one hop
+            assert s.counter("hops") == 1 and s.cells[lat.neighbour(0, 8, k, 16)] == lat.REST
+            first_free += 1
+        else:  # a heap neighbour: it walks on from there
+            assert s.counter("hops") > 1
+            walked += 1
+    assert first_free and walked
+
+
+def test_an_isolated_kink_has_three_empty_neighbours_one_on_top_of_the_layer():
+    """The paper's r = 1/3 geometry (the kink of benchmarks/sim_variants.py): K's empty neighbours."""
+    L, x0, m = 24, 14, 6
+    s = SimState.new(L)
+    for j in range(L):  # right 60° facet, rows below m one site longer; K = end of row m - 1
+        imax = x0 - (j + 1) // 2 + (1 if j < m else 0)
+        if imax >= 0:
+            s.cells[j, : imax + 1] = lat.REST
+    k_site = (m - 1) * L + int(np.flatnonzero(s.cells[m - 1]).max())
+    nbr = prepare(SimParams(L=L, particles=1)).nbr
+    free = [k for k in range(6) if not s.cells.flat[nbr[k, k_site]] & lat.REST]
+    assert free == [0, 1, 2]
+    stable = [k for k in free if all(s.cells.flat[nbr[d, nbr[k, k_site]]] & lat.REST for d in (4, 5))]
+    assert stable == [2]
+
+
+# ---------------- wet blocking rules (MODEL.md step 10 and the "contact" variant) ----------------
+
+
+@pytest.mark.parametrize("rule", sorted(REDISTRIBUTION_RULES))
+def test_fast_equals_dense_with_contact_blocking(rule):
+    params = SimParams(L=32, particles=300, inject_every=2, eta=0.2, p=0.3, redistribution=rule,
+                       wet_blocking="contact")
+    end = _run_both(params, seed=2**40 + REDISTRIBUTION_RULES[rule], n_steps=800, every=20)
+    assert end.counter("blocked") > 0
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_contact_blocking_sticks_a_particle_sliding_on_the_heap(kernel):
+    base = [(0, i, lat.REST, lat.HEAP | lat.BOTTOM) for i in range(16)]
+    # (1, 6) moves +x above the heap row; (5, 6) moves +x in free flight (nothing below it)
+    items = (*base, (1, 6, 1 << 0, 0), (5, 6, 1 << 0, 0))
+    for rule, eta, stuck in (("contact", 1.0, True), ("landing", 1.0, False), ("contact", 0.0, False)):
+        s = _place(16, *items)
+        advance(s, _params_no_inject(eta=eta, wet_blocking=rule, s=0.0, g_up=0.0), 1, seed=3, kernel=kernel)
+        assert (s.cells[1, 6] == lat.REST and s.flags[1, 6] == lat.HEAP | lat.BLOCKED) == stuck
+        assert s.counter("blocked") == int(stuck) and s.cells[5, 7] == 1 << 0  # free flight never sticks
+        assert s.cells[1, 7] == (0 if stuck else 1 << 0)
+
+
+def test_stick_purpose_differs_from_every_sim_rng_purpose():
+    from sim import kernels, rng
+
+    low_bytes = {rng.P_GRAVITY, rng.P_COLLIDE, rng.P_PLATE, rng.P_PLATE + 1, rng.P_REDIST, rng.P_BLOCK}
+    low_bytes |= {rng.P_STEER + k for k in range(6)}
+    assert P_STICK not in low_bytes and P_STICK < 256 and kernels._P_STICK == P_STICK

@@ -36,6 +36,7 @@ def test_defaults_are_the_paper_configuration():
         ({"side_walls": "sticky"}, "side_walls"),
         ({"collision_table": "fig2"}, "collision_table"),
         ({"redistribution": "nearest"}, "redistribution"),
+        ({"wet_blocking": "sticky"}, "wet_blocking"),
         ({"supported_rest_joins_heap": 1}, "supported_rest_joins_heap"),
         ({"max_hops": 0}, "max_hops"),
         ({"max_steps": 0}, "max_steps"),
