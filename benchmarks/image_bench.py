@@ -2,22 +2,31 @@
 
 Frames are 1200 x 1000 px, 8-bit grey, rendered by :mod:`pileimg.synthetic` (a heap of 2 mm grains at
 40 px/cm with noise, blur and an illumination gradient). Everything runs on one thread
-(``cv2.setNumThreads(1)``) and ``time_s`` is CPU time of this process per frame
-(``time.process_time``), so the rates are per core. Decoding is timed on an MJPG AVI of the same
-frames, written with :func:`pileimg.io.write_video`.
+(``cv2.setNumThreads(1)``, ``OMP_NUM_THREADS=1`` when run as a script) and ``time_s`` is CPU time of
+this process per frame (``time.process_time``), so the rates are per core: the median over
+:data:`BATCHES` batches that cycle through all frames (so each frame arrives from memory, not from
+the cache, as from a decoder), which a busy shared machine disturbs less than one long run.
+Decoding is timed on an MJPG AVI of the same frames, written with :func:`pileimg.io.write_video`.
 
 Run ``python benchmarks/image_bench.py`` (or ``--quick``); ``pileimg bench`` calls :func:`run` with
 ``quick=True``. Tables returned:
 
 ``stages``
-    one row per stage: ``method`` (stage), ``time_s`` (per frame), ``frames_per_s``, ``surface_error_rms_px``
-    (the error column; NaN where a stage does not produce a surface).
+    one row per stage: ``method`` (stage), ``time_s`` (per frame), ``ms_per_frame``, ``frames_per_s``,
+    ``surface_error_rms_px`` (the error column; NaN where a stage does not produce a surface). The
+    extraction stages (segmentation, then coarse surface + sub-pixel refinement) add up to
+    "extraction total" less a few per cent of bookkeeping; decoding is not part of it.
 ``subpixel``
     one row per (method, scene): ``method``, ``scene``, ``time_s`` (per frame, whole extraction),
     ``ms_per_frame``, ``surface_error_rms_px``, ``valid_fraction``.
 """
 
 from __future__ import annotations
+
+import os
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # before numpy loads its threading libraries
 
 import argparse
 import tempfile
@@ -37,6 +46,8 @@ from pileimg.synthetic import HeapScene, render_sequence
 
 W, H = 1200, 1000
 BASE_Y = 940.0
+#: Timing batches per stage; ``time_s`` is their median.
+BATCHES = 3
 
 
 def _scene(**kw) -> HeapScene:
@@ -61,13 +72,19 @@ def _score(y: np.ndarray, valid: np.ndarray, truth) -> tuple[float, float]:
 
 
 def _time(fn, reps: int) -> float:
-    """CPU seconds per call of this process (one thread): a per-core figure that other processes
-    on a shared machine do not inflate as much as wall time."""
-    fn()  # warm caches
-    t0 = time.process_time()
-    for _ in range(reps):
+    """CPU seconds per call of this process (one thread), the median of :data:`BATCHES` batches of
+    about ``reps / BATCHES`` calls: a per-core figure that other processes on a shared machine do
+    not inflate as much as wall time."""
+    n = max(1, reps // BATCHES)
+    for _ in range(n):  # warm up: the allocator's first large blocks cost page faults, later ones reuse memory
         fn()
-    return (time.process_time() - t0) / reps
+    per_call = []
+    for _ in range(BATCHES):
+        t0 = time.process_time()
+        for _ in range(n):
+            fn()
+        per_call.append((time.process_time() - t0) / n)
+    return float(np.median(per_call))
 
 
 def run(quick: bool = False) -> dict[str, pd.DataFrame]:
@@ -115,6 +132,18 @@ def run(quick: bool = False) -> dict[str, pd.DataFrame]:
 
     t_ref = _time(refine, reps * n_frames)
     rows.append({"method": "sub-pixel refinement (linear)", "time_s": t_ref, "surface_error_rms_px": float("nan")})
+    masks = [segment_heap(im, grain_px=8.0, base_row=BASE_Y) for im in g]
+
+    def coarse_and_refine() -> None:
+        i = k[0] % n_frames
+        mask, f = masks[i]
+        yc, has = coarse_surface(mask, f, W)
+        refine_surface(g[i], yc - 0.5 * f, has, half_window=3 * f + 6, floor=floor)
+        k[0] += 1
+
+    t_cr = _time(coarse_and_refine, reps * n_frames)
+    rows.append({"method": "coarse surface + refinement (linear)", "time_s": t_cr,
+                 "surface_error_rms_px": float("nan")})
     surfs = [extract_surface(im, base_y=BASE_Y, grain_px=8.0) for im in imgs]
     base = BaseLine.horizontal(BASE_Y)
 
@@ -149,6 +178,7 @@ def run(quick: bool = False) -> dict[str, pd.DataFrame]:
     t_all = _time(per_frame, reps * n_frames)
     rows.append({"method": "per frame: surface + profiles (pipeline)", "time_s": t_all, "surface_error_rms_px": err})
     stages = pd.DataFrame(rows)
+    stages["ms_per_frame"] = 1e3 * stages["time_s"]
     stages["frames_per_s"] = 1.0 / stages["time_s"]
 
     # --- error against time, per sub-pixel method and scene ------------------------------------

@@ -209,7 +209,7 @@ def plot_work_precision(
         ok = (t > 0) & (e > 0) & np.isfinite(t) & np.isfinite(e)
         if ok.any():
             ax.loglog(t[ok], e[ok], "o-", ms=4, label=str(method))
-    ax.set_xlabel("wall time (s)")
+    ax.set_xlabel("run time per item (s)")
     ax.set_ylabel(col)
     ax.legend(fontsize="x-small")
     return ax

@@ -246,7 +246,7 @@ def _run_section(r: RunOutputs, index: int) -> str:
     for name, table in r.bench.items():
         out.append(f"<h3>Error against run time: {_e(name)}</h3>" + _table_html(table))
         try:
-            out.append(_img(plots.plot_work_precision(table), f"Error against wall time: {name}"))
+            out.append(_img(plots.plot_work_precision(table), f"Error against run time: {name}"))
         except (ValueError, KeyError) as exc:
             log.info("no work-precision plot for %s: %s", name, exc)
     out.append(_stages(r.run))

@@ -5,17 +5,20 @@ y grows downwards (image rows).  The surface of a column is the row where the
 heap coverage of that pixel column crosses 50% (the area-equivalent step
 edge), which is what every sub-pixel method below estimates.
 
-The extraction runs coarse to fine, so that it costs a few ms per megapixel:
+The extraction runs coarse to fine, so that it costs about 2 ms per 1.2-megapixel
+frame on one core with the default method (``benchmarks/image_bench.py``):
 
-1. *Segmentation* on a copy shrunk by ``scale`` (area averaging, which also
-   smooths grain texture and noise): a per-column minimum-error threshold
+1. *Segmentation* on a copy shrunk by ``scale`` (a Gaussian pyramid for 2, 4
+   and 8, else area averaging; both also smooth grain texture and noise): a
+   per-column minimum-error threshold
    (so a horizontal illumination gradient does not matter), smoothed along x;
    columns without a clear two-level split (no heap) are left out;
    morphological opening/closing; the heap is the largest connected component
    reaching the base (the bottom of the region, or the plate row when known).
 2. *Sub-pixel edge* in a narrow band of full-resolution rows around the coarse
    edge, vectorised over all columns: local background and heap levels per
-   column, then one of :data:`SUBPIXEL_METHODS`.
+   column, then one of :data:`SUBPIXEL_METHODS`. Only the band is read at full
+   resolution, gathered column-major (each column's rows contiguous).
 
 Columns where the answer is not trustworthy (no heap, too little contrast, the
 band leaving the image, a failed fit) get ``valid = False`` and ``y = NaN``:
@@ -191,19 +194,18 @@ def _column_threshold(small: np.ndarray, min_fraction: float = 0.02
         Threshold, separation of the class means, std of the lower (background) class,
         fraction of the column in the upper (heap) class.
     """
-    # the arithmetic is that of the textbook form, written with fewer passes and temporaries
+    # (each value is computed with the same float operations as the plain form; fewer passes)
     a = small.astype(np.float64)  # a fresh copy: modified in place below
     n_rows, w = a.shape
     if n_rows >= 3:
         rng_c = a.max(axis=0) - a.min(axis=0)
         step = np.abs(a[2:] - a[:-2])
         step *= 0.5
-        a[1:-1][step > 0.25 * rng_c[None, :]] = np.nan
+        np.copyto(a[1:-1], np.nan, where=step > 0.25 * rng_c[None, :])
     s = np.sort(a, axis=0)  # NaN (mixed pixels) last
     fin = np.isfinite(s)
     n = np.count_nonzero(fin, axis=0)
-    s0 = s.copy()
-    s0[~fin] = 0.0
+    s0 = np.where(fin, s, 0.0)
     c = np.cumsum(s0, axis=0)
     c2 = np.cumsum(s0 * s0, axis=0)
     cols = np.arange(w)
@@ -306,7 +308,7 @@ def segment_heap(
     else:
         small = img
     small = small.astype(np.float32, copy=False)
-    bottom = hs - 1 if base_row is None else int(np.clip(math.floor(base_row / f), 0, hs - 1))
+    bottom = hs - 1 if base_row is None else int(min(max(math.floor(base_row / f), 0), hs - 1))
     rows = small[: bottom + 1]
     # the light changes slowly along x: thresholds on every `cstep`-th column are enough (speed)
     cstep = max(1, ws // 64)
@@ -329,8 +331,13 @@ def segment_heap(
     k = max(3, (xs.size // 40) | 1)
     idx = np.flatnonzero(strong)
     thr_s = np.interp(np.arange(xs.size), idx, thr[idx]).astype(np.float32)
-    thr_s = ndimage.median_filter(thr_s, size=k, mode="nearest")
-    tol = 0.25 * float(np.median(sep[strong]))
+    if k == 3:
+        # the same values as ndimage.median_filter(size=3, mode="nearest"), without its overhead
+        p = np.concatenate((thr_s[:1], thr_s, thr_s[-1:]))
+        thr_s = _median_rows(np.stack((p[:-2], p[1:-1], p[2:])))
+    else:
+        thr_s = ndimage.median_filter(thr_s, size=k, mode="nearest")
+    tol = 0.25 * float(_median1d(sep[strong]))
     own = bimodal & (np.abs(thr - thr_s) <= tol)
     thr_f = np.interp(np.arange(ws), xs, np.where(own, thr, thr_s)).astype(np.float32)
     raw = small > thr_f[None, :]
@@ -347,8 +354,7 @@ def segment_heap(
         return np.zeros((hs, ws), dtype=bool), f
     tol = max(2, hs // 50)
     # a component reaches the base when its lowest row is at or below `bottom - tol`
-    cand = np.unique(labels[max(0, bottom - tol) :])
-    cand = cand[cand > 0]
+    cand = np.flatnonzero(np.bincount(labels[max(0, bottom - tol) :].ravel(), minlength=n)[1:]) + 1
     if cand.size == 0:
         cand = np.arange(1, n)
     if cand.size == 1:
@@ -369,8 +375,9 @@ def coarse_surface(mask: np.ndarray, scale: int, width: int) -> tuple[np.ndarray
     has : ndarray of bool, shape (width,)
         Whether the column holds heap.
     """
-    has_c = mask.any(axis=0)
-    top_c = np.argmax(mask, axis=0)
+    mask = np.asarray(mask, dtype=bool)
+    top_c = _first_true_rows(mask)
+    has_c = mask[top_c, np.arange(mask.shape[1])]  # the first True row is True iff there is one
     # the coarse edge row r holds the 50% crossing somewhere in [r*f - f/2, r*f + f/2 + f/2]
     y_c = top_c * scale - 0.5 + 0.5 * scale
     cols = np.minimum(np.arange(width) // scale, mask.shape[1] - 1)
@@ -383,77 +390,116 @@ def _iclip(a: np.ndarray, lo, hi) -> np.ndarray:
 
 
 def _smooth3(a: np.ndarray, passes: int) -> np.ndarray:
-    """``passes`` [1, 2, 1]/4 filters along axis 0, keeping only the rows filtered every time.
+    """``passes`` [1, 2, 1]/4 filters along axis 1, keeping only the samples filtered every time.
 
     Parameters
     ----------
-    a : ndarray, shape (n, W)
+    a : ndarray, shape (W, n)
     passes : int
 
     Returns
     -------
-    ndarray, shape (n - 2 * passes, W)
-        Rows ``passes .. n - passes - 1`` of the filtered ``a``.
+    ndarray, shape (W, n - 2 * passes)
+        Samples ``passes .. n - passes - 1`` of the filtered ``a``.
     """
     for _ in range(passes):
-        b = a[:-2] * 0.25
-        b += a[1:-1] * 0.5
-        b += a[2:] * 0.25
-        a = b
+        w, n = a.shape
+        # on the flat array (long contiguous loops); the samples straddling two columns are dropped
+        f = np.ascontiguousarray(a).reshape(-1)
+        b = f[:-2] * 0.25
+        b += f[1:-1] * 0.5
+        b += f[2:] * 0.25
+        a = np.lib.stride_tricks.as_strided(b, shape=(w, n - 2), strides=(n * b.itemsize, b.itemsize)).copy()
     return a
 
 
 def _flat_view(img: np.ndarray) -> tuple[np.ndarray, int]:
     """A 1-D view of a 2-D image and its row stride (elements): ``img[r, c]`` is ``flat[r * stride + c]``.
 
-    A region of interest cut from a frame is viewed in place, not copied.
+    A region of interest cut from a frame is viewed in place, not copied; other layouts are copied.
     """
     h, w = img.shape
     item = img.itemsize
     s0, s1 = img.strides
     if img.flags.c_contiguous:
-        return img.ravel(), w
+        return img.reshape(-1), w
     if s1 == item and s0 > 0 and s0 % item == 0 and s0 // item >= w:
         stride = s0 // item
-        flat = np.lib.stride_tricks.as_strided(img, shape=((h - 1) * stride + w,), strides=(item,), writeable=False)
-        return flat, stride
-    return np.ascontiguousarray(img).ravel(), w
+        return np.lib.stride_tricks.as_strided(img, shape=((h - 1) * stride + w,), strides=(item,),
+                                               writeable=False), stride
+    return np.ascontiguousarray(img).reshape(-1), w
 
 
-def _gather(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Image samples at given rows of every column, averaged over neighbouring columns.
+def _gather(img: np.ndarray, start: np.ndarray, n: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows ``start[c] .. start[c] + n - 1`` (clipped to the image) of every column c, averaged
+    over neighbouring columns; column-major (one column's samples contiguous).
 
     Parameters
     ----------
     img : ndarray, shape (H, W)
-    rows : ndarray of int, shape (n, W)
-        Row of each sample (``0 <= rows < H``), per column.
-    cols : ndarray of int, shape (W,)
-        ``arange(W)``.
+    start : ndarray of int, shape (W,)
+        First row per column.
+    n : int
+        Rows per column.
     width : int
-        Columns averaged: ``c - width//2 .. c + width//2``, clipped to the image.
+        Columns averaged: ``c - width//2 .. c + width//2``, clipped to the image, summed in this order.
 
     Returns
     -------
-    avg : ndarray of float32, shape (n, W)
-        The column average.
-    centre : ndarray, shape (n, W)
-        ``img[rows, cols]`` itself (the image's dtype).
+    avg : ndarray of float32, shape (W, n)
+        The column average (the sums as float32 arithmetic gives them, times ``1 / (2 (width//2) + 1)``).
+    centre : ndarray, shape (W, n)
+        ``img[rows, c]`` itself (the image's dtype).
     """
-    w = img.shape[1]
-    flat, stride = _flat_view(img)
-    # flat indexing: a 1-D take is several times faster than 2-D fancy indexing
-    idx = rows * stride + cols[None, :]
-    centre = np.take(flat, idx)
+    h, w = img.shape
+    cols = np.arange(w)
     half = max(0, int(width) // 2)
+    flat, stride = _flat_view(img)
+    item = flat.itemsize
+    neigh = [cols if d == 0 else _iclip(cols + d, 0, w - 1) for d in range(-half, half + 1)]
+    scale = np.float32(1.0 / (2 * half + 1))
+    if img.dtype in (np.uint8, np.float32) and n <= h and half <= 128:
+        # each column's rows are one strided run of the image: view all runs as the rows of a
+        # 2-D array and pick them with a 1-D index (no (n, W) index arithmetic)
+        runs = np.lib.stride_tricks.as_strided(flat, shape=(flat.size - (n - 1) * stride, n),
+                                               strides=(item, stride * item), writeable=False)
+        s0 = _iclip(start, 0, h - n)
+        base = s0 * stride
+        centre = runs[base + cols]
+        # uint8 sums are exact in uint16: one conversion then gives the float32 sums themselves
+        first = centre if neigh[0] is cols else runs[base + neigh[0]]
+        acc = first.astype(np.uint16 if img.dtype == np.uint8 else np.float32)
+        for nb in neigh[1:]:
+            acc += centre if nb is cols else runs[base + nb]
+        # runs leaving the image: the clipped rows are rows of the run moved inside, repeated
+        shift = start - s0
+        edge = np.flatnonzero(shift)
+        if edge.size:
+            for dv in np.unique(shift[edge]):
+                e = edge[shift[edge] == dv]
+                pick = np.clip(np.arange(n) + dv, 0, n - 1)
+                centre[e] = centre[e][:, pick]
+                acc[e] = acc[e][:, pick]
+        avg: np.ndarray = acc.astype(np.float32, copy=False)
+        return (avg if half == 0 else avg * scale), centre
+    # any dtype: flat indices of every sample, float32 accumulation
+    idx = _iclip(start[:, None] + np.arange(n)[None, :], 0, h - 1) * stride + cols[:, None]
+    centre = np.take(flat, idx)
     if half == 0:
         return centre.astype(np.float32), centre
-    exact_int = img.dtype == np.uint8 and half <= 128
-    # uint8 sums are exact in uint16, so one float conversion gives the float32 sum itself
-    acc = np.zeros(rows.shape, dtype=np.uint16 if exact_int else np.float32)
-    for d in range(-half, half + 1):
-        acc += centre if d == 0 else np.take(flat, idx + (np.clip(cols + d, 0, w - 1) - cols)[None, :])
-    return acc.astype(np.float32, copy=False) * np.float32(1.0 / (2 * half + 1)), centre
+    total: np.ndarray = np.zeros(idx.shape, dtype=np.float32)
+    for nb in neigh:
+        total += centre if nb is cols else np.take(flat, idx + (nb - cols)[:, None])
+    return total * scale, centre
+
+
+def _median1d(a: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D array (the same value), without its overhead."""
+    s = np.sort(a)
+    n = s.size
+    if np.isnan(s[-1]):  # NaN sorts last; np.median propagates it
+        return float(np.median(a))
+    return s[n // 2] if n % 2 else (s[n // 2 - 1] + s[n // 2]) / 2
 
 
 def _median_rows(a: np.ndarray) -> np.ndarray:
@@ -480,13 +526,46 @@ def _median_rows(a: np.ndarray) -> np.ndarray:
     return np.median(a, axis=0)
 
 
+def _first_true_rows(a: np.ndarray) -> np.ndarray:
+    """``np.argmax(a, axis=0)`` of a boolean array (first True row per column, 0 where none).
+
+    Parameters
+    ----------
+    a : ndarray of bool, shape (n, W)
+
+    Returns
+    -------
+    ndarray of int, shape (W,)
+    """
+    if a.shape[0] >= 16 and a.shape[1] >= 2:
+        # argmax along the contiguous axis of a transposed copy is about twice as fast
+        at = cv2.transpose(np.ascontiguousarray(a).view(np.uint8))
+        if at.shape == a.shape[::-1]:
+            return np.argmax(at.view(bool), axis=1)
+    return np.argmax(a, axis=0)
+
+
 def _first_crossing(band: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index ``i >= 1`` of the first sample from the top at or above ``t`` per column, and whether there is one."""
-    above = band >= t[None, :]
-    i1 = np.argmax(above, axis=0)
+    """First sample at or above a level, per column, searching from the top.
+
+    Parameters
+    ----------
+    band : ndarray, shape (W, n)
+        Column-major samples (``band[c, i]``: sample i of column c, from the top).
+    t : ndarray, shape (W,)
+        Level per column.
+
+    Returns
+    -------
+    i1 : ndarray of int, shape (W,)
+        Index of the first sample ``>= t``, at least 1 (1 where there is none).
+    found : ndarray of bool, shape (W,)
+        Whether there is a crossing: a first sample above ``t`` at index >= 1.
+    """
+    i1 = np.argmax(band >= t[:, None], axis=1)
     # argmax is 0 both when the first sample is above and when none is: either way no crossing
     found = i1 > 0
-    return _iclip(i1, 1, band.shape[0] - 1), found
+    return _iclip(i1, 1, band.shape[1] - 1), found
 
 
 def refine_surface(
@@ -569,64 +648,80 @@ def refine_surface(
     # smooth a band `smooth_passes` rows taller on each side, so every kept row is filtered
     # alike wherever the band starts (shift equivariance)
     sp = int(max(0, smooth_passes))
-    rows_x = _iclip(top[None, :] + np.arange(-sp, 2 * hw + 1 + sp)[:, None], 0, h - 1)
-    avg, centre = _gather(img, rows_x, cols, smooth_columns)
-    band = _smooth3(avg, sp)  # rows top .. top + 2 hw, float32
+    avg, centre = _gather(img, top - sp, 2 * hw + 1 + 2 * sp, smooth_columns)
+    # the band, column-major: bt[c, i] is row top[c] + i of column c (float32); a column's
+    # samples are contiguous, so per-column windows are cheap views
+    bt = _smooth3(avg, sp)
+    n_b = bt.shape[1]
+    btf = bt.reshape(-1)
+    cb = cols * n_b  # flat index of each column's first band row
     m = max(2, hw // 4)
-    # noise of the raw image, from the band's unsmoothed top rows (background)
-    raw_top = centre[sp : sp + max(4, hw // 2)].astype(np.float32)
+    # noise of the raw image, from the band's unsmoothed top rows (background); row-major, so
+    # that the std sums in the same order as ever
+    raw_top = np.ascontiguousarray(centre[:, sp : sp + max(4, hw // 2)].T, dtype=np.float32)
     noise_c = raw_top.std(axis=0, ddof=1)
-    noise = float(np.median(noise_c[inside])) if inside.any() else float("nan")
-    n_b = band.shape[0]
+    noise = float(_median1d(noise_c[inside])) if inside.any() else float("nan")
     if floor is not None:
         # last band row lying wholly above the plate
         fl = np.floor(np.asarray(floor, dtype=np.float64) - top - 0.5)
         last = np.clip(np.where(np.isfinite(fl), fl, n_b - 1), -1, n_b - 1).astype(np.int64)
     else:
         last = np.full(w, n_b - 1, dtype=np.int64)
-    bflat = band.ravel()
-    b0 = _median_rows(band[:m])
+    b0 = _median_rows(bt[:, :m].T)
     # first heap level: the band's lowest rows above the plate
     low_rows = _iclip(last[None, :] - np.arange(m)[:, None], 0, n_b - 1)
-    a0 = _median_rows(bflat[low_rows * w + cols[None, :]])
-    i1, found = _first_crossing(band, 0.5 * (a0 + b0))
+    a0 = _median_rows(btf[cb[None, :] + low_rows])
+    i1, found = _first_crossing(bt, 0.5 * (a0 + b0))
     # local levels around the crossing, then the crossing again, iterated to a fixed point so
     # the result does not depend on where the band starts. A column's update depends on its
     # own crossing only, so once it repeats it stays: later passes visit the moving columns only
-    win_off = np.arange(2 * k + 2)[:, None]
-    sel = cols
-    a = b = t = f2 = None
-    for it in range(4):
-        i_s = i1 if it == 0 else i1[sel]
-        last_s = last if it == 0 else last[sel]
-        ib = _iclip(i_s - 1 - k, 1, n_b - 1)
-        ia = _iclip(np.minimum(i_s + k, last_s - 1), 0, n_b - 2)  # near the plate: as low as possible
-        b_s = 0.5 * (bflat[ib * w + sel] + bflat[(ib - 1) * w + sel])
-        a_s = 0.5 * (bflat[ia * w + sel] + bflat[_iclip(np.minimum(ia + 1, last_s), 0, n_b - 1) * w + sel])
+    nw = 2 * k + 2
+    if n_b >= nw:
+        windows = np.lib.stride_tricks.as_strided(btf, shape=(btf.size - nw + 1, nw),
+                                                  strides=(btf.itemsize, btf.itemsize), writeable=False)
+    else:  # a band shorter than the window: rows wrap around, as negative indices always did
+        windows = None
+    last_m1 = last - 1
+    ar_nw = np.arange(nw)
+
+    def levels(i_s: np.ndarray, cb_s: np.ndarray, last_s: np.ndarray, last_m1_s: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Local background b, heap a, mid level t, crossing found and new crossing of some columns."""
+        d = i_s - (1 + k)
+        ib = cb_s + _iclip(d, 1, n_b - 1)
+        ia = _iclip(np.minimum(i_s + k, last_m1_s), 0, n_b - 2)  # near the plate: as low as possible
+        b_s = 0.5 * (btf[ib] + btf[ib - 1])
+        a_s = 0.5 * (btf[cb_s + ia] + btf[cb_s + _iclip(np.minimum(ia + 1, last_s), 0, n_b - 1)])
         t_s = 0.5 * (a_s + b_s)
-        lo = _iclip(i_s - 1 - k, 0, n_b - 2 * k - 2)
-        j1, f2_s = _first_crossing(bflat[(lo[None, :] + win_off) * w + sel], t_s)
-        new = lo + j1
-        if it == 0:
-            a, b, t, f2, i1 = a_s, b_s, t_s, f2_s, new
-            moved = new != i_s
+        lo = _iclip(d, 0, n_b - nw)
+        if windows is not None:
+            pw = windows[cb_s + lo]
         else:
-            a[sel], b[sel], t[sel], f2[sel] = a_s, b_s, t_s, f2_s
-            moved = new != i_s
-            i1[sel] = new
-        if not moved.any():
+            pw = btf[cb_s[:, None] + (lo[:, None] + ar_nw[None, :]) % n_b]
+        j1, f2_s = _first_crossing(pw, t_s)
+        return a_s, b_s, t_s, f2_s, lo + j1
+
+    a, b, t, f2, new = levels(i1, cb, last, last_m1)
+    sel = np.flatnonzero(new != i1)
+    i1 = new
+    for _ in range(3):  # four evaluations at most, as ever
+        if sel.size == 0:
             break
+        a[sel], b[sel], t[sel], f2[sel], new = levels(i1[sel], cb[sel], last[sel], last_m1[sel])
+        moved = new != i1[sel]
+        i1[sel] = new
         sel = sel[moved]
     # flag, don't guess: the heap level must be measurable k px below the edge, above the plate
     found &= f2 & (i1 - 1 - k >= 1) & (i1 + k + 1 < n_b) & (last >= i1 + 2)
     contrast = a - b
     sd_ref = max(noise, 0.5) if math.isfinite(noise) else 0.5
     ok = inside & found & (contrast > min_contrast * sd_ref / math.sqrt(max(1, smooth_columns)))
-    p1 = bflat[i1 * w + cols]
-    p0 = bflat[(i1 - 1) * w + cols]
+    p1 = btf[cb + i1]
+    p0 = btf[cb + (i1 - 1)]
     denom = p1 - p0
     frac = np.where(denom > 0, (t - p0) / np.where(denom > 0, denom, 1.0), 0.5)
     y_lin = top + (i1 - 1) + frac
+    band = bt.T  # (n_b, W) view for the other methods
     if method == "threshold":
         y = top + i1 - 0.5
     elif method == "linear":

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pileimg import surface
 from pileimg.errors import InputError
 from pileimg.surface import (
     DEFAULT_METHOD,
@@ -232,3 +233,88 @@ def test_refine_surface_flags_low_contrast_columns():
     assert not ok[105:145].any()
     assert ok[:95].all() and ok[155:].all()
     assert 0.5 < noise < 2.0
+
+
+# --- the fast building blocks against plain numpy references --------------------------------
+
+
+def _gather_reference(img: np.ndarray, start: np.ndarray, n: int, width: int) -> np.ndarray:
+    """Column averages of clipped rows, summed in float32 from the leftmost column (the definition)."""
+    h, w = img.shape
+    half = width // 2
+    rows = np.clip(start[None, :] + np.arange(n)[:, None], 0, h - 1)
+    cols = np.arange(w)
+    acc = np.zeros(rows.shape, dtype=np.float32)
+    for d in range(-half, half + 1):
+        acc += img[rows, np.clip(cols + d, 0, w - 1)[None, :]]
+    return (acc * np.float32(1.0 / (2 * half + 1))).T
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32, np.float64])
+@pytest.mark.parametrize("width", [1, 3, 5])
+def test_gather_matches_the_reference_bit_for_bit(dtype, width):
+    rng = np.random.default_rng(width)
+    frame = rng.integers(0, 256, (90, 130)).astype(dtype)
+    img = frame[7:83, 5:121]  # a region of interest: a strided view, not a copy
+    h, w = img.shape
+    n = 21
+    start = rng.integers(-6, h - n + 7, w)  # some runs leave the image at the top or bottom
+    avg, centre = surface._gather(img, start, n, width)
+    assert avg.dtype == np.float32 and avg.shape == (w, n)
+    np.testing.assert_array_equal(avg, _gather_reference(img, start, n, width))
+    rows = np.clip(start[:, None] + np.arange(n)[None, :], 0, h - 1)
+    np.testing.assert_array_equal(centre, img[rows, np.arange(w)[:, None]])
+
+
+def test_smooth3_matches_the_reference():
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(50, 17)).astype(np.float32)
+    for passes in (0, 1, 2):
+        ref = a.T.copy()
+        for _ in range(passes):
+            b = ref.copy()
+            b[1:-1] = 0.25 * ref[:-2] + 0.5 * ref[1:-1] + 0.25 * ref[2:]
+            ref = b
+        ref = ref[passes: ref.shape[0] - passes].T
+        np.testing.assert_array_equal(surface._smooth3(a, passes), ref)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 7])
+def test_median_helpers_match_numpy(n):
+    rng = np.random.default_rng(n)
+    a = rng.integers(0, 6, (n, 300)).astype(np.float32) / 3  # many ties
+    np.testing.assert_array_equal(surface._median_rows(a), np.median(a, axis=0))
+    for m in (1, 2, 5, 64, 65):
+        v = rng.normal(size=m).astype(np.float32)
+        assert surface._median1d(v) == np.median(v)
+    assert np.isnan(surface._median1d(np.array([1.0, np.nan, 2.0], np.float32)))
+
+
+def test_first_true_rows_is_argmax():
+    rng = np.random.default_rng(4)
+    for shape in ((5, 40), (40, 300), (250, 1)):
+        a = rng.random(shape) > 0.9
+        a[:, ::7] = False  # columns without any True
+        np.testing.assert_array_equal(surface._first_true_rows(a), np.argmax(a, axis=0))
+
+
+def test_roi_view_and_copy_give_the_same_surface():
+    img, truth = render_frame(_moderate_scene(), 0.0, rng=np.random.default_rng(6))
+    roi = (30, 40, 770, 540)
+    a = extract_surface(img, roi=roi, base_y=truth.base_y_px)
+    copy = np.ascontiguousarray(img[roi[1]:roi[3], roi[0]:roi[2]])
+    b = extract_surface(copy, base_y=truth.base_y_px - roi[1])
+    np.testing.assert_array_equal(a.valid, b.valid)
+    np.testing.assert_array_equal(a.y, b.y + roi[1])
+
+
+def test_largest_component_reaching_the_base_is_the_heap():
+    img = np.full((200, 240), 30, np.uint8)
+    img[40:200, 20:60] = 200  # reaches the base, smaller
+    img[90:200, 100:220] = 200  # reaches the base, larger
+    img[10:30, 150:230] = 200  # larger than the first, but floating
+    mask, f = surface.segment_heap(img, scale=4)
+    assert mask[-1, 110 // f] and not mask[-1, 40 // f] and not mask[20 // f, 190 // f]
+    img[150:200] = 30  # nothing reaches the base: the largest component
+    mask, f = surface.segment_heap(img, scale=4)
+    assert mask[100 // f, 150 // f] and not mask[20 // f, 190 // f]
