@@ -138,8 +138,7 @@ def test_parse_frames():
 
 def test_sample_data_analyze(tmp_path):
     sample = Path(__file__).resolve().parents[2] / "data_samples"
-    if not (sample / "heap.avi").is_file():
-        pytest.skip("data_samples not generated")
+    assert (sample / "heap.avi").is_file(), "data_samples/ is part of the repository"
     out = tmp_path / "lead"
     assert main(["analyze", str(sample / "heap.avi"), "--scene", str(sample / "scene.toml"), "--out", str(out),
                  "--frames", "0:40:8", "-q"]) == 0
