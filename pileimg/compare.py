@@ -97,6 +97,8 @@ def compare_tables(
     exp_eta: float | None = None,
     sim_eta: float | None = None,
     models: tuple[str, ...] = ("dry", "wet"),
+    bootstrap: int = 200,
+    seed: int = 0,
 ) -> Comparison:
     """Fit both tables with the same fitter and tabulate the parameters in grain units.
 
@@ -109,14 +111,20 @@ def compare_tables(
     exp_eta, sim_eta : float, optional
         Blocking probability, for c' of the wet model (known for simulations).
     models : tuple of {"dry", "wet"}
+    bootstrap : int
+        Resamples of whole profiles for the ci95 (0: the fitter's covariance, which assumes
+        independent residuals and is too narrow when points along a profile are correlated).
+    seed : int
+        Seed of the bootstrap.
     """
     if exp_grain_size <= 0 or sim_grain_size <= 0:
         raise InputError("grain sizes must be positive")
     rows: list[dict[str, Any]] = []
     fits: dict[str, FitResult] = {}
     for model in models:
-        exp_fit = fit_profiles(experiment, model=model, grain_size=exp_grain_size, eta=exp_eta if model == "wet" and exp_eta else None)
-        sim_fit = fit_profiles(simulation, model=model, grain_size=sim_grain_size, eta=sim_eta if model == "wet" and sim_eta else None)
+        boot = {"bootstrap": bootstrap, "rng": seed} if bootstrap else {}
+        exp_fit = fit_profiles(experiment, model=model, grain_size=exp_grain_size, eta=exp_eta if model == "wet" and exp_eta else None, **boot)
+        sim_fit = fit_profiles(simulation, model=model, grain_size=sim_grain_size, eta=sim_eta if model == "wet" and sim_eta else None, **boot)
         assert isinstance(exp_fit, FitResult) and isinstance(sim_fit, FitResult)
         fits[f"experiment_{model}"], fits[f"simulation_{model}"] = exp_fit, sim_fit
         for q in _QUANTITIES:
@@ -128,7 +136,8 @@ def compare_tables(
                 continue
             rows.append(
                 {"model": model, "quantity": q, "experiment": e[0], "experiment_ci95_low": e[1], "experiment_ci95_high": e[2],
-                 "simulation": s[0], "simulation_ci95_low": s[1], "simulation_ci95_high": s[2]}
+                 "simulation": s[0], "simulation_ci95_low": s[1], "simulation_ci95_high": s[2],
+                 "ci95_from": f"bootstrap over profiles, B = {bootstrap}" if bootstrap else "fitter covariance"}
             )
         rows.append(
             {"model": model, "quantity": "aic", "experiment": exp_fit.aic, "simulation": sim_fit.aic}
@@ -167,6 +176,8 @@ def compare_run_dirs(
     out_dir: str | os.PathLike[str],
     model: str = "both",
     exp_grain_size: float | None = None,
+    bootstrap: int = 200,
+    seed: int = 0,
 ) -> Path:
     """``pileimg compare``: fit the profiles of two run directories and write the comparison.
 
@@ -187,7 +198,8 @@ def compare_run_dirs(
         raise InputError(f"{exp.path}: the experiment's grain size is unknown; give --exp-grain-size (cm) or set [material] grain_size_cm in the scene")
     exp_profiles = exp.profiles_aligned if exp.profiles_aligned is not None else exp.profiles
     models = ("dry", "wet") if model == "both" else (model,)
-    record = RunRecord("compare", parameters={"exp_dir": str(exp.path), "sim_dir": str(sim.path), "models": list(models), "exp_grain_size_cm": float(l_exp)})
+    record = RunRecord("compare", parameters={"exp_dir": str(exp.path), "sim_dir": str(sim.path), "models": list(models), "exp_grain_size_cm": float(l_exp),
+                                                          "bootstrap": bootstrap}, seed=seed if bootstrap else None)
     with record.timer.stage("fit"):
         cmp = compare_tables(
             exp_profiles,  # type: ignore[arg-type]
@@ -195,6 +207,8 @@ def compare_run_dirs(
             exp_grain_size=float(l_exp),
             sim_eta=_float_or_none(find_parameter(sim.run, "eta")),
             models=models,
+            bootstrap=bootstrap,
+            seed=seed,
         )
     out = Path(out_dir)
     write_table(cmp.table, out / "compare.csv", meta={"normalisation": "lengths in grain sizes l"})

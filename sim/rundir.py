@@ -50,8 +50,12 @@ def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: Si
     return save_npz(path, arrays)
 
 
-def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_width: float) -> None:
-    """Eq. (3) with γ = √3 on the final profiles (the paper's Fig. 3): fit.json, residuals.csv, deviation.csv."""
+def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_width: float, seed: int) -> None:
+    """Eq. (3) with γ = √3 on the final profiles (the paper's Fig. 3): fit.json, residuals.csv, deviation.csv.
+
+    The ci95 come from resampling whole profiles: points along one profile are correlated, so
+    the fitter's covariance (independent residuals) would be several times too narrow.
+    """
     import warnings
 
     from pileimg.average import deviation_profile
@@ -64,7 +68,8 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            fit = fit_profiles(final, model="dry", gamma=math.sqrt(3.0), units="lattice")
+            boot = {"bootstrap": 200, "rng": seed} if final.n_profiles >= 4 else {}
+            fit = fit_profiles(final, model="dry", gamma=math.sqrt(3.0), units="lattice", **boot)
     except InputError as exc:
         record.skipped("fit", f"dry fit of the final profiles impossible: {exc}")
         return
@@ -77,7 +82,7 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
     write_json_atomic(out / "fit.json", fit.summary())
     write_table(fit.residual_table(), out / "residuals.csv", meta={"units": {"h": "lattice", "residual": "lattice"}})
     write_table(deviation, out / "deviation.csv", meta={"units": {"h": "lattice", "mean": "lattice", "std": "lattice"}})
-    record.ran("fit", f"eq. (3) with gamma = sqrt(3) on {len(fit.groups)} final profiles"
+    record.ran("fit", f"eq. (3) with gamma = sqrt(3) on {len(fit.groups)} final profiles, ci95 by {fit.method}"
                f"{' (' + '; '.join(str(w.message) for w in caught) + ')' if caught else ''}")
     record.ran("average", f"delta(h) with each profile's fitted h_m, bins of {bin_width:g} lattice units")
 
@@ -217,7 +222,7 @@ def simulate_to_dir(
             write_lattice(out / f"lattice_{s.index}.npz", s, params)
 
     with record.timer.stage("fit"):
-        _fit_final_profiles(ens, out, record, bin_width=kink_bin)
+        _fit_final_profiles(ens, out, record, bin_width=kink_bin, seed=seed)
 
     errors = ens.conservation_errors()
     if errors:

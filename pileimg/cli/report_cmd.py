@@ -7,6 +7,7 @@ import logging
 from pathlib import Path
 
 from pileimg.cli import add_common, show_progress
+from pileimg.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--model", choices=("dry", "wet", "both"), default="both", help="tail model(s) to fit (default both)")
     p.add_argument("--exp-grain-size", type=float, default=None, metavar="L_CM", help="experiment grain size in cm (default: from the run's scene)")
+    p.add_argument("--bootstrap", type=int, default=200, metavar="B",
+                   help="ci95 from B resamples of whole profiles (default 200; 0: the fitter's covariance, too narrow for correlated residuals)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
     add_common(p)
     p.set_defaults(func=_compare)
 
@@ -82,7 +86,10 @@ def _report(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from pileimg.compare import compare_run_dirs
 
-    compare_run_dirs(args.exp_dir, args.sim_dir, out_dir=args.out, model=args.model, exp_grain_size=args.exp_grain_size)
+    if args.bootstrap < 0:
+        raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    compare_run_dirs(args.exp_dir, args.sim_dir, out_dir=args.out, model=args.model, exp_grain_size=args.exp_grain_size,
+                     bootstrap=args.bootstrap, seed=args.seed)
     return 0
 
 

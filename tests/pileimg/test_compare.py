@@ -95,3 +95,24 @@ def test_compare_without_grain_size_is_one_line_error(tmp_path, capsys):
     assert main(["compare", str(exp), str(sim), "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err
     assert "grain size is unknown" in err and err.count("\n") == 1
+
+
+def test_bootstrap_intervals_account_for_correlated_profiles():
+    # Each profile carries its own smooth error (correlated along h): the fitter's covariance,
+    # which assumes independent residuals, is too narrow; resampling whole profiles is not.
+    rng = np.random.default_rng(11)
+    h = np.geomspace(0.05, 7.5, 200)
+    hs, xs, ts = [], [], []
+    for t in range(12):
+        hs.append(h)
+        xs.append(EXP.x_of_h(h) + rng.normal(0, 0.02) * np.log(8.0 / h) + rng.normal(0, 0.002, h.size))
+        ts.append(np.full(h.size, float(t)))
+    table = make_profile_table(np.concatenate(hs), np.concatenate(xs), time=np.concatenate(ts), units="cm")
+    boot = compare_tables(table, table, exp_grain_size=0.2, models=("dry",), bootstrap=300, seed=5).table
+    plain = compare_tables(table, table, exp_grain_size=0.2, models=("dry",), bootstrap=0).table
+    row = lambda t: t[(t["quantity"] == "l_e_over_l")].iloc[0]  # noqa: E731
+    width = lambda r: r["experiment_ci95_high"] - r["experiment_ci95_low"]  # noqa: E731
+    assert row(boot)["ci95_from"].startswith("bootstrap over profiles")
+    assert row(plain)["ci95_from"] == "fitter covariance"
+    assert width(row(boot)) > 3 * width(row(plain))
+    assert row(boot)["experiment_ci95_low"] < 0.75 < row(boot)["experiment_ci95_high"]
