@@ -99,7 +99,11 @@ def deviation_profile(
     hh = np.asarray(h, dtype=float)
     if (bin_width is None) == (edges is None):
         raise InputError("give exactly one of bin_width and edges")
-    e = bin_edges(hh, float(bin_width)) if edges is None else np.asarray(edges, dtype=float)
+    if edges is None:
+        assert bin_width is not None  # exactly one of the two is given (checked above)
+        e = bin_edges(hh, float(bin_width))
+    else:
+        e = np.asarray(edges, dtype=float)
     if e.ndim != 1 or e.size < 2 or not np.all(np.isfinite(e)) or np.any(np.diff(e) <= 0):
         raise InputError("edges must be a finite, strictly increasing 1-D array of at least 2 values")
     ok = np.isfinite(hh) & np.isfinite(d) & (hh >= e[0]) & (hh <= e[-1])

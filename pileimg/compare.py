@@ -122,7 +122,7 @@ def compare_tables(
     rows: list[dict[str, Any]] = []
     fits: dict[str, FitResult] = {}
     for model in models:
-        boot = {"bootstrap": bootstrap, "rng": seed} if bootstrap else {}
+        boot: dict[str, Any] = {"bootstrap": bootstrap, "rng": seed} if bootstrap else {}
         exp_fit = fit_profiles(experiment, model=model, grain_size=exp_grain_size, eta=exp_eta if model == "wet" and exp_eta else None, **boot)
         sim_fit = fit_profiles(simulation, model=model, grain_size=sim_grain_size, eta=sim_eta if model == "wet" and sim_eta else None, **boot)
         assert isinstance(exp_fit, FitResult) and isinstance(sim_fit, FitResult)

@@ -73,8 +73,8 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}: expected a list, got {value!r}")
-        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
-        item = args[0] if args else Any
+        item_args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        item = item_args[0] if item_args else Any
         items = [_coerce(v, item, where) for v in value]
         return tuple(items) if origin is tuple else items
     if hint is bool:

@@ -199,6 +199,7 @@ def zero_crossings_coef(A: float, B: float, C: float, D: float) -> NDArray[np.fl
             sa, sb = -1.0, 1.0
         # Expand geometrically towards the open end(s), within exp's range (|s| < 700).
         if sa is None:
+            assert sb is not None  # both open ends were handled above
             sa = sb - 1.0
         if sb is None:
             sb = sa + 1.0

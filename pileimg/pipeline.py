@@ -31,16 +31,17 @@ edge of the region of interest is flagged per frame.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
 import shutil
 import time as _time
 import warnings
-from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -125,7 +126,8 @@ class FrameResult:
     status: str = "ok"
     reason: str = ""
     surface: Surface | None = None
-    profiles: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    # dataclasses.field: the attribute ``field`` above shadows the name in this class body
+    profiles: dict[str, tuple[np.ndarray, np.ndarray]] = dataclasses.field(default_factory=dict)
     apex_u_cm: float = float("nan")
     h_apex_cm: float = float("nan")
     image: np.ndarray | None = None
@@ -700,7 +702,7 @@ def analyze_table(
             ran("common-axis", f"x measured from the median apex of {len(ap)} frames (u = {u_axis:.4g} {unit})")
     src = aligned.copy()
     for side, sub in src.groupby("side", sort=True):
-        keys = sorted(sub.groupby(["sample", "time"]).groups.keys())
+        keys = sorted(cast("Iterable[tuple[str, float]]", sub.groupby(["sample", "time"]).groups.keys()))
         profiles = []
         for key in keys:
             g = sub[(sub["sample"] == key[0]) & (sub["time"] == key[1])]

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -64,7 +64,7 @@ class ProfileTable:
 
     def groups(self) -> list[tuple[tuple[str, float, str], pd.DataFrame]]:
         """The individual profiles, keyed by ``(sample, time, side)``, in sorted order."""
-        return [(tuple(k), g) for k, g in self.data.groupby(list(_KEYS), sort=True, observed=True)]
+        return [(cast("tuple[str, float, str]", tuple(k)), g) for k, g in self.data.groupby(list(_KEYS), sort=True, observed=True)]
 
     @property
     def n_profiles(self) -> int:

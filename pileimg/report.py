@@ -14,7 +14,7 @@ import json
 import logging
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -183,7 +183,7 @@ def _fit_sections(r: RunOutputs, unit: str) -> str:
         if df["aic"].notna().any():
             aic = df["aic"].astype(float)
             df["Δaic"] = aic - aic.min()
-            best = df.loc[aic.idxmin(), "fit"]
+            best = df.loc[cast(int, aic.idxmin()), "fit"]  # df has a RangeIndex
             label = f" ({_e(dataset)})" if dataset else ""
             out.append(f"<h3>Model comparison (AIC){label}</h3>" + _table_html(df))
             out.append(f"<p>Lowest AIC: <code>{_e(best)}</code> (ΔAIC &gt; 10 is strong evidence against a model).</p>")

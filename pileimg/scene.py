@@ -48,7 +48,7 @@ class SceneSection:
     px_per_cm_x: float | None = None
     px_per_cm_y: float | None = None
     base_y_px: float | None = None
-    roi: tuple[int, ...] | None = None
+    roi: tuple[int, int, int, int] | None = None
     background: str | None = None
     interlaced: bool = False
     sides: tuple[str, ...] | None = None

@@ -30,9 +30,11 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 from scipy import ndimage, special
 
 from pileimg.errors import InputError
@@ -345,8 +347,9 @@ def segment_heap(
     m = raw.view(np.uint8)
     # opening with a horizontal 3-px line: removes specks and thin vertical lines (glass-edge
     # reflections) but keeps the thin foot of the heap; closing fills gaps between grains
-    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((1, 3), np.uint8))
-    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    # cv2's stubs type every image as MatLike; morphology keeps the uint8 dtype
+    m = cast("NDArray[np.uint8]", cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((1, 3), np.uint8)))
+    m = cast("NDArray[np.uint8]", cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)))
     # plain labelling is several times faster than WithStats; the only statistics needed
     # (which components reach the base, and their areas when several do) are cheap to get here
     n, labels = cv2.connectedComponents(m, connectivity=8)

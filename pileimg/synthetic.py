@@ -45,7 +45,7 @@ import os
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -491,7 +491,9 @@ def _clean_image(scene: HeapScene, shift_px: float, texture: NDArray[np.float32]
     if gy:
         img *= (1.0 + gy * (np.arange(H, dtype=np.float32) / max(H - 1, 1) - 0.5)).astype(np.float32)[:, None]
     if scene.blur_sigma_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), scene.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+        # cv2's stubs type every image as MatLike; the blur keeps the 2-D float32 image
+        img = cast("np.ndarray[tuple[int, int], np.dtype[np.float32]]",
+                   cv2.GaussianBlur(img, (0, 0), scene.blur_sigma_px, borderType=cv2.BORDER_REPLICATE))
     return img
 
 
@@ -564,7 +566,9 @@ def render_frame(
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(scene.jpeg_quality)])
         if not ok:  # pragma: no cover
             raise InputError("JPEG encoding failed")
-        out = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        decoded = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        assert decoded is not None  # the buffer was just encoded from a valid image
+        out = cast("NDArray[np.uint8]", decoded)
     return out, truth
 
 

@@ -7,6 +7,17 @@ results never depend on the numba thread count.
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 __all__ = ["JIT"]
 
-JIT: dict[str, object] = dict(nopython=True, cache=True, nogil=True)
+
+class _JitOptions(TypedDict):
+    """The keyword arguments passed to ``numba.jit`` (typed, so ``jit(**JIT)`` type-checks)."""
+
+    nopython: bool
+    cache: bool
+    nogil: bool
+
+
+JIT: _JitOptions = dict(nopython=True, cache=True, nogil=True)

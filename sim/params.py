@@ -24,7 +24,7 @@ SIDE_WALLS = ("reflect", "open")
 def _check_int(name: str, value: Any, lo: int, hi: int | None = None) -> None:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise InputError(f"{name} must be an integer, got {value!r}")
-    if value < lo or (hi is not None and value > hi):
+    if int(value) < lo or (hi is not None and int(value) > hi):  # int() of an Integral is exact
         rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
         raise InputError(f"{name} must be {rng}, got {value}")
 

@@ -68,7 +68,7 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            boot = {"bootstrap": 200, "rng": seed} if final.n_profiles >= 4 else {}
+            boot: dict[str, Any] = {"bootstrap": 200, "rng": seed} if final.n_profiles >= 4 else {}
             fit = fit_profiles(final, model="dry", gamma=math.sqrt(3.0), units="lattice", **boot)
     except InputError as exc:
         record.skipped("fit", f"dry fit of the final profiles impossible: {exc}")

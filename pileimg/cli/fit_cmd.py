@@ -58,7 +58,7 @@ def _finite(text: str) -> float:
     return v
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``fit`` sub-command."""
     p = subparsers.add_parser(
         "fit",

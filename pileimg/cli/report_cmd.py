@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from pileimg.cli import add_common, show_progress
 from pileimg.errors import InputError
@@ -32,7 +34,7 @@ _BENCH_EXAMPLES = """examples:
 """
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the report, compare, demo and bench sub-commands."""
     fmt = argparse.RawDescriptionHelpFormatter
 
@@ -93,7 +95,7 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stage_bar(args: argparse.Namespace, names: list[str], desc: str):  # type: ignore[no-untyped-def]
+def _stage_bar(args: argparse.Namespace, names: list[str], desc: str) -> tuple[Any, Callable[[str], None] | None]:
     """A tqdm bar over named stages (None with -q or off a terminal) and its on_stage callback."""
     if not show_progress(args):
         return None, None

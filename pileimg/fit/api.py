@@ -6,7 +6,7 @@ import logging
 import math
 import time
 import warnings
-from typing import Any, overload
+from typing import Any, Protocol, TypedDict, cast, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,6 +24,33 @@ log = logging.getLogger(__name__)
 
 METHODS: tuple[str, ...] = ("linear", "odr", "nls")
 MODELS: tuple[str, ...] = ("dry", "wet")
+
+
+class _FitInput(Protocol):
+    """What :func:`_fit_coef` reads: :class:`_Data`, or a bootstrap resample of it."""
+
+    @property
+    def h(self) -> NDArray[np.float64]: ...
+    @property
+    def x(self) -> NDArray[np.float64]: ...
+    @property
+    def gidx(self) -> NDArray[np.intp]: ...
+    @property
+    def G(self) -> int: ...
+    @property
+    def w(self) -> NDArray[np.float64]: ...
+    @property
+    def sigma(self) -> NDArray[np.float64] | None: ...
+    @property
+    def sigma_h(self) -> NDArray[np.float64] | None: ...
+
+
+class _CoefOpts(TypedDict):
+    """Keyword options shared by :func:`_fit_coef` and the bootstrap."""
+
+    wet: bool
+    B_fixed: float | None
+    absolute_sigma: bool
 
 
 class _Data:
@@ -134,8 +161,10 @@ class _Data:
             if self.w_const is not None:
                 self._w = np.full(self.h.size, self.w_const)
             else:
+                sigma = self.sigma
+                assert sigma is not None  # w_const is None only when an array sigma was given
                 with np.errstate(over="ignore", divide="ignore"):
-                    self._w = 1.0 / self.sigma**2
+                    self._w = 1.0 / sigma**2
         return self._w
 
     @staticmethod
@@ -281,7 +310,7 @@ def fit_tail(
     data = _Data(h, x, groups=groups, sigma=sigma, sigma_h=sigma_h, hmin=hmin, need_positive=not fit_h0, n_shared=n_shared)
     # Known sigmas are taken as absolute (sigma_h counts for the methods that use it).
     absolute = sigma is not None or (method != "linear" and sigma_h is not None)
-    opts = {"wet": wet, "B_fixed": B_fixed, "absolute_sigma": absolute}
+    opts: _CoefOpts = {"wet": wet, "B_fixed": B_fixed, "absolute_sigma": absolute}
 
     fit = _fit_coef(data, method=method, fit_h0=fit_h0, **opts)
     h0 = fit.value("h0")
@@ -341,7 +370,7 @@ def fit_tail(
     return res
 
 
-def _fit_coef(data: _Data, *, method: str, fit_h0: bool, wet: bool, B_fixed: float | None, absolute_sigma: bool) -> CoefFit:
+def _fit_coef(data: _FitInput, *, method: str, fit_h0: bool, wet: bool, B_fixed: float | None, absolute_sigma: bool) -> CoefFit:
     """Coefficient fit by the chosen method (shared by :func:`fit_tail` and the bootstrap)."""
     if fit_h0:
         from pileimg.fit.nonlinear import fit_h0_varpro
@@ -357,11 +386,9 @@ def _fit_coef(data: _Data, *, method: str, fit_h0: bool, wet: bool, B_fixed: flo
     if method == "odr":
         # A missing one of sigma / sigma_h defaults to the other (geometric orthogonal distance).
         sx, sh = data.sigma, data.sigma_h
-        if sx is None and sh is None:
-            sx = sh = np.ones(data.h.size)
-        elif sx is None:
-            sx = sh
-        elif sh is None:
+        if sx is None:
+            sx = sh if sh is not None else np.ones(data.h.size)
+        if sh is None:
             sh = sx
         return nonlinear.fit_odr(data.h, data.x, data.gidx, data.G, sx, sh, start=lin, absolute_sigma=absolute_sigma)
     sh = data.sigma_h
@@ -404,7 +431,7 @@ def fit_profiles(
     if by is not None:
         out: dict[str, FitResult] = {}
         for value, sub in df.groupby(by, sort=True, observed=True):
-            label = time_label(value) if by == "time" else str(value)
+            label = time_label(cast(float, value)) if by == "time" else str(value)
             out[label] = fit_profiles(ProfileTable(sub.reset_index(drop=True), table.meta), model=model, **kw)
         return out
     return fit_tail(df["h"].to_numpy(float), df["x"].to_numpy(float), model=model, groups=profile_labels(df), **kw)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -103,7 +104,8 @@ def within_solve(
     FitError
         The shared coefficients are not identifiable (rank-deficient design).
     """
-    Wg = np.bincount(gidx, weights=w, minlength=G)
+    # numpy's stubs type bincount as integer even with float weights
+    Wg = cast("NDArray[np.float64]", np.bincount(gidx, weights=w, minlength=G))
     mX = _group_means(X, gidx, G, w, Wg)
     my = np.bincount(gidx, weights=w * y, minlength=G) / Wg
     k = X.shape[1]
@@ -139,7 +141,8 @@ def within_cov(
     Returns ``cov_shared (k, k)``, ``cov_os (G, k)``, ``var_o (G,)`` and whether the matrix
     was well conditioned enough to invert.
     """
-    Wg = np.bincount(gidx, weights=w, minlength=G)
+    # numpy's stubs type bincount as integer even with float weights
+    Wg = cast("NDArray[np.float64]", np.bincount(gidx, weights=w, minlength=G))
     mX = _group_means(X, gidx, G, w, Wg)
     k = X.shape[1]
     ok = True
@@ -216,6 +219,7 @@ def within_fast(
         mX = mX[None, :]
         myv = np.array([my])
     else:
+        assert gidx is not None  # the caller passes None only for one profile
         ww = np.ones(n) if w is None else w
         Wg = np.bincount(gidx, weights=ww, minlength=G)
         mX = np.stack([np.bincount(gidx, weights=ww * row, minlength=G) for row in Xt], axis=1) / Wg[:, None]
@@ -275,7 +279,7 @@ def _inv_small(a: NDArray[np.float64]) -> NDArray[np.float64] | None:
         c22 = a00 * a11 - a01 * a01
         return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) / det
     try:
-        return np.linalg.inv(a)
+        return cast("NDArray[np.float64]", np.linalg.inv(a))
     except np.linalg.LinAlgError:
         return None
 
@@ -338,10 +342,12 @@ def linear_fit(
     if fast is not None:
         beta, A, resid, ginv, mX, Wg = fast
         if not weighted:
+            assert w_const is not None
             ginv = ginv / w_const
             Wg = Wg * w_const
             chi2 = float(w_const * (resid @ resid))
         else:
+            assert w is not None  # weighted: w_const is None, so the caller gave the weights
             chi2 = float(w @ (resid * resid))
         s2 = _noise_scale(chi2, dof, absolute_sigma, s.size, G + len(names), notes)
         cs = ginv * s2

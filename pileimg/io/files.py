@@ -6,6 +6,7 @@ import os
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -19,7 +20,9 @@ def save_npz(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> 
     """Write *arrays* to a compressed ``.npz`` atomically and return the path."""
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **dict(arrays))
+            # dict[str, Any]: numpy's stub also lists the keyword allow_pickle (a bool) among the **kwds
+            named: dict[str, Any] = dict(arrays)
+            np.savez_compressed(fh, **named)
     return Path(path)
 
 

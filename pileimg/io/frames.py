@@ -40,6 +40,7 @@ import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 
 import cv2
 import numpy as np
@@ -440,7 +441,7 @@ def _announced_count(cap: cv2.VideoCapture, path: Path) -> tuple[int | None, int
     return (int(n) if n > 0 else None), None
 
 
-def _tifffile():  # type: ignore[no-untyped-def]
+def _tifffile() -> ModuleType | None:
     try:
         import tifffile
     except ImportError:  # pragma: no cover
@@ -547,7 +548,7 @@ def write_video(
             img = _as_image(item)
             if shape is None:
                 shape = img.shape
-                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc), float(fps),
+                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*fourcc), float(fps),
                                          (img.shape[1], img.shape[0]), True)
                 if not writer.isOpened():
                     raise InputError(f"{target}: this OpenCV build cannot write {fourcc!r} video of size "
