@@ -24,7 +24,7 @@ from scipy.linalg import svd
 
 from pileimg.errors import FitError
 
-__all__ = ["CoefFit", "basis", "within_solve", "within_cov", "within_fast", "linear_fit", "ALL_SHARED"]
+__all__ = ["CoefFit", "basis", "within_solve", "within_cov", "within_fast", "linear_fit", "noise_scale", "ALL_SHARED"]
 
 #: Shared (non-offset) coefficient names, in order.
 ALL_SHARED: tuple[str, ...] = ("B", "C", "D", "h0")
@@ -349,7 +349,7 @@ def linear_fit(
         else:
             assert w is not None  # weighted: w_const is None, so the caller gave the weights
             chi2 = float(w @ (resid * resid))
-        s2 = _noise_scale(chi2, dof, absolute_sigma, s.size, G + len(names), notes)
+        s2 = noise_scale(chi2, dof, absolute_sigma, s.size, G + len(names), notes)
         cs = ginv * s2
         cos = -mX @ cs
         var_o = s2 / Wg - np.add.reduce(cos * mX, axis=1)
@@ -360,14 +360,14 @@ def linear_fit(
         X = Xt.T
         beta, A, resid = within_solve(X, y, gidx, G, w)
         chi2 = float(np.sum(w * resid * resid))
-        s2 = _noise_scale(chi2, dof, absolute_sigma, s.size, G + len(names), notes)
+        s2 = noise_scale(chi2, dof, absolute_sigma, s.size, G + len(names), notes)
         cs, cos, var_o, ok = within_cov(X, gidx, G, w, s2)
         if not ok:
             notes.append("singular covariance: uncertainties not estimated")
     return CoefFit(A, names, beta, fixed, cs, cos, var_o, resid, chi2, dof, cov_ok=ok and math.isfinite(s2), notes=notes)
 
 
-def _noise_scale(chi2: float, dof: int, absolute_sigma: bool, n: int, p: int, notes: list[str]) -> float:
+def noise_scale(chi2: float, dof: int, absolute_sigma: bool, n: int, p: int, notes: list[str]) -> float:
     """Covariance scale: 1 for absolute sigma, else chi2/dof (NaN, with a note, when dof <= 0)."""
     if absolute_sigma:
         return 1.0

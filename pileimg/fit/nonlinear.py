@@ -23,7 +23,7 @@ from scipy.linalg import svd
 from scipy.optimize import least_squares, minimize_scalar
 
 from pileimg.errors import FitError
-from pileimg.fit.linear import CoefFit, basis, within_cov, within_solve
+from pileimg.fit.linear import CoefFit, basis, noise_scale, within_cov, within_solve
 from pileimg.models import dxdh_coef, h_of_x_coef, turning_points_coef, x_of_h_coef
 
 __all__ = ["fit_h0_varpro", "fit_odr", "fit_nls"]
@@ -111,13 +111,7 @@ def fit_h0_varpro(
     X_aug = np.column_stack([basis(s, names), -dxdh_coef(s, Bv, coef.get("C", 0.0), coef["D"])])
     dof = h.size - G - len(names) - 1
     notes: list[str] = []
-    if absolute_sigma:
-        s2 = 1.0
-    elif dof > 0:
-        s2 = chi2 / dof
-    else:
-        s2 = math.nan
-        notes.append(f"no degrees of freedom ({h.size} points): uncertainties not estimated")
+    s2 = noise_scale(chi2, dof, absolute_sigma, h.size, G + len(names) + 1, notes)
     cs, cos, var_o, ok = within_cov(X_aug, gidx, G, w, s2)
     if not ok:
         notes.append("singular covariance (h0 not separable from the other parameters): uncertainties not estimated")
@@ -154,13 +148,7 @@ def _finish(
 ) -> CoefFit:
     dof = n - theta.size
     notes: list[str] = []
-    if absolute_sigma:
-        s2 = 1.0
-    elif dof > 0:
-        s2 = chi2 / dof
-    else:
-        s2 = math.nan
-        notes.append(f"no degrees of freedom ({n} points): uncertainties not estimated")
+    s2 = noise_scale(chi2, dof, absolute_sigma, n, theta.size, notes)
     if not ok:
         notes.append("singular covariance: uncertainties not estimated")
     cs, cos, var_o = _split_cov(cov_unscaled * s2, G)
