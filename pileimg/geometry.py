@@ -9,12 +9,13 @@ image, so no interpolation touches the sub-pixel surface.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import ndimage, stats
 from skimage.measure import LineModelND, ransac
 
 from pileimg.errors import InputError
@@ -24,6 +25,8 @@ __all__ = [
     "BaseLine",
     "fit_base_line",
     "detect_base",
+    "detect_plate",
+    "line_stderr",
     "to_base_frame",
     "find_apex",
     "split_sides",
@@ -54,6 +57,12 @@ class BaseLine:
         ``"scene"`` or ``"detected"``.
     residual_rms_px : float
         RMS residual of the inliers (px); NaN for a given base.
+    stderr_px : float
+        1-sigma uncertainty (px) of the base row at ``stderr_column_px`` (the heap's apex column
+        where known), from the scatter of the fit's inliers with their correlation along the
+        columns taken into account; NaN when unknown (a base given in the scene).
+    stderr_column_px : float
+        Column (px) at which ``stderr_px`` holds; NaN when unknown.
     """
 
     intercept_px: float
@@ -62,6 +71,8 @@ class BaseLine:
     n_points: int = 0
     source: str = "scene"
     residual_rms_px: float = float("nan")
+    stderr_px: float = float("nan")
+    stderr_column_px: float = float("nan")
 
     def y_at(self, column: np.ndarray | float) -> np.ndarray | float:
         """Row of the base at ``column`` (px)."""
@@ -84,7 +95,8 @@ class BaseLine:
         return cls(intercept_px=float(y_px))
 
 
-def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected", decorrelate: int = 1) -> BaseLine:
+def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected", decorrelate: int = 1,
+                  at_column: float | None = None) -> BaseLine:
     """Theil-Sen line through plate points (robust to a minority of outliers).
 
     Parameters
@@ -97,6 +109,9 @@ def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected
         The slope's confidence interval is computed from every ``decorrelate``-th point (by
         column): neighbouring surface columns share smoothing, so their errors are correlated
         and the full set would give too narrow an interval.
+    at_column : float, optional
+        Column (px) at which ``stderr_px`` of the result holds (the apex column); default the
+        middle of the points.
 
     Raises
     ------
@@ -127,7 +142,48 @@ def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected
         if order.size >= 3 and np.ptp(c[order]) > 0:
             sub = stats.theilslopes(yy[order], c[order], alpha=0.95)
             lo, hi = float(sub.low_slope), float(sub.high_slope)
-    return BaseLine(icpt, slope, (lo, hi), int(c.size), source, float(np.sqrt(np.mean(r * r))))
+    c0 = float(np.median(c)) if at_column is None else float(at_column)
+    return BaseLine(icpt, slope, (lo, hi), int(c.size), source, float(np.sqrt(np.mean(r * r))),
+                    line_stderr(c, r, c0), c0)
+
+
+def line_stderr(columns: np.ndarray, residuals: np.ndarray, at_column: float) -> float:
+    """1-sigma error (px) of a fitted line's row at ``at_column``.
+
+    The least-squares formula ``s^2 (1/n + (c0 - mean c)^2 / Sxx)`` with ``n`` and ``Sxx`` reduced
+    by the residuals' correlation along the columns (``n_eff = n / (1 + 2 sum_k rho_k)``, lags up
+    to 10 columns) and ``s`` the robust (MAD) scatter: neighbouring columns share smoothing and
+    codec blocks, so they are not independent.
+
+    Parameters
+    ----------
+    columns, residuals : ndarray, shape (n,)
+        Columns of the points (px) and their residuals from the line (px).
+    at_column : float
+        Column (px).
+    """
+    c = np.asarray(columns, dtype=float)
+    r = np.asarray(residuals, dtype=float)
+    n = c.size
+    if n < 3:
+        return float("nan")
+    order = np.argsort(c, kind="stable")
+    rr = r[order] - np.mean(r)
+    s = 1.4826 * float(np.median(np.abs(rr)))
+    if s == 0:
+        s = float(np.std(rr))
+    var0 = float(np.dot(rr, rr))
+    corr = 0.0
+    if var0 > 0:
+        for k in range(1, min(10, n - 2) + 1):
+            rho = float(np.dot(rr[:-k], rr[k:])) / var0
+            if rho <= 0:
+                break  # sum only the positive head of the autocorrelation
+            corr += rho
+    inflate = 1.0 + 2.0 * corr
+    sxx = float(np.sum((c - c.mean()) ** 2))
+    var = s * s * inflate * (1.0 / n + ((at_column - c.mean()) ** 2 / sxx if sxx > 0 else 0.0))
+    return float(math.sqrt(var))
 
 
 def detect_base(
@@ -224,6 +280,167 @@ def detect_base(
         raise InputError("cannot detect the base: no heap stands above the flat part (give base_y_px in the scene)")
     log.debug("base detected from %d plate points: y = %.2f + %.5f x", base.n_points, base.intercept_px, base.slope)
     return base
+
+
+def detect_plate(
+    image: np.ndarray,
+    *,
+    roi: tuple[int, int, int, int] | None = None,
+    heap_columns: np.ndarray | None = None,
+    at_column: float | None = None,
+    max_tilt_deg: float = 5.0,
+    min_fraction: float = 0.05,
+    margin_px: int = 20,
+    block_px: int = 32,
+    rng: np.random.Generator | int | None = 0,
+) -> BaseLine:
+    """The plate's top edge found in the image itself: the longest straight, nearly horizontal edge.
+
+    Unlike :func:`detect_base` it needs no heap surface on the plate, so it works on half-height
+    fields, thin plates (a few rows down to the frame's bottom), plates darker or brighter than
+    the pile or the background, and a plate partly hidden by the heap.
+
+    1. Vertical differences ``|I[r+1] - I[r]|`` summed over blocks of ``block_px`` columns, less
+       their running median over rows (so grain texture, spread over many rows, drops out):
+       peaks per block are candidate edge rows.
+    2. RANSAC (:func:`skimage.measure.ransac`) finds the nearly horizontal line through the
+       candidates of the most blocks; of two such lines of similar support the upper one is the
+       plate's top (the lower may be its bottom edge).
+    3. Per column, the edge row to sub-pixel precision by the area method: the row where a step
+       between the levels above and below holds the same amount of grey (exact for any
+       symmetric or asymmetric blur).
+    4. Theil-Sen (:func:`fit_base_line`) over the columns of bare plate (not ``heap_columns``,
+       with ``margin_px`` around them, where the heap's tail lies on the plate); when too few
+       are bare, over every column with a clear edge.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        Grey frame or field (any brightness polarity).
+    roi : (x0, y0, x1, y1), optional
+        Region searched (px, half-open, in *image* rows).
+    heap_columns : ndarray of bool, shape (W,), optional
+        Columns where the heap stands on the plate (from a surface); they and ``margin_px``
+        columns around them are left out of the final fit when enough others remain.
+    at_column : float, optional
+        Column where the result's ``stderr_px`` holds (the apex).
+    max_tilt_deg : float
+        Steepest plate accepted (degrees, in px units).
+    min_fraction : float
+        Smallest fraction of the columns the edge must show in.
+    margin_px, block_px : int
+        See above.
+    rng : Generator or int or None
+        Random source of RANSAC (fixed by default: reproducible).
+
+    Returns
+    -------
+    BaseLine
+        In *image* rows and columns, ``source = "detected"``.
+
+    Raises
+    ------
+    InputError
+        No straight, nearly horizontal edge in enough columns (the message names ``base_y_px``).
+    """
+    a = np.asarray(image)
+    if a.ndim != 2:
+        raise InputError(f"detect_plate expects a grey (H, W) image, got shape {a.shape}")
+    H0, W0 = a.shape
+    x0, y0, x1, y1 = (0, 0, W0, H0) if roi is None else (int(v) for v in roi)
+    x1, y1 = min(x1, W0), min(y1, H0)
+    img = a[y0:y1, x0:x1].astype(np.float32)
+    H, W = img.shape
+    if H < 6 or W < 3 * block_px:
+        raise InputError(f"cannot detect the base: image region {W}x{H} px too small (give base_y_px in the scene)")
+    need = max(20, int(min_fraction * W))
+    d = np.abs(np.diff(img, axis=0))  # (H-1, W): edge between rows r and r+1 at r + 0.5
+    nb = W // block_px
+    blocks = d[:, : nb * block_px].reshape(H - 1, nb, block_px).sum(axis=2)
+    prom = blocks - ndimage.median_filter(blocks, size=(15, 1), mode="nearest")
+    pts = []
+    for b in range(nb):
+        col = prom[:, b]
+        peaks = np.argsort(col)[::-1][:4]
+        top = col[peaks[0]]
+        for p in peaks:
+            if col[p] > 0.25 * top and col[p] > 0:
+                pts.append(((b + 0.5) * block_px - 0.5, p + 0.5, col[p]))
+    if len(pts) < 3:
+        raise InputError("cannot detect the base: no horizontal edge in the image (give base_y_px in the scene)")
+    P = np.array(pts, dtype=float)
+    max_slope = math.tan(math.radians(max_tilt_deg))
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+
+    def flat(model: LineModelND, *_: object) -> bool:
+        dd = model.direction
+        return abs(dd[0]) > 0 and abs(dd[1] / dd[0]) <= max_slope
+
+    thr = 1.5 + 0.5 * block_px * max_slope  # the edge moves within a block by up to block * slope
+    lines: list[tuple[float, float, int]] = []  # (row at x = 0, slope, blocks supporting)
+    remaining = np.ones(len(P), dtype=bool)
+    for _ in range(2):
+        sub = P[remaining]
+        if sub.shape[0] < 3:
+            break
+        model, inl = ransac(sub[:, :2], LineModelND, min_samples=2, residual_threshold=thr, max_trials=300,
+                            is_model_valid=flat, rng=gen)
+        if model is None or inl is None:
+            break
+        support = len(np.unique(sub[inl, 0]))
+        if support < 3:
+            break
+        fit = np.polyfit(sub[inl, 0], sub[inl, 1], 1, w=sub[inl, 2])
+        lines.append((float(fit[1]), float(fit[0]), support))
+        idx = np.nonzero(remaining)[0]
+        remaining[idx[inl]] = False
+    if not lines:
+        raise InputError("cannot detect the base: no straight, nearly horizontal edge (give base_y_px in the scene)")
+    best = max(lines, key=lambda t: t[2])
+    chosen = min((ln for ln in lines if ln[2] >= 0.6 * best[2]), key=lambda t: t[0] + t[1] * W / 2)
+    icpt, slope = chosen[0], chosen[1]
+    # --- sub-pixel edge per column (area method) -------------------------------------------
+    cols = np.arange(W)
+    yl = icpt + slope * cols  # rows (centres): the edge lies between floor(yl) and ceil(yl)
+    below = max(1, min(3, int(H - 1 - np.max(yl))))  # rows of plate below the transition (thin plates)
+    up = 4
+    r_edge = np.floor(yl + 0.5).astype(int)  # the edge's boundary r_edge - 0.5 .. + 0.5
+    r_top = np.clip(r_edge - up, 0, H - 1)
+    r_bot = np.clip(r_edge + below, 0, H - 1)
+    L_above = np.median(np.stack([img[np.clip(r_top - k, 0, H - 1), cols] for k in (1, 2, 3)]), axis=0)
+    L_below = img[r_bot, cols] if below == 1 else np.median(
+        np.stack([img[np.clip(r_bot - k, 0, H - 1), cols] for k in range(0, 2)]), axis=0)
+    delta = L_above - L_below
+    noise = 1.4826 * float(np.median(np.abs(np.diff(img[: max(8, H // 4)], axis=1)))) / math.sqrt(2) + 1e-3
+    n_trans = r_bot - r_top  # rows summed (those above r_bot; r_bot itself is the below level)
+    frac = np.zeros(W)
+    for k in range(int(np.max(n_trans))):
+        rr = np.clip(r_top + k, 0, H - 1)
+        inside = k < n_trans
+        frac += np.where(inside, (img[rr, cols] - L_below) / np.where(delta == 0, 1.0, delta), 0.0)
+    y_col = r_top - 0.5 + frac  # area-equivalent step from the top of row r_top
+    strong = (np.abs(delta) > 4 * noise) & (np.abs(y_col - yl) < 2.5)
+    near = np.zeros(W, dtype=bool)
+    if heap_columns is not None:
+        hc = np.asarray(heap_columns, dtype=bool)[x0:x1]
+        near = ndimage.binary_dilation(hc, iterations=max(1, margin_px)) if hc.any() else hc
+    # the plate's contrast has one sign against the background and may have the other under the
+    # heap: take the sign of the bare plate where it is known
+    bare = strong & ~near
+    pool = bare if bare.sum() >= need else strong
+    sgn = float(np.sign(np.median(delta[pool]))) if pool.any() else 0.0
+    clear = strong & (np.sign(delta) == sgn)
+    if sgn == 0 or clear.sum() < need:
+        raise InputError(f"cannot detect the base: the edge shows in only {int(clear.sum())} columns "
+                         f"(need {need}; give base_y_px in the scene)")
+    sel = clear & ~near if (clear & ~near).sum() >= need else clear
+    ac = None if at_column is None else float(at_column) - x0
+    base = fit_base_line(cols[sel].astype(float), y_col[sel], decorrelate=4, at_column=ac)
+    if abs(base.slope) > max_slope:
+        raise InputError("cannot detect the base: the straightest edge is too steep for a plate (give base_y_px)")
+    # back to image coordinates
+    return dataclasses.replace(base, intercept_px=base.intercept_px + y0 - base.slope * x0,
+                               stderr_column_px=base.stderr_column_px + x0)
 
 
 def to_base_frame(

@@ -6,12 +6,14 @@ under ``stages_run`` / ``stages_skipped`` with the reason):
 ============  =====================================================================
 stage         runs when
 ============  =====================================================================
-deinterlace   the scene sets ``interlaced = true`` (each frame analysed as two fields)
+deinterlace   the scene sets ``interlaced = true``; or, with the key absent, the container flags the
+              stream interlaced, else the fields' surfaces comb (each frame analysed as two fields,
+              timed in capture order: :func:`pileimg.fields.field_time`)
 background    the scene names a ``background`` image (subtracted from every frame)
 roi           the scene gives a ``roi``
-base          always: from ``base_y_px``, else detected once (background image, else the first frame
-              with a heap on a visible plate); without a plate: skipped, surface only
-profiles      skipped (with the reason) only when there is no base line: no heights without it
+base          always: from ``base_y_px``, else detected once on whole frames (background image, else the
+              first frame with a heap on a visible plate, :func:`pileimg.geometry.detect_plate`) and
+              carried to the fields; when no frame shows a plate the run stops (give ``base_y_px``)
 tilt          the base is measurably tilted (:func:`pileimg.geometry.BaseLine.measurably_tilted`)
 side:left     ``sides`` lists it (default: right only)
 side:right    ``sides`` lists it (default)
@@ -49,7 +51,9 @@ import pandas as pd
 from pileimg.align import align_profiles
 from pileimg.average import deviation_profile
 from pileimg.errors import InputError
-from pileimg.geometry import TILT_THRESHOLD_DEG, BaseLine, detect_base, find_apex, split_sides, to_base_frame
+from pileimg.fields import FieldMotion, field_motion, field_time
+from pileimg.geometry import (TILT_THRESHOLD_DEG, BaseLine, detect_base, detect_plate, find_apex, split_sides,
+                              to_base_frame)
 from pileimg.io.frames import Frame, FrameReader, write_frames
 from pileimg.io.tables import CsvTableWriter, read_table, write_profiles, write_table
 from pileimg.io.atomic import write_json_atomic
@@ -63,6 +67,9 @@ __all__ = [
     "FrameResult",
     "ProfileExtractor",
     "ProfilesRun",
+    "InputPlan",
+    "plan_input",
+    "drop_summary",
     "iter_frames",
     "run_profiles",
     "analyze_table",
@@ -94,6 +101,9 @@ class ExtractOptions:
         Smallest tilt corrected (degrees), see :data:`pileimg.geometry.TILT_THRESHOLD_DEG`.
     start, stop, step : int
         Frame selection (``range(start, stop, step)`` over frame indices).
+    min_ok_fraction : float
+        A run in which fewer than this fraction of the selected frames (fields) give profiles
+        fails (:class:`~pileimg.errors.InputError`), naming the reasons.
     """
 
     method: str = DEFAULT_METHOD
@@ -103,8 +113,11 @@ class ExtractOptions:
     start: int = 0
     stop: int | None = None
     step: int = 1
+    min_ok_fraction: float = 0.5
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.min_ok_fraction) and 0 <= self.min_ok_fraction <= 1):
+            raise InputError(f"min_ok_fraction must be in [0, 1], got {self.min_ok_fraction!r}")
         if self.method not in SUBPIXEL_METHODS:
             raise InputError(f"unknown sub-pixel method {self.method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
         if not (math.isfinite(self.h_min_px) and self.h_min_px >= 0):
@@ -176,6 +189,10 @@ class ProfileExtractor:
         self.pivot_column: float | None = None
         self._base_done = False
         self._no_base: str | None = None
+        #: which field the camera took first (``"tff"`` or ``"bff"``): sets the fields' times
+        self.field_order = "tff"
+        #: apex column of the frame the base was detected on (where ``base.stderr_px`` holds)
+        self.base_apex_column: float | None = None
 
     # --- stage bookkeeping -------------------------------------------------------------------
     def _ran(self, stage: str, why: str) -> None:
@@ -191,10 +208,6 @@ class ProfileExtractor:
     def record_static_stages(self) -> None:
         """Record the stages decided by the scene alone."""
         sc = self.scene.scene
-        if sc.interlaced:
-            self._ran("deinterlace", "scene sets interlaced = true: each frame analysed as its two fields")
-        else:
-            self._skipped("deinterlace", "scene does not set interlaced")
         if self.background is not None:
             self._ran("background", f"scene names background = {sc.background!r}: subtracted from every frame")
         else:
@@ -260,26 +273,72 @@ class ProfileExtractor:
                            touches_right=surf.touches_right, noise=surf.noise)
         return surf
 
+    def find_base(self, image: np.ndarray, index: int) -> str | None:
+        """Detect the base on a whole frame and keep it; returns None when found, else why not.
+
+        The plate's edge is found in the image (:func:`pileimg.geometry.detect_plate`), then fitted
+        again without the columns where the heap (its surface measured on that line) lies on it;
+        where the image shows no such edge, the flat bare-plate stretch of the heap's surface
+        (:func:`pileimg.geometry.detect_base`) is tried.
+        """
+        if self._base_done:
+            return None
+        width = image.shape[1]
+        roi = self.scene.scene.roi
+        if roi is not None:
+            roi = (roi[0], roi[1], min(roi[2], width), min(roi[3], image.shape[0]))
+        try:
+            first = detect_plate(image, roi=roi)
+        except InputError as exc:
+            first, plate_why = None, str(exc)
+        if first is not None:
+            try:
+                surf = self._extract(image, None, np.asarray(first.y_at(np.arange(width)), dtype=float))
+            except InputError as exc:
+                return f"no heap above a plate yet ({exc})"
+            v = surf.valid
+            above = np.zeros(width, dtype=bool)
+            above[surf.columns[v]] = (np.asarray(first.y_at(surf.columns[v])) - surf.y[v]) > 2.0
+            if above.sum() < 10:
+                return "no heap above a plate yet (the plate is bare)"
+            apex = float(surf.columns[v][np.argmin(surf.y[v])])
+            try:
+                base = detect_plate(image, roi=roi, heap_columns=above, at_column=apex)
+            except InputError:
+                base = first
+            how = "plate edge in the image"
+        else:
+            try:
+                surf = self._extract(image, None, None)
+                v = surf.valid
+                apex = float(surf.columns[v][np.argmin(surf.y[v])])
+                base = detect_base(surf.columns, surf.y, surf.valid)
+            except InputError as exc:
+                if "no heap" in str(exc):
+                    return f"no heap above a plate yet ({exc})"
+                return f"{plate_why}; from the surface: {exc}"
+            how = "bare-plate stretch of the surface"
+        self.base_apex_column = apex
+        if base.n_points < 60:
+            log.warning("base detected from only %d bare-plate columns (residual %.2f px): heights may be "
+                        "off by a fraction of a pixel; give base_y_px in the scene for accuracy",
+                        base.n_points, base.residual_rms_px)
+        self._set_base(base, f"base_y_px absent: detected on frame {index} ({how}, {base.n_points} columns, "
+                             f"y = {base.intercept_px:.2f} + {base.slope:.5f} x px, "
+                             f"+-{base.stderr_px:.3f} px at the apex column {apex:.0f})")
+        return None
+
     def detect_base_from_background(self) -> None:
         """Detect the base in the empty-cell image (the plate is its only edge)."""
         if self.background is None or self._base_done or self.scene.scene.base_y_px is not None:
             return
         try:
-            surf = self._extract_plain(self.background)
-            base = detect_base(surf.columns, surf.y, surf.valid, require_heap=False)
+            base = detect_plate(self.background, roi=self.scene.scene.roi)
         except InputError as exc:
             log.info("base not found in the background image (%s); trying the first frame", exc)
             return
         self._set_base(base, f"base_y_px absent: detected in the background image ({base.n_points} plate points, "
                              f"y = {base.intercept_px:.2f} + {base.slope:.5f} x px)")
-
-    def _extract_plain(self, image: np.ndarray) -> Surface:
-        sc = self.scene
-        roi = sc.scene.roi
-        if roi is not None:
-            roi = (roi[0], roi[1], min(roi[2], image.shape[1]), min(roi[3], image.shape[0]))
-        return extract_surface(image, heap_brighter=sc.heap_is_brighter, method=self.options.method, roi=roi,
-                               grain_px=sc.grain_px)
 
     # --- per frame ---------------------------------------------------------------------------
     def process(self, frame: Frame) -> FrameResult:
@@ -288,7 +347,7 @@ class ProfileExtractor:
         A frame without a heap gives ``status = "skipped"`` and the reason; it never raises for that.
         """
         f = frame.field
-        t = float(frame.index) + (0.0 if f is None else 0.5 * f)
+        t = field_time(frame.index, f, self.field_order)
         res = FrameResult(frame=frame.index, field=f, time=t)
         img = frame.image
         width = img.shape[1]
@@ -301,38 +360,15 @@ class ProfileExtractor:
             if bg_shape != img.shape[:2]:
                 raise InputError(f"background image is {bg_shape[1]}x{bg_shape[0]} px but the frames are "
                                  f"{img.shape[1]}x{img.shape[0]} px")
-        if self._no_base is not None:
-            # no base: the surface is still measured, heights are not (flagged, not guessed)
-            try:
-                res.surface = self._extract(img, f, None)
-            except InputError as exc:
-                res.status, res.reason = "skipped", str(exc)
-            return res
         if not self._base_done:
-            try:
-                first = self._extract(img, f, None)
-            except InputError as exc:
-                res.status, res.reason = "skipped", str(exc)
+            if f is not None:
+                # a field is too coarse for the plate's edge: the base comes from whole frames
+                res.status, res.reason = "skipped", "no base yet (it is detected on whole frames)"
                 return res
-            try:
-                base = detect_base(first.columns, first.y, first.valid)
-            except InputError as exc:
-                if "no heap stands above" in str(exc):
-                    # the empty cell before the pouring starts: try the next frame
-                    res.status, res.reason = "skipped", f"no heap above a plate yet ({exc})"
-                    return res
-                self._no_base = str(exc)
-                self._skipped("base", f"{exc}: surface only, no profiles")
-                self._skipped("profiles", "no base line, so no heights")
-                log.warning("%s: surface.csv is written, profiles are not", exc)
-                res.surface = first
+            why = self.find_base(img, frame.index)
+            if why is not None:
+                res.status, res.reason = "skipped", f"no base yet: {why}"
                 return res
-            if base.n_points < 60:
-                log.warning("base detected from only %d bare-plate columns (residual %.2f px): heights may be "
-                            "off by a fraction of a pixel; give base_y_px in the scene for accuracy",
-                            base.n_points, base.residual_rms_px)
-            self._set_base(base, f"base_y_px absent: detected on frame {frame.index} ({base.n_points} plate "
-                                 f"points, y = {base.intercept_px:.2f} + {base.slope:.5f} x px)")
         try:
             surf = self._extract(img, f, self._base_rows(width))
         except InputError as exc:
@@ -365,6 +401,217 @@ class ProfileExtractor:
 def iter_frames(reader: FrameReader) -> Iterator[Frame]:
     """The reader's frames (a seam for tests)."""
     yield from reader
+
+
+@dataclass
+class InputPlan:
+    """What the input is and how it is read: decided from the scene, the container and the first frames.
+
+    Attributes
+    ----------
+    fields : bool
+        Analyse each frame as its two fields.
+    field_order : str
+        ``"tff"`` or ``"bff"``: which field was captured first (sets the fields' times).
+    frame_rate : float or None
+        Frames/s (scene, else container); profile times stay in frames.
+    info : dict
+        ``run.json``'s ``video`` entry: container facts, the decisions and why, combing measured.
+    """
+
+    fields: bool
+    field_order: str
+    frame_rate: float | None
+    info: dict[str, Any]
+
+
+def _motion_sign(prev: np.ndarray, cur: np.ndarray, base: np.ndarray) -> float:
+    """Sign of the surface's motion between two frames' top fields (< 0: rising), 0 when unclear."""
+    ok = np.isfinite(prev) & np.isfinite(cur) & (base - prev > 6) & (base - cur > 6)
+    if ok.sum() < 20:
+        return 0.0
+    d = cur[ok] - prev[ok]
+    med = float(np.median(d))
+    se = 1.2533 * 1.4826 * float(np.median(np.abs(d - med))) / math.sqrt(ok.sum() / 4.0)
+    return float(np.sign(med)) if abs(med) > max(0.3, 5 * se) else 0.0
+
+
+def plan_input(source: str | Path, scene: Scene, opts: ExtractOptions, extractor: ProfileExtractor,
+               record: RunRecord) -> InputPlan:
+    """Read what the container says, find the base on whole frames, decide fields and their order.
+
+    The container (:func:`pileimg.io.container.probe_container`) gives field order, sample aspect
+    ratio, frame rate, time stamps and frame count; the scene overrides them (``interlaced``,
+    ``field_order``, ``frame_rate``). Whole frames are read until the base is found (all of them
+    when no frame shows one: then :class:`InputError` naming ``base_y_px``); the fields of up to
+    three frames with a heap are compared (:func:`pileimg.fields.field_motion`) when the scene
+    and the container leave interlacing open, or to warn when the scene says ``interlaced = false``.
+    Where both fields comb and the heap moves between frames, the direction of motion also tells
+    which field came first, which checks the container's field order.
+    """
+    from pileimg.io.container import probe_container, sar_mismatch
+
+    sc = scene.scene
+    reader = FrameReader(source, start=opts.start, stop=opts.stop, step=opts.step, fields=False, gray=True)
+    info: dict[str, Any] = {"kind": reader.kind}
+    cinfo = None
+    if reader.kind == "video":
+        try:
+            cinfo = probe_container(source)
+        except (InputError, ImportError) as exc:
+            log.warning("%s: container not readable by PyAV (%s): field order, aspect and rate unknown", source, exc)
+        if cinfo is not None:
+            info["container"] = cinfo.to_dict()
+            sar = cinfo.sar
+            if sar is not None:
+                bad = sar_mismatch(scene.px_per_cm_x, scene.px_per_cm_y, sar)
+                if bad is not None:
+                    n, d = cinfo.sample_aspect_ratio  # type: ignore[misc]
+                    msg = (f"the scene's px_per_cm_y / px_per_cm_x = {scene.px_per_cm_y:g} / {scene.px_per_cm_x:g} = "
+                           f"{scene.px_per_cm_y / scene.px_per_cm_x:.4f} contradicts the container's sample aspect "
+                           f"ratio {n}:{d} = {sar:.4f} ({100 * bad:+.1f} %): for these pixels px_per_cm_x should be "
+                           f"{scene.px_per_cm_y / sar:.4g} if px_per_cm_y = {scene.px_per_cm_y:g} is right; slopes "
+                           f"(gamma) will be off by about {100 * bad:+.1f} %")
+                    log.warning("%s: %s", source, msg)
+                    info["sar_warning"] = msg
+    # --- frame rate ------------------------------------------------------------------------------
+    if sc.frame_rate is not None:
+        rate, rate_src = float(sc.frame_rate), "scene"
+        if cinfo is not None and cinfo.frame_rate is not None and abs(cinfo.frame_rate / rate - 1) > 0.001:
+            log.warning("%s: the scene's frame_rate = %g differs from the container's %g frames/s (the scene's is "
+                        "used)", source, rate, cinfo.frame_rate)
+    elif cinfo is not None and cinfo.frame_rate is not None:
+        rate, rate_src = cinfo.frame_rate, "container"
+    else:
+        rate, rate_src = None, "unknown (times in frames only)"
+    info["frame_rate"] = rate
+    info["frame_rate_source"] = rate_src
+    # --- base on whole frames, and the fields compared ---------------------------------------------
+    need_comb = sc.interlaced is not True and not (sc.interlaced is None and cinfo is not None
+                                                   and cinfo.interlaced is not None)
+    measure = sc.interlaced is not False or need_comb  # also for the field order check
+    motions: list[FieldMotion] = []
+    signs: list[float] = []
+    prev_top: np.ndarray | None = None
+    scanned = 0
+    first_reason: str | None = None
+    for frame in reader:
+        scanned += 1
+        img = frame.image
+        if not extractor._base_done:
+            if sc.base_y_px is not None:
+                extractor._set_base(BaseLine.horizontal(sc.base_y_px), f"base_y_px = {sc.base_y_px} from the scene")
+            else:
+                why = extractor.find_base(img, frame.index)
+                if why is not None:
+                    first_reason = first_reason or f"frame {frame.index}: {why}"
+                    continue
+        if not measure or len(motions) >= 3:
+            break
+        base = extractor.base
+        assert base is not None
+        rows = np.asarray(base.y_at(np.arange(img.shape[1])), dtype=float)
+        try:
+            m = field_motion(img, heap_brighter=scene.heap_is_brighter, base_rows=rows, roi=sc.roi,
+                             grain_px=scene.grain_px)
+        except InputError:
+            prev_top = None
+            continue
+        motions.append(m)
+        try:
+            top = extract_surface(img, heap_brighter=scene.heap_is_brighter, roi=None if sc.roi is None else (
+                sc.roi[0], sc.roi[1], min(sc.roi[2], img.shape[1]), min(sc.roi[3], img.shape[0])),
+                base_y=rows, grain_px=scene.grain_px)
+            cur = np.full(img.shape[1], np.nan)
+            cur[top.columns[top.valid]] = top.y[top.valid]
+        except InputError:
+            cur = None
+        if prev_top is not None and cur is not None:
+            signs.append(_motion_sign(prev_top, cur, rows))
+        prev_top = cur
+        if scanned > 50:
+            break
+    if not extractor._base_done:
+        raise InputError(f"{source}: no frame of the {scanned} read shows the plate, so the base cannot be found "
+                         f"(give base_y_px in the scene{'; ' + first_reason if first_reason else ''})")
+    combed = [m for m in motions if m.combed]
+    comb_seen = bool(motions) and len(combed) * 2 > len(motions)
+    info["field_motion_px"] = [{"median_px": m.median_px, "stderr_px": m.stderr_px, "n_columns": m.n_columns}
+                               for m in motions]
+    comb_txt = (", ".join(f"{m.median_px:+.2f}+-{m.stderr_px:.2f}" for m in motions) or "no frame with a heap")
+    # field order that the motion implies: the later field sees the surface further along
+    motion_order = None
+    if comb_seen and signs and any(signs):
+        g = float(np.sign(sum(signs)))
+        d = float(np.median([m.median_px for m in combed]))
+        if g != 0:
+            motion_order = "tff" if np.sign(d) == g else "bff"
+    info["field_order_from_motion"] = motion_order
+    # --- decisions ---------------------------------------------------------------------------------
+    order_names = {"top": "tff", "bottom": "bff"}
+    if sc.interlaced is True:
+        fields, why = True, "scene sets interlaced = true"
+    elif sc.interlaced is False:
+        fields, why = False, "scene sets interlaced = false"
+        if comb_seen:
+            log.warning("%s: the scene says interlaced = false, but the two fields of the frames differ by %s "
+                        "frame rows (median over the heap): the frames comb; set interlaced = true (or drop the "
+                        "key) to analyse the fields", source, comb_txt)
+            info["comb_warning"] = f"frames comb ({comb_txt} frame rows) although the scene says interlaced = false"
+    elif cinfo is not None and cinfo.interlaced is not None:
+        fields = bool(cinfo.interlaced)
+        why = (f"container flags the stream {cinfo.field_order} ({cinfo.field_order_source}; "
+               f"{cinfo.interlaced_frames} of {cinfo.frames_probed} frames flagged interlaced)")
+    else:
+        fields = comb_seen
+        why = (f"interlaced unset and the container does not say: the fields' surfaces differ by {comb_txt} "
+               f"frame rows ({'combing' if comb_seen else f'no combing: below {0.5} px or not significant'})")
+    if sc.field_order is not None:
+        order, order_why = order_names[sc.field_order], f"scene sets field_order = {sc.field_order!r}"
+    elif cinfo is not None and cinfo.field_order in ("tff", "bff"):
+        order, order_why = cinfo.field_order, f"container: {cinfo.field_order} ({cinfo.field_order_source})"
+    elif motion_order is not None:
+        order, order_why = motion_order, "from the direction the heap moves between frames and between fields"
+    else:
+        order, order_why = "tff", "nothing says: top field first assumed"
+    if fields and motion_order is not None and motion_order != order:
+        log.warning("%s: field order %s (%s) contradicts the motion of the heap, which shows %s first", source,
+                    order, order_why, "the top field" if motion_order == "tff" else "the bottom field")
+        info["field_order_warning"] = f"{order} ({order_why}) but the motion shows {motion_order}"
+    if fields:
+        extractor._ran("deinterlace", f"{why}: each frame analysed as its two fields, {order} ({order_why})")
+    else:
+        extractor._skipped("deinterlace", why)
+    extractor.field_order = order
+    info.update({"fields": fields, "fields_why": why, "field_order": order if fields else None,
+                 "field_order_why": order_why if fields else None, "frames_scanned_for_base": scanned})
+    return InputPlan(fields, order, rate, info)
+
+
+def drop_summary(frames_df: pd.DataFrame, reader: FrameReader) -> dict[str, Any]:
+    """Frames (fields) that gave no profiles, counted by reason, and frames lost to damage.
+
+    Returns
+    -------
+    dict
+        ``dropped`` (count), ``by_reason`` (reason -> count, reasons cut at their first parenthesis),
+        ``lost_to_damage`` (frames announced but not decoded, or None when unknown).
+    """
+    bad = frames_df[frames_df["status"] != "ok"]
+    reasons = bad["reason"].astype(str).str.split(" (", n=1, regex=False).str[0]
+    lost = None
+    if reader.truncated and reader.expected_count is not None and reader.last_good_index is not None:
+        lost = max(0, int(reader.expected_count) - int(reader.last_good_index) - 1)
+    return {"dropped": int(len(bad)), "by_reason": {str(k): int(v) for k, v in reasons.value_counts().items()},
+            "lost_to_damage": lost}
+
+
+def _check_enough(source: str | Path, n_ok: int, n: int, min_fraction: float, drops: dict[str, Any]) -> None:
+    """Fail with one line when fewer than *min_fraction* of the *n* frames gave profiles."""
+    if n > 0 and n_ok < min_fraction * n:
+        top = "; ".join(f"{k} x {r}" for r, k in list(drops["by_reason"].items())[:3])
+        raise InputError(f"{source}: only {n_ok} of {n} selected frame(s) gave profiles (< {min_fraction:g} of them; "
+                         f"ExtractOptions.min_ok_fraction): {top}")
 
 
 def _load_background(scene: Scene) -> np.ndarray | None:
@@ -451,8 +698,6 @@ def run_profiles(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sample = _sample_name(source)
-    interlaced = scene.scene.interlaced
-    reader = FrameReader(source, start=opts.start, stop=opts.stop, step=opts.step, fields=interlaced, gray=True)
     if record is None:
         record = RunRecord(command=command, parameters={})
     params = dict(record.parameters)
@@ -465,8 +710,13 @@ def run_profiles(
     extractor = ProfileExtractor(scene, opts, record=record, background=background)
     extractor.record_static_stages()
     extractor.detect_base_from_background()
+    # container facts, the base on whole frames, fields and their order (pileimg.fields)
+    plan = plan_input(source, scene, opts, extractor, record)
+    interlaced = plan.fields
+    reader = FrameReader(source, start=opts.start, stop=opts.stop, step=opts.step, fields=interlaced, gray=True)
     units_meta = {
         "source": str(source), "sample": sample, "px_per_cm_x": scene.px_per_cm_x, "px_per_cm_y": scene.px_per_cm_y,
+        "frame_rate_hz": plan.frame_rate,
         "h_origin": "plate surface (base line)", "x_origin": "apex axis of each frame",
     }
     prof_meta = {"units": {"h": "cm", "x": "cm", "time": "frame"}, **units_meta}
@@ -600,9 +850,16 @@ def run_profiles(
     if n_touch:
         log.warning("%s: the heap touches the edge of the region of interest in %d frame(s) (flagged in "
                     "frames.csv; their profiles may be cut)", sample, n_touch)
+    drops = drop_summary(frames_df, reader)
+    if drops["dropped"] or drops["lost_to_damage"]:
+        log.warning("%s: %d of %d frame(s)%s gave no profiles: %s%s", sample, drops["dropped"], len(frame_rows),
+                    " (fields)" if interlaced else "",
+                    "; ".join(f"{n} x {r}" for r, n in drops["by_reason"].items()) or "none",
+                    f"; {drops['lost_to_damage']} frame(s) lost to damage at the end" if drops["lost_to_damage"] else "")
     if n_ok == 0:
         raise InputError(f"{source}: no heap found in any of the {len(frame_rows)} selected frame(s)"
                          + (f" (first: {frame_rows[0]['reason']})" if frame_rows else ""))
+    _check_enough(source, n_ok, len(frame_rows), opts.min_ok_fraction, drops)
     write_table(frames_df, out / "frames.csv", meta={"units": {"apex_u_cm": "cm", "h_apex_cm": "cm", "time": "frame"}})
     shutil.rmtree(parts, ignore_errors=True)
     elapsed = _time.perf_counter() - t0
@@ -616,12 +873,16 @@ def run_profiles(
                              for r in frame_rows if r["status"] != "ok"][:1000],
             "frames_per_s": (n_new / elapsed) if elapsed > 0 else None,
             "checkpoint_parts": n_parts,
+            "dropped": drops,
         },
+        "video": plan.info,
         "base": None if base is None else {
             "intercept_px": base.intercept_px, "slope": base.slope, "slope_ci95": list(base.slope_ci),
             "source": base.source, "n_points": base.n_points,
             "tilt_deg": base.tilt_deg(scene.px_per_cm_x, scene.px_per_cm_y),
             "residual_rms_px": None if not math.isfinite(base.residual_rms_px) else base.residual_rms_px,
+            "stderr_px": None if not math.isfinite(base.stderr_px) else base.stderr_px,
+            "stderr_column_px": None if not math.isfinite(base.stderr_column_px) else base.stderr_column_px,
             "tilt_corrected": extractor.correct_tilt,
         },
         "outputs": sorted({*record.extra.get("outputs", []), "surface.csv", "profiles.csv", "frames.csv",

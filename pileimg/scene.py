@@ -9,7 +9,11 @@ A scene is a TOML file such as::
     base_y_px = 812.5             # the plate's surface row (px, full frame); detected when absent
     roi = [40, 100, 1160, 900]    # x0, y0, x1, y1 (px, full frame, half-open)
     background = "empty_cell.png" # relative to the scene file
-    interlaced = true             # split each frame into its two fields
+    interlaced = true             # split each frame into its two fields; absent: the container's flag,
+                                  # else combing measured in the frames decides; false: never split
+    field_order = "bottom"        # "top" or "bottom" field first in time; default: the container's, else top
+    frame_rate = 25.0             # frames/s; default: the container's (profile times stay in frames)
+    px_per_cm_rel_uncertainty = 0.005  # relative 1-sigma of the px/cm calibration (default 0)
     sides = ["left", "right"]     # default: ["right"] only (the paper's x > 0)
     notes = "lead spheres, run 3"
 
@@ -37,11 +41,19 @@ __all__ = ["Scene", "SceneSection", "MaterialSection", "load_scene", "scene_from
 
 _BRIGHTNESS = ("brighter", "darker")
 _SIDES = ("left", "right")
+_FIELD_ORDERS = ("top", "bottom")
 
 
 @dataclass(frozen=True)
 class SceneSection:
-    """The ``[scene]`` table. Lengths in px of the full (not field-split) frame."""
+    """The ``[scene]`` table. Lengths in px of the full (not field-split) frame.
+
+    ``interlaced`` is None when the scene is silent (the container's flag, else combing in the
+    frames, decides); ``field_order`` None: the container's, else top first. ``frame_rate``
+    (frames/s) None: the container's. ``px_per_cm_rel_uncertainty`` is the relative 1-sigma
+    uncertainty of the px/cm calibration (both axes), 0 by default; read it as
+    ``Scene.scene.px_per_cm_rel_uncertainty``.
+    """
 
     heap_brightness: str
     px_per_cm: float | None = None
@@ -50,7 +62,10 @@ class SceneSection:
     base_y_px: float | None = None
     roi: tuple[int, int, int, int] | None = None
     background: str | None = None
-    interlaced: bool = False
+    interlaced: bool | None = None
+    field_order: str | None = None
+    frame_rate: float | None = None
+    px_per_cm_rel_uncertainty: float = 0.0
     sides: tuple[str, ...] | None = None
     notes: str = ""
 
@@ -67,6 +82,15 @@ class SceneSection:
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
         if self.base_y_px is not None and not (math.isfinite(self.base_y_px) and self.base_y_px >= 0):
             raise ValueError(f"base_y_px must be a non-negative number, got {self.base_y_px!r}")
+        if self.field_order is not None and self.field_order not in _FIELD_ORDERS:
+            raise ValueError(f"field_order must be 'top' or 'bottom', got {self.field_order!r}")
+        if self.field_order is not None and self.interlaced is False:
+            raise ValueError("field_order is given but interlaced = false: drop one of them")
+        if self.frame_rate is not None and not (math.isfinite(self.frame_rate) and self.frame_rate > 0):
+            raise ValueError(f"frame_rate must be a positive number (frames/s), got {self.frame_rate!r}")
+        u = self.px_per_cm_rel_uncertainty
+        if isinstance(u, bool) or not (math.isfinite(u) and u >= 0):
+            raise ValueError(f"px_per_cm_rel_uncertainty must be a number >= 0, got {u!r}")
         if self.roi is not None:
             if len(self.roi) != 4:
                 raise ValueError(f"roi must be [x0, y0, x1, y1], got {list(self.roi)!r}")

@@ -282,18 +282,23 @@ def test_table_writer_is_atomic(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv"]
 
 
-def test_without_a_visible_plate_the_surface_is_kept_and_heights_are_not_guessed(tmp_path):
-    src, truths = _write_sequence(tmp_path, _heap(plate=False), [0.0])
+def test_without_a_visible_plate_the_run_stops_naming_base_y_px(tmp_path):
+    # the plate lies below the frame: no frame shows a base, so no heights can be measured
+    src, _ = _write_sequence(tmp_path, _heap(base_y_px=420.0), [0.0, 1.0])
     scene = _scene(tmp_path)
-    pr = run_profiles(src, scene, tmp_path / "out")
-    _, skipped = _stages(tmp_path / "out" / "run.json")
-    assert "profiles" in skipped and "base" in skipped
-    assert pr.n_ok == 1 and pr.table is None and pr.no_base is not None
-    surf, _ = read_table(tmp_path / "out" / "surface.csv")
-    assert surf["valid"].sum() > 300
-    assert len(read_profiles(tmp_path / "out" / "profiles.csv").data) == 0
-    with pytest.raises(InputError, match="base"):
+    with pytest.raises(InputError, match="base_y_px") as exc:
+        run_profiles(src, scene, tmp_path / "out")
+    assert "\n" not in str(exc.value) and "no frame of the 2 read shows the plate" in str(exc.value)
+    with pytest.raises(InputError, match="base_y_px"):
         run_analyze(src, scene, tmp_path / "an")
+
+
+def test_an_invisible_plate_under_the_heap_is_its_bottom_edge(tmp_path):
+    # plate=False: background below the base line; the heap's own bottom edge marks the base
+    src, _ = _write_sequence(tmp_path, _heap(plate=False), [0.0])
+    pr = run_profiles(src, _scene(tmp_path), tmp_path / "out")
+    rec = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert pr.n_ok == 1 and rec["base"]["intercept_px"] == pytest.approx(360.0, abs=0.1)
 
 
 def test_empty_cell_frames_before_the_heap_are_skipped_and_the_base_found_later(tmp_path):
