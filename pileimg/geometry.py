@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -250,9 +251,12 @@ def detect_base(
         return abs(d[0]) > 0 and abs(d[1] / d[0]) <= max_slope
 
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    model, inl = ransac(
-        pts, LineModelND, min_samples=2, residual_threshold=residual_px, max_trials=200, is_model_valid=flat, rng=gen
-    )
+    with warnings.catch_warnings():  # "model is not valid" when no flat line exists: handled below
+        warnings.simplefilter("ignore", UserWarning)
+        model, inl = ransac(
+            pts, LineModelND, min_samples=2, residual_threshold=residual_px, max_trials=200, is_model_valid=flat,
+            rng=gen
+        )
     if model is None or inl is None or inl.sum() < need:
         raise InputError("cannot detect the base: no straight, nearly horizontal plate edge found (give base_y_px)")
     # the heap's tail approaches the plate within a pixel: leave out points near heap columns
@@ -383,8 +387,10 @@ def detect_plate(
         sub = P[remaining]
         if sub.shape[0] < 3:
             break
-        model, inl = ransac(sub[:, :2], LineModelND, min_samples=2, residual_threshold=thr, max_trials=300,
-                            is_model_valid=flat, rng=gen)
+        with warnings.catch_warnings():  # "model is not valid" when no flat line exists: handled below
+            warnings.simplefilter("ignore", UserWarning)
+            model, inl = ransac(sub[:, :2], LineModelND, min_samples=2, residual_threshold=thr, max_trials=300,
+                                is_model_valid=flat, rng=gen)
         if model is None or inl is None:
             break
         support = len(np.unique(sub[inl, 0]))

@@ -149,3 +149,69 @@ def test_split_sides_measures_from_the_axis_and_stops_at_the_foot():
     assert set(only) == {"right"}
     with pytest.raises(InputError):
         split_sides(u, h, u_apex=0.0, sides=("up",))
+
+
+# --- the plate's edge found in the image (detect_plate) ------------------------------------------
+def _plate_scene(**kw):
+    base = dict(width=640, height=400, h_m_cm=4.0, noise_sigma=3.0, blur_sigma_px=1.0, grain_size_cm=0.2)
+    base.update(kw)
+    return HeapScene(**base)
+
+
+@pytest.mark.parametrize("ppc, plate_cm, plate_level, heap_brightness, bg", [
+    (40.0, 0.6, 115.0, "brighter", 50.0),   # plate between background and pile
+    (40.0, 0.3, 240.0, "brighter", 50.0),   # thin plate brighter than the pile
+    (40.0, 0.3, 20.0, "brighter", 50.0),    # thin plate darker than the background
+    (20.0, 0.3, 115.0, "brighter", 50.0),   # 0.3 cm at 20 px/cm: 6 rows down to the frame's bottom
+    (40.0, 0.6, 230.0, "darker", 200.0),    # dark pile on a bright background
+])
+def test_detect_plate_on_whole_frames(ppc, plate_cm, plate_level, heap_brightness, bg):
+    from pileimg.geometry import detect_plate
+
+    H = 400
+    hs = _plate_scene(px_per_cm_x=ppc, px_per_cm_y=ppc, h_m_cm=4.0 * ppc / 40, base_y_px=H - plate_cm * ppc,
+                      plate_level=plate_level, heap_brightness=heap_brightness, background_level=bg,
+                      contrast=130.0 if heap_brightness == "brighter" else 120.0)
+    img, truth = render_frame(hs, 0.0, rng=np.random.default_rng(1))
+    heap = truth.base_y_of_x - truth.y_true_px > 0.5
+    base = detect_plate(img, heap_columns=heap, at_column=truth.apex_x_px)
+    err = float(base.y_at(truth.apex_x_px)) - truth.base_y_px
+    assert abs(err) <= 0.15
+    assert 0 < base.stderr_px < 0.15 and base.stderr_column_px == pytest.approx(truth.apex_x_px)
+    # the same plate seen in a half-height field: rows (y - field) / 2, coarser but found
+    for f in (0, 1):
+        bf = detect_plate(np.ascontiguousarray(img[f::2]), heap_columns=heap)
+        assert float(bf.y_at(truth.apex_x_px)) == pytest.approx((truth.base_y_px - f) / 2, abs=0.3)
+
+
+def test_detect_plate_partly_hidden_and_tilted():
+    from pileimg.geometry import detect_plate
+
+    # a wide heap hides most of the plate; the bare ends suffice, and the tilt is measured
+    hs = _plate_scene(width=800, height=500, h_m_cm=7.0, base_y_px=470.0, tilt_deg=1.5)
+    img, truth = render_frame(hs, 0.0, rng=np.random.default_rng(2))
+    heap = truth.base_y_of_x - truth.y_true_px > 0.5
+    assert heap.mean() > 0.7
+    base = detect_plate(img, heap_columns=heap, at_column=truth.apex_x_px)
+    assert np.abs(base.y_at(np.arange(800)) - truth.base_y_of_x).max() <= 0.3
+    assert base.tilt_deg() == pytest.approx(-1.5, abs=0.05)
+
+
+def test_detect_plate_without_an_edge_names_base_y_px():
+    from pileimg.geometry import detect_plate
+
+    rng = np.random.default_rng(0)
+    img = (100 + 3 * rng.standard_normal((200, 300))).astype(np.float32)
+    with pytest.raises(InputError, match="base_y_px"):
+        detect_plate(img)
+
+
+def test_line_stderr_matches_the_scatter_of_repeated_fits():
+    from pileimg.geometry import fit_base_line
+
+    rng = np.random.default_rng(3)
+    c = np.arange(200.0)
+    fits = [fit_base_line(c, 50.0 + 0.3 * rng.standard_normal(200), at_column=150.0) for _ in range(300)]
+    spread = np.std([f.y_at(150.0) for f in fits])
+    se = np.median([f.stderr_px for f in fits])
+    assert se == pytest.approx(spread, rel=0.25)

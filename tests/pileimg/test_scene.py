@@ -87,3 +87,18 @@ def test_missing_file(tmp_path):
 def test_from_mapping_without_base_dir():
     s = scene_from_mapping({"scene": {"px_per_cm": 11.36, "heap_brightness": "brighter", "background": "/abs/bg.png"}})
     assert s.background_path == Path("/abs/bg.png")
+
+
+def test_video_keys():
+    s = scene_from_mapping({"scene": {"px_per_cm": 40.0, "heap_brightness": "brighter"}})
+    assert s.scene.interlaced is None and s.scene.field_order is None and s.scene.frame_rate is None
+    assert s.scene.px_per_cm_rel_uncertainty == 0.0
+    s = scene_from_mapping({"scene": {"px_per_cm": 40.0, "heap_brightness": "brighter", "interlaced": True,
+                                      "field_order": "bottom", "frame_rate": 25.0,
+                                      "px_per_cm_rel_uncertainty": 0.01}})
+    assert s.scene.field_order == "bottom" and s.scene.px_per_cm_rel_uncertainty == 0.01
+    for bad, word in (({"field_order": "left"}, "field_order"), ({"frame_rate": 0.0}, "frame_rate"),
+                      ({"px_per_cm_rel_uncertainty": -0.1}, "px_per_cm_rel_uncertainty"),
+                      ({"interlaced": False, "field_order": "top"}, "field_order")):
+        with pytest.raises(ConfigError, match=word):
+            scene_from_mapping({"scene": {"px_per_cm": 40.0, "heap_brightness": "brighter", **bad}})
