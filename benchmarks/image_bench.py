@@ -19,6 +19,16 @@ Run ``python benchmarks/image_bench.py`` (or ``--quick``); ``pileimg bench`` cal
 ``subpixel``
     one row per (method, scene): ``method``, ``scene``, ``time_s`` (per frame, whole extraction),
     ``ms_per_frame``, ``surface_error_rms_px``, ``valid_fraction``.
+``base``
+    one row per (scene, detector): the base row's error at the apex column (px, mean over the
+    frames, and the worst), its reported 1-sigma ``stderr_px``, and CPU time per detection:
+    ``detect_plate`` (edge in the image, the pipeline's default) against ``detect_base`` (the
+    surface's bare-plate stretch, its fallback).
+``formats``
+    one row per lab format (renders encoded by FFmpeg, 720 x 576, dry heap, 2 mm grains, 24 px/cm;
+    DV with 16:15 pixels): fields and order found, decode frames/s (``FrameReader``, CPU),
+    analysis frames/s (``run_analyze`` wall time per frame, fields counted as frames), base error,
+    gamma and l_e relative errors. Needs ``imageio-ffmpeg``.
 """
 
 from __future__ import annotations
@@ -37,7 +47,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from pileimg.geometry import BaseLine, find_apex, split_sides, to_base_frame
+from pileimg.geometry import BaseLine, detect_base, detect_plate, find_apex, split_sides, to_base_frame
 from pileimg.io.frames import Frame, FrameReader, write_video
 from pileimg.pipeline import ExtractOptions, ProfileExtractor
 from pileimg.scene import scene_from_mapping
@@ -87,8 +97,9 @@ def _time(fn, reps: int) -> float:
     return float(np.median(per_call))
 
 
-def run(quick: bool = False) -> dict[str, pd.DataFrame]:
-    """Measure; returns ``{"stages": ..., "subpixel": ...}`` (see the module docstring)."""
+def run(quick: bool = False, formats: bool | None = None) -> dict[str, pd.DataFrame]:
+    """Measure; returns ``{"stages": ..., "subpixel": ..., "base": ..., "formats": ...}`` (see the module
+    docstring). ``formats`` (default: not *quick*) adds the lab-format table (FFmpeg encodes, slower)."""
     cv2.setNumThreads(1)
     n_frames = 4 if quick else 12
     reps = 3 if quick else 10
@@ -209,15 +220,90 @@ def run(quick: bool = False) -> dict[str, pd.DataFrame]:
             t = _time(one, reps * len(fr))
             sub.append({"method": method, "scene": name, "time_s": t, "ms_per_frame": 1e3 * t,
                         "surface_error_rms_px": float(np.mean(errs)), "valid_fraction": float(np.mean(fracs))})
-    return {"stages": stages, "subpixel": pd.DataFrame(sub)}
+    return {"stages": stages, "subpixel": pd.DataFrame(sub), "base": _base_table(scenes, frames, textured, n_frames),
+            "formats": _formats_table(quick) if (not quick if formats is None else formats) else pd.DataFrame()}
+
+
+def _base_table(scenes: dict, frames: list, textured: HeapScene, n_frames: int) -> pd.DataFrame:
+    """Base error at the apex column per scene and detector (see the module docstring)."""
+    rows = []
+    for name, hs in scenes.items():
+        fr = frames if hs is textured else _frames(hs, n_frames, seed=1)
+        grain = 8.0 if hs.grain_size_cm else None
+        for det in ("detect_plate", "detect_base"):
+            errs, ses, times = [], [], []
+            for im, tr in fr:
+                t0 = time.process_time()
+                try:
+                    if det == "detect_plate":
+                        first = detect_plate(im)
+                        s = extract_surface(im, base_y=float(first.y_at(tr.apex_x_px)), grain_px=grain)
+                        heap = np.zeros(W, bool)
+                        heap[s.columns[s.valid]] = first.y_at(s.columns[s.valid]) - s.y[s.valid] > 0.5
+                        b = detect_plate(im, heap_columns=heap, at_column=tr.apex_x_px)
+                    else:
+                        s = extract_surface(im, grain_px=grain)
+                        b = detect_base(s.columns, s.y, s.valid)
+                except Exception:  # a detector that finds nothing scores NaN
+                    b = None
+                times.append(time.process_time() - t0)
+                errs.append(float("nan") if b is None else float(b.y_at(tr.apex_x_px)) - tr.base_y_px)
+                ses.append(float("nan") if b is None else b.stderr_px)
+            e = np.asarray(errs)
+            rows.append({"scene": name, "method": det, "base_error_mean_px": float(np.mean(e)),
+                         "base_error_max_px": float(np.max(np.abs(e))), "stderr_px": float(np.nanmedian(ses)),
+                         "time_s": float(np.median(times))})
+    return pd.DataFrame(rows)
+
+
+def _formats_table(quick: bool) -> pd.DataFrame:
+    """Decode and analysis speed, base and fit accuracy per lab format (see the module docstring)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: its test renders
+    try:
+        from tests.pileimg.video_renders import FORMATS, encode
+    except ImportError:  # imageio-ffmpeg missing, or run outside the repository
+        return pd.DataFrame()
+    from pileimg.pipeline import run_analyze
+
+    n = 6 if quick else 16
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, case in FORMATS.items():
+            ppy = 24.0
+            ppx = ppy * case.sar[1] / case.sar[0]
+            hs = HeapScene(width=720, height=576, px_per_cm_x=ppx, px_per_cm_y=ppy, h_m_cm=9.0, base_y_px=576 - 0.6 * ppy,
+                           noise_sigma=3.0, blur_sigma_px=1.0, grain_size_cm=0.2)
+            src = encode(case, hs, np.arange(n) * 1.5, Path(tmp) / name)
+            t0 = time.process_time()
+            n_dec = sum(1 for _ in FrameReader(src, gray=True))
+            t_dec = (time.process_time() - t0) / max(n_dec, 1)
+            sc = ({"px_per_cm": ppx} if ppx == ppy else {"px_per_cm_x": ppx, "px_per_cm_y": ppy})
+            scene = scene_from_mapping({"scene": {**sc, "heap_brightness": "brighter"},
+                                        "material": {"grain_size_cm": 0.2}})
+            t0 = time.perf_counter()
+            res = run_analyze(src, scene, Path(tmp) / (name + "_out"))
+            t_an = time.perf_counter() - t0
+            pr = res["profiles_run"]
+            video = pr.record.extra["video"]
+            base = pr.record.extra["base"]
+            p = res["fit"].params
+            rows.append({"format": name, "fields": video["fields"], "field_order": video.get("field_order"),
+                         "decode_frames_per_s": 1.0 / t_dec, "analysis_frames_per_s": pr.n_frames / t_an,
+                         "base_error_px": base["intercept_px"] + base["slope"] * hs.apex_x - hs.base_y,
+                         "base_stderr_px": base["stderr_px"],
+                         "gamma_rel_error": p["gamma"].value / hs.gamma - 1, "l_e_rel_error": p["l_e"].value / hs.l_e_cm - 1})
+    return pd.DataFrame(rows)
 
 
 def main() -> None:
     """Print the tables."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="fewer frames and repetitions")
+    p.add_argument("--formats", action="store_true", help="with --quick: also the lab-format table")
     args = p.parse_args()
-    tables = run(quick=args.quick)
+    tables = run(quick=args.quick, formats=True if args.formats else None)
     pd.set_option("display.width", 160)
     for name, df in tables.items():
         print(f"\n== {name} ({W}x{H} px, 8-bit, 1 thread) ==")

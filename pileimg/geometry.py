@@ -333,7 +333,7 @@ def detect_plate(
     min_fraction : float
         Smallest fraction of the columns the edge must show in.
     margin_px, block_px : int
-        See above.
+        See above; ``3 * margin_px`` is left clear of the heap where enough bare columns remain.
     rng : Generator or int or None
         Random source of RANSAC (fixed by default: reproducible).
 
@@ -408,7 +408,7 @@ def detect_plate(
     # --- sub-pixel edge per column (area method) -------------------------------------------
     cols = np.arange(W)
     yl = icpt + slope * cols  # rows (centres): the edge lies between floor(yl) and ceil(yl)
-    below = max(1, min(3, int(H - 1 - np.max(yl))))  # rows of plate below the transition (thin plates)
+    below = max(1, min(5, int(H - 1 - np.max(yl))))  # rows of plate below the transition (thin plates)
     up = 4
     r_edge = np.floor(yl + 0.5).astype(int)  # the edge's boundary r_edge - 0.5 .. + 0.5
     r_top = np.clip(r_edge - up, 0, H - 1)
@@ -429,7 +429,13 @@ def detect_plate(
     near = np.zeros(W, dtype=bool)
     if heap_columns is not None:
         hc = np.asarray(heap_columns, dtype=bool)[x0:x1]
-        near = ndimage.binary_dilation(hc, iterations=max(1, margin_px)) if hc.any() else hc
+        if hc.any():
+            # the tail thins out over a few l_e beyond the last column it visibly covers: keep wider
+            # clear of it where enough bare plate remains
+            for m in (max(margin_px, 3 * margin_px), margin_px):
+                near = ndimage.binary_dilation(hc, iterations=max(1, m))
+                if (~near).sum() >= 2 * need:
+                    break
     # the plate's contrast has one sign against the background and may have the other under the
     # heap: take the sign of the bare plate where it is known
     bare = strong & ~near

@@ -298,8 +298,8 @@ class ProfileExtractor:
                 return f"no heap above a plate yet ({exc})"
             v = surf.valid
             above = np.zeros(width, dtype=bool)
-            above[surf.columns[v]] = (np.asarray(first.y_at(surf.columns[v])) - surf.y[v]) > 2.0
-            if above.sum() < 10:
+            above[surf.columns[v]] = (np.asarray(first.y_at(surf.columns[v])) - surf.y[v]) > 0.5
+            if (np.asarray(first.y_at(surf.columns[v])) - surf.y[v] > 2.0).sum() < 10:
                 return "no heap above a plate yet (the plate is bare)"
             apex = float(surf.columns[v][np.argmin(surf.y[v])])
             try:
