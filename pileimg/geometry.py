@@ -126,7 +126,10 @@ def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected
     if c.size < 3 or np.ptp(c) == 0:
         raise InputError(f"base line needs at least 3 points in different columns, got {c.size}")
     res = stats.theilslopes(yy, c, alpha=0.95)
-    slope, icpt = float(res.slope), float(res.intercept)
+    # intercept as the median of y - slope x: scipy's median(y) - slope median(x) is off for points
+    # in two clusters (a plate bare only at both ends of a tilted line)
+    slope = float(res.slope)
+    icpt = float(np.median(yy - slope * c))
     # Theil-Sen's intercept (median of y minus slope times median of x) moves with one-sided
     # outliers: drop points beyond 3 robust sigmas and fit the inliers again
     r = yy - (icpt + slope * c)
@@ -135,7 +138,8 @@ def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected
     if 3 <= keep.sum() < c.size and np.ptp(c[keep]) > 0:
         c, yy = c[keep], yy[keep]
         res = stats.theilslopes(yy, c, alpha=0.95)
-        slope, icpt = float(res.slope), float(res.intercept)
+        slope = float(res.slope)
+        icpt = float(np.median(yy - slope * c))
         r = yy - (icpt + slope * c)
     lo, hi = float(res.low_slope), float(res.high_slope)
     if decorrelate > 1:

@@ -193,10 +193,9 @@ def test_detect_plate_partly_hidden_and_tilted():
     heap = truth.base_y_of_x - truth.y_true_px > 0.5
     assert heap.mean() > 0.7
     base = detect_plate(img, heap_columns=heap, at_column=truth.apex_x_px)
-    # measured 0.37 px at the frame's ends, 0.14 px at the apex: a tilted plate seen only at its
-    # bare ends is the weakest case of detect_plate (per-column residuals 0.3-0.4 px)
-    assert np.abs(base.y_at(np.arange(800)) - truth.base_y_of_x).max() <= 0.45
-    assert abs(float(base.y_at(truth.apex_x_px)) - truth.base_y_px) <= 0.2
+    # the bare plate shows only at both ends: the intercept must not come from median(y) - slope median(x)
+    assert np.abs(base.y_at(np.arange(800)) - truth.base_y_of_x).max() <= 0.15
+    assert abs(float(base.y_at(hs.apex_x)) - truth.base_y_px) <= 0.1  # base_y_px holds at the axis
     assert base.tilt_deg() == pytest.approx(-1.5, abs=0.05)
 
 
