@@ -28,6 +28,7 @@ __all__ = [
     "detect_base",
     "detect_plate",
     "line_stderr",
+    "combine_base_lines",
     "to_base_frame",
     "find_apex",
     "split_sides",
@@ -457,6 +458,41 @@ def detect_plate(
     # back to image coordinates
     return dataclasses.replace(base, intercept_px=base.intercept_px + y0 - base.slope * x0,
                                stderr_column_px=base.stderr_column_px + x0)
+
+
+def combine_base_lines(lines: list[BaseLine], *, at_column: float) -> BaseLine:
+    """One base from several detections of the same (fixed) plate, e.g. on successive frames.
+
+    Rows at ``at_column`` and slopes are averaged with weights ``1 / stderr_px**2`` (equal weights
+    where unknown); the result's ``stderr_px`` is the larger of the weighted-mean error and the
+    scatter of the rows over ``sqrt(n)`` (errors shared by all frames, e.g. from the plate's own
+    texture, do not average out, and the scatter shows when the stderrs are too small). The slope
+    interval is the narrowest single one, re-centred: kept conservative.
+
+    Parameters
+    ----------
+    lines : list of BaseLine
+        At least one.
+    at_column : float
+        Column (px) of the combined ``stderr_px`` (the apex).
+    """
+    if not lines:
+        raise InputError("combine_base_lines needs at least one base line")
+    if len(lines) == 1:
+        return lines[0]
+    y0 = np.array([float(b.y_at(at_column)) for b in lines])
+    sl = np.array([b.slope for b in lines])
+    se = np.array([b.stderr_px for b in lines])
+    w = 1.0 / se**2 if np.all(np.isfinite(se) & (se > 0)) else np.ones(len(lines))
+    y = float(np.sum(w * y0) / np.sum(w))
+    slope = float(np.sum(w * sl) / np.sum(w))
+    err = max(math.sqrt(1.0 / float(np.sum(w))) if np.all(np.isfinite(se) & (se > 0)) else 0.0,
+              float(np.std(y0, ddof=1)) / math.sqrt(len(lines)))
+    k = int(np.argmin([hi - lo for lo, hi in (b.slope_ci for b in lines)]))
+    lo, hi = lines[k].slope_ci
+    shift = slope - lines[k].slope
+    return BaseLine(y - slope * at_column, slope, (lo + shift, hi + shift), int(sum(b.n_points for b in lines)),
+                    "detected", float(np.median([b.residual_rms_px for b in lines])), err, float(at_column))
 
 
 def to_base_frame(

@@ -52,8 +52,8 @@ from pileimg.align import align_profiles
 from pileimg.average import deviation_profile
 from pileimg.errors import InputError
 from pileimg.fields import FieldMotion, field_motion, field_time
-from pileimg.geometry import (TILT_THRESHOLD_DEG, BaseLine, detect_base, detect_plate, find_apex, split_sides,
-                              to_base_frame)
+from pileimg.geometry import (TILT_THRESHOLD_DEG, BaseLine, combine_base_lines, detect_base, detect_plate, find_apex,
+                              split_sides, to_base_frame)
 from pileimg.io.frames import Frame, FrameReader, write_frames
 from pileimg.io.tables import CsvTableWriter, read_table, write_profiles, write_table
 from pileimg.io.atomic import write_json_atomic
@@ -83,6 +83,8 @@ log = logging.getLogger(__name__)
 SURFACE_COLUMNS = ("frame", "column", "y_px", "valid")
 FRAME_COLUMNS = ("frame", "field", "time", "status", "reason", "n_valid", "apex_u_cm", "h_apex_cm", "touches_edge")
 _PARTS_DIR = ".partial"  # checkpoint parts of an unfinished run
+#: Whole frames the base is detected on and averaged over (the plate does not move; noise does)
+BASE_FRAMES = 5
 
 
 @dataclass(frozen=True)
@@ -276,14 +278,47 @@ class ProfileExtractor:
     def find_base(self, image: np.ndarray, index: int) -> str | None:
         """Detect the base on a whole frame and keep it; returns None when found, else why not.
 
+        See :meth:`detect_on`.
+        """
+        if self._base_done:
+            return None
+        base, how, apex = self.detect_on(image)
+        if base is None:
+            return how
+        self.keep_base([(base, index, how, apex)])
+        return None
+
+    def keep_base(self, found: list[tuple[BaseLine, int, str, float]]) -> None:
+        """Set the base from detections ``(base, frame, how, apex column)`` on one or more frames
+        (combined by :func:`pileimg.geometry.combine_base_lines` at their median apex column)."""
+        apex = float(np.median([f[3] for f in found]))
+        base = combine_base_lines([f[0] for f in found], at_column=apex)
+        self.base_apex_column = apex
+        if base.n_points < 60 * len(found):
+            log.warning("base detected from only %d bare-plate columns (residual %.2f px): heights may be "
+                        "off by a fraction of a pixel; give base_y_px in the scene for accuracy",
+                        base.n_points, base.residual_rms_px)
+        frames = ", ".join(str(f[1]) for f in found)
+        hows = sorted({f[2] for f in found})
+        self._set_base(base, f"base_y_px absent: detected on frame(s) {frames} ({'; '.join(hows)}, "
+                             f"{base.n_points} columns, y = {base.intercept_px:.2f} + {base.slope:.5f} x px, "
+                             f"+-{base.stderr_px:.3f} px at the apex column {apex:.0f})")
+
+    def detect_on(self, image: np.ndarray) -> tuple[BaseLine | None, str, float]:
+        """Detect the base on one whole frame without keeping it.
+
         The plate's edge is found in the image (:func:`pileimg.geometry.detect_plate`), then fitted
         again without the columns where the heap (its surface measured on that line) lies on it;
         where the image shows no such edge, the flat bare-plate stretch of the heap's surface
         (:func:`pileimg.geometry.detect_base`) is tried.
+
+        Returns
+        -------
+        (base, how, apex_column)
+            ``base`` None when not found, and then ``how`` says why.
         """
-        if self._base_done:
-            return None
         width = image.shape[1]
+        nan = float("nan")
         roi = self.scene.scene.roi
         if roi is not None:
             roi = (roi[0], roi[1], min(roi[2], width), min(roi[3], image.shape[0]))
@@ -295,12 +330,12 @@ class ProfileExtractor:
             try:
                 surf = self._extract(image, None, np.asarray(first.y_at(np.arange(width)), dtype=float))
             except InputError as exc:
-                return f"no heap above a plate yet ({exc})"
+                return None, f"no heap above a plate yet ({exc})", nan
             v = surf.valid
             above = np.zeros(width, dtype=bool)
             above[surf.columns[v]] = (np.asarray(first.y_at(surf.columns[v])) - surf.y[v]) > 0.5
             if (np.asarray(first.y_at(surf.columns[v])) - surf.y[v] > 2.0).sum() < 10:
-                return "no heap above a plate yet (the plate is bare)"
+                return None, "no heap above a plate yet (the plate is bare)", nan
             apex = float(surf.columns[v][np.argmin(surf.y[v])])
             try:
                 base = detect_plate(image, roi=roi, heap_columns=above, at_column=apex)
@@ -315,18 +350,10 @@ class ProfileExtractor:
                 base = detect_base(surf.columns, surf.y, surf.valid)
             except InputError as exc:
                 if "no heap" in str(exc):
-                    return f"no heap above a plate yet ({exc})"
-                return f"{plate_why}; from the surface: {exc}"
+                    return None, f"no heap above a plate yet ({exc})", nan
+                return None, f"{plate_why}; from the surface: {exc}", nan
             how = "bare-plate stretch of the surface"
-        self.base_apex_column = apex
-        if base.n_points < 60:
-            log.warning("base detected from only %d bare-plate columns (residual %.2f px): heights may be "
-                        "off by a fraction of a pixel; give base_y_px in the scene for accuracy",
-                        base.n_points, base.residual_rms_px)
-        self._set_base(base, f"base_y_px absent: detected on frame {index} ({how}, {base.n_points} columns, "
-                             f"y = {base.intercept_px:.2f} + {base.slope:.5f} x px, "
-                             f"+-{base.stderr_px:.3f} px at the apex column {apex:.0f})")
-        return None
+        return base, how, apex
 
     def detect_base_from_background(self) -> None:
         """Detect the base in the empty-cell image (the plate is its only edge)."""
@@ -495,20 +522,26 @@ def plan_input(source: str | Path, scene: Scene, opts: ExtractOptions, extractor
     prev_top: np.ndarray | None = None
     scanned = 0
     first_reason: str | None = None
+    found: list[tuple[BaseLine, int, str, float]] = []  # detections on whole frames, combined at the end
+    first_found = -1
     for frame in reader:
         scanned += 1
         img = frame.image
-        if not extractor._base_done:
-            if sc.base_y_px is not None:
-                extractor._set_base(BaseLine.horizontal(sc.base_y_px), f"base_y_px = {sc.base_y_px} from the scene")
+        if not extractor._base_done and sc.base_y_px is not None:
+            extractor._set_base(BaseLine.horizontal(sc.base_y_px), f"base_y_px = {sc.base_y_px} from the scene")
+        if not extractor._base_done and len(found) < BASE_FRAMES:
+            b, why, apex = extractor.detect_on(img)
+            if b is not None:
+                found.append((b, frame.index, why, apex))
+                first_found = scanned if first_found < 0 else first_found
             else:
-                why = extractor.find_base(img, frame.index)
-                if why is not None:
-                    first_reason = first_reason or f"frame {frame.index}: {why}"
-                    continue
-        if not measure or len(motions) >= 3:
+                first_reason = first_reason or f"frame {frame.index}: {why}"
+        base_done = extractor._base_done or len(found) >= BASE_FRAMES or (found and scanned - first_found >= 10)
+        if base_done and (not measure or len(motions) >= 3 or scanned > 50):
             break
-        base = extractor.base
+        if not (extractor._base_done or found) or not measure or len(motions) >= 3:
+            continue
+        base = extractor.base if extractor._base_done else found[0][0]
         assert base is not None
         rows = np.asarray(base.y_at(np.arange(img.shape[1])), dtype=float)
         try:
@@ -531,6 +564,8 @@ def plan_input(source: str | Path, scene: Scene, opts: ExtractOptions, extractor
         prev_top = cur
         if scanned > 50:
             break
+    if not extractor._base_done and found:
+        extractor.keep_base(found)
     if not extractor._base_done:
         raise InputError(f"{source}: no frame of the {scanned} read shows the plate, so the base cannot be found "
                          f"(give base_y_px in the scene{'; ' + first_reason if first_reason else ''})")

@@ -29,8 +29,9 @@ SHIFTS = np.arange(4) * 2.0  # px per frame: the heap grows 2 px a frame, 1 px a
 
 
 def _heap(case: VideoCase, model: str = "dry") -> HeapScene:
-    W, H = case.size or (480, 320)
-    ppy = 24.0 if case.size else 30.0
+    # the wet fit needs longer tails than the dry one: 640 x 400 at 40 px/cm (l_e 10 % off at 480 x 320)
+    W, H = case.size or ((480, 320) if model == "dry" else (640, 400))
+    ppy = 24.0 if case.size else (30.0 if model == "dry" else 40.0)
     ppx = ppy * case.sar[1] / case.sar[0]
     return HeapScene(model=model, gamma=0.98, l_e_cm=0.15, c_per_cm=0.04 if model == "wet" else 0.0,
                      h_m_cm=min(6.0, 0.5 * (H - 40) / ppy), px_per_cm_x=ppx, px_per_cm_y=ppy, width=W, height=H,
@@ -115,7 +116,8 @@ def test_wet_heap(tmp_path: Path, name: str) -> None:
     hs = _heap(case, "wet")
     src = encode(case, hs, SHIFTS, tmp_path / name)
     p = run_analyze(src, _scene(hs), tmp_path / "out", model="wet")["fit"].params
-    assert p["gamma"].value == pytest.approx(0.98, rel=0.02)  # the PNG case's fit is 1.8 % off here
+    # measured: gamma +1.4 % (PNG), l_e +5 %, c -4 %: the wet fit's own bias, the same without video
+    assert p["gamma"].value == pytest.approx(0.98, rel=0.02)
     assert p["l_e"].value == pytest.approx(0.15, rel=0.10)
     assert p["c"].value == pytest.approx(0.04, rel=0.15)
 
