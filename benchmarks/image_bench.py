@@ -20,10 +20,11 @@ Run ``python benchmarks/image_bench.py`` (or ``--quick``); ``pileimg bench`` cal
     one row per (method, scene): ``method``, ``scene``, ``time_s`` (per frame, whole extraction),
     ``ms_per_frame``, ``surface_error_rms_px``, ``valid_fraction``.
 ``base``
-    one row per (scene, detector): the base row's error at the apex column (px, mean over the
-    frames, and the worst), its reported 1-sigma ``stderr_px``, and CPU time per detection:
-    ``detect_plate`` (edge in the image, the pipeline's default) against ``detect_base`` (the
-    surface's bare-plate stretch, its fallback).
+    one row per (scene, detector): the base row's error at the apex column (px: mean, RMS and
+    worst over ``n`` detections), the median reported 1-sigma ``stderr_px`` (compare with the RMS),
+    and CPU time per frame: ``detect_plate`` (the plate's edge in the image), ``detect_base`` (the
+    surface's bare-plate stretch) and the pipeline (both on each frame, the agreeing one of smaller
+    stderr kept, combined over 5 frames; one detection per 5 frames).
 ``formats``
     one row per lab format (renders encoded by FFmpeg, 720 x 576, dry heap, 2 mm grains, 24 px/cm;
     DV with 16:15 pixels): fields and order found, decode frames/s (``FrameReader``, CPU),
@@ -249,11 +250,34 @@ def _base_table(scenes: dict, frames: list, textured: HeapScene, n_frames: int) 
                 times.append(time.process_time() - t0)
                 errs.append(float("nan") if b is None else float(b.y_at(tr.apex_x_px)) - tr.base_y_px)
                 ses.append(float("nan") if b is None else b.stderr_px)
-            e = np.asarray(errs)
-            rows.append({"scene": name, "method": det, "base_error_mean_px": float(np.mean(e)),
-                         "base_error_max_px": float(np.max(np.abs(e))), "stderr_px": float(np.nanmedian(ses)),
-                         "time_s": float(np.median(times))})
+            rows.append(_base_row(name, det, errs, ses, times))
+        # the pipeline: both detectors per frame (ProfileExtractor.detect_on), combined over 5 frames
+        sc = scene_from_mapping({"scene": {"px_per_cm": 40.0, "heap_brightness": "brighter"},
+                                 "material": {"grain_size_cm": hs.grain_size_cm} if hs.grain_size_cm else {}})
+        errs, ses, times = [], [], []
+        gs = min(5, len(fr))
+        for g0 in range(0, len(fr) - gs + 1, gs):
+            ex = ProfileExtractor(sc, ExtractOptions())
+            t0 = time.process_time()
+            found = []
+            for k in range(g0, g0 + gs):
+                b, how, apex = ex.detect_on(fr[k][0])
+                if b is not None:
+                    found.append((b, k, how, apex))
+            ex.keep_base(found)
+            times.append((time.process_time() - t0) / gs)
+            assert ex.base is not None
+            errs.append(float(ex.base.y_at(fr[g0][1].apex_x_px)) - fr[g0][1].base_y_px)
+            ses.append(ex.base.stderr_px)
+        rows.append(_base_row(name, f"pipeline ({gs} frames combined)", errs, ses, times))
     return pd.DataFrame(rows)
+
+
+def _base_row(scene: str, method: str, errs: list, ses: list, times: list) -> dict:
+    e = np.asarray(errs, dtype=float)
+    return {"scene": scene, "method": method, "n": int(e.size), "base_error_mean_px": float(np.mean(e)),
+            "base_error_rms_px": float(np.sqrt(np.mean(e * e))), "base_error_max_px": float(np.max(np.abs(e))),
+            "stderr_px": float(np.nanmedian(ses)), "time_s_per_frame": float(np.median(times))}
 
 
 def _formats_table(quick: bool) -> pd.DataFrame:

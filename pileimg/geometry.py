@@ -204,6 +204,7 @@ def detect_base(
     decorrelate: int = 4,
     require_heap: bool = True,
     rng: np.random.Generator | int | None = 0,
+    at_column: float | None = None,
 ) -> BaseLine:
     """The plate's line from the bare-plate parts of a surface.
 
@@ -232,6 +233,8 @@ def detect_base(
         Demand a heap standing above the line (False for an image of the empty cell).
     rng : Generator or int or None
         Random source of RANSAC (fixed by default, so the result is reproducible).
+    at_column : float, optional
+        Column where the result's ``stderr_px`` holds (the apex); default the points' median.
 
     Raises
     ------
@@ -277,7 +280,7 @@ def detect_base(
     sel = inl & ~col_near
     if sel.sum() < max(10, need // 2):
         sel = inl
-    base = fit_base_line(pts[sel, 0], pts[sel, 1], decorrelate=decorrelate)
+    base = fit_base_line(pts[sel, 0], pts[sel, 1], decorrelate=decorrelate, at_column=at_column)
     # a plate is the lowest line of the surface, with a heap standing clearly above it; a flat
     # stretch of an irregular surface (a photo of a sand layer) is neither
     off = base.y_at(cv) - yv  # > 0 above the line

@@ -342,6 +342,17 @@ class ProfileExtractor:
             except InputError:
                 base = first
             how = "plate edge in the image"
+            # where the surface shows a long bare-plate stretch, its sub-pixel edge is often less noisy
+            # than the edge's area estimate: of two agreeing estimates keep the one of smaller stderr
+            try:
+                plain = self._extract(image, None, None)
+                alt = detect_base(plain.columns, plain.y, plain.valid, at_column=apex)
+            except InputError:
+                alt = None
+            if alt is not None and math.isfinite(alt.stderr_px) and alt.stderr_px < base.stderr_px:
+                gap = abs(float(alt.y_at(apex)) - float(base.y_at(apex)))
+                if gap <= 3.0 * math.hypot(alt.stderr_px, base.stderr_px) + 0.05 and abs(alt.slope - base.slope) < 0.002:
+                    base, how = alt, "bare-plate stretch of the surface, agreeing with the plate edge"
         else:
             try:
                 surf = self._extract(image, None, None)

@@ -175,3 +175,35 @@ def test_too_few_frames_with_a_heap_fail(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"only 1 of 4 selected frame\(s\) gave profiles") as exc:
         run_profiles(tmp_path / "seq", _scene(hs), tmp_path / "out")
     assert "no base yet" in str(exc.value) or "no heap" in str(exc.value)
+
+
+def test_dropped_frames_are_counted_with_reasons(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    from pileimg.io.frames import write_frames
+    from pileimg.synthetic import render_frame
+
+    hs = _heap(FORMATS["png"])
+    empty = HeapScene(**{**hs.to_dict(), "heap": False, "grain_size_cm": None})
+    imgs = [render_frame(empty, 0.0, rng=np.random.default_rng(0))[0]]
+    imgs += [render_frame(hs, s, rng=np.random.default_rng(k))[0] for k, s in enumerate(SHIFTS[:3])]
+    write_frames(imgs, tmp_path / "seq", "f_{index:03d}.png")
+    with caplog.at_level(logging.WARNING):
+        pr = run_profiles(tmp_path / "seq", _scene(hs), tmp_path / "out")
+    assert pr.n_ok == 3
+    dropped = json.loads((tmp_path / "out" / "run.json").read_text())["frames"]["dropped"]
+    assert dropped["dropped"] == 1 and sum(dropped["by_reason"].values()) == 1
+    assert any("1 of 4 frame(s) gave no profiles" in r.getMessage() for r in caplog.records)
+
+
+def test_cli_never_succeeds_empty(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from pileimg.cli import main
+    from pileimg.io.frames import write_frames
+    from pileimg.synthetic import render_frame
+
+    # the plate lies below the frame: no base anywhere; -q must still say why, in one line, exit 2
+    hs = HeapScene(**{**_heap(FORMATS["png"]).to_dict(), "base_y_px": 360.0})
+    write_frames([render_frame(hs, 0.0, rng=np.random.default_rng(0))[0]], tmp_path / "seq", "f_{index:03d}.png")
+    (tmp_path / "scene.toml").write_text('[scene]\npx_per_cm = 30.0\nheap_brightness = "brighter"\n')
+    rc = main(["profiles", str(tmp_path / "seq"), "--scene", str(tmp_path / "scene.toml"), "--out",
+               str(tmp_path / "out"), "-q"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "base_y_px" in err and len(err.splitlines()) == 1
