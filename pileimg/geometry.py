@@ -421,8 +421,10 @@ def detect_plate(
     r_edge = np.floor(yl + 0.5).astype(int)  # the edge's boundary r_edge - 0.5 .. + 0.5
     r_top = np.clip(r_edge - up, 0, H - 1)
     r_bot = np.clip(r_edge + below, 0, H - 1)
-    L_above = np.median(np.stack([img[np.clip(r_top - k, 0, H - 1), cols] for k in (1, 2, 3)]), axis=0)
-    L_below = img[r_bot, cols] if below == 1 else np.median(
+    # levels as means, not medians: grain shading is skewed (bright caps, dark gaps), and the area
+    # method needs the level the transition rows would have without the edge
+    L_above = np.mean(np.stack([img[np.clip(r_top - k, 0, H - 1), cols] for k in (1, 2, 3)]), axis=0)
+    L_below = img[r_bot, cols] if below == 1 else np.mean(
         np.stack([img[np.clip(r_bot - k, 0, H - 1), cols] for k in range(0, 2)]), axis=0)
     delta = L_above - L_below
     noise = 1.4826 * float(np.median(np.abs(np.diff(img[: max(8, H // 4)], axis=1)))) / math.sqrt(2) + 1e-3
@@ -454,6 +456,10 @@ def detect_plate(
         raise InputError(f"cannot detect the base: the edge shows in only {int(clear.sum())} columns "
                          f"(need {need}; give base_y_px in the scene)")
     sel = clear & ~near if (clear & ~near).sum() >= need else clear
+    if heap_columns is not None and (sel & near).any():
+        log.warning("the plate shows bare in only %d columns: its edge is also taken under the heap, where the "
+                    "grains' shading can shift it by a few tenths of a pixel (give base_y_px for accuracy)",
+                    int((clear & ~near).sum()))
     ac = None if at_column is None else float(at_column) - x0
     base = fit_base_line(cols[sel].astype(float), y_col[sel], decorrelate=4, at_column=ac)
     if abs(base.slope) > max_slope:
