@@ -608,6 +608,11 @@ def plan_input(source: str | Path, scene: Scene, opts: ExtractOptions, extractor
         fields = bool(cinfo.interlaced)
         why = (f"container flags the stream {cinfo.field_order} ({cinfo.field_order_source}; "
                f"{cinfo.interlaced_frames} of {cinfo.frames_probed} frames flagged interlaced)")
+        if not fields and comb_seen:
+            log.warning("%s: the container says progressive, but the two fields of the frames differ by %s frame "
+                        "rows (median over the heap): interlaced footage stored as progressive? Set interlaced = "
+                        "true in the scene to analyse the fields", source, comb_txt)
+            info["comb_warning"] = f"frames comb ({comb_txt} frame rows) although the container says progressive"
     else:
         fields = comb_seen
         why = (f"interlaced unset and the container does not say: the fields' surfaces differ by {comb_txt} "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -217,3 +218,21 @@ def test_line_stderr_matches_the_scatter_of_repeated_fits():
     spread = np.std([f.y_at(150.0) for f in fits])
     se = np.median([f.stderr_px for f in fits])
     assert se == pytest.approx(spread, rel=0.25)
+
+
+def test_combine_base_lines_averages_and_keeps_an_honest_error():
+    from pileimg.geometry import combine_base_lines, fit_base_line
+
+    rng = np.random.default_rng(4)
+    c = np.arange(300.0)
+    lines = [fit_base_line(c, 80.0 + 0.01 * c + 0.3 * rng.standard_normal(300), at_column=150.0) for _ in range(5)]
+    comb = combine_base_lines(lines, at_column=150.0)
+    assert comb.stderr_px < min(b.stderr_px for b in lines)
+    assert comb.stderr_px >= np.std([b.y_at(150.0) for b in lines], ddof=1) / np.sqrt(5) - 1e-12
+    assert float(comb.y_at(150.0)) == pytest.approx(np.mean([b.y_at(150.0) for b in lines]), abs=0.01)
+    assert comb.n_points == sum(b.n_points for b in lines) and comb.stderr_column_px == 150.0
+    # a systematic disagreement between frames is not averaged away
+    shifted = [dataclasses.replace(b, intercept_px=b.intercept_px + (0.5 if k % 2 else 0.0))
+               for k, b in enumerate(lines)]
+    assert combine_base_lines(shifted, at_column=150.0).stderr_px > 0.1
+

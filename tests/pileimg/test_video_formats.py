@@ -207,3 +207,23 @@ def test_cli_never_succeeds_empty(tmp_path: Path, capsys: pytest.CaptureFixture[
                str(tmp_path / "out"), "-q"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "base_y_px" in err and len(err.splitlines()) == 1
+
+
+def test_combed_frames_in_a_progressive_stream_warn(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    # interlaced footage stored as progressive H.264: the flag is obeyed, the combing reported
+    case = VideoCase("h264_combed", ".mp4", FORMATS["h264"].args, "tff")
+    hs = _heap(FORMATS["png"])
+    src = encode(case, hs, SHIFTS, tmp_path / "v")
+    assert probe_container(src).field_order == "progressive"
+    with caplog.at_level(logging.WARNING):
+        run_profiles(src, _scene(hs), tmp_path / "out")
+    video = json.loads((tmp_path / "out" / "run.json").read_text())["video"]
+    assert not video["fields"] and "container says progressive" in video["comb_warning"]
+
+
+def test_sar_mismatch() -> None:
+    from pileimg.io.container import sar_mismatch
+
+    assert sar_mismatch(22.5, 24.0, 16 / 15) is None  # DV's 16:15 pixels, right scales
+    assert sar_mismatch(24.0, 24.0, 16 / 15) == pytest.approx(-0.0625)
+    assert sar_mismatch(40.0, 40.0, 1.0) is None and sar_mismatch(40.0, 40.2, 1.0) is None  # 0.5 %: within 1 %
