@@ -156,10 +156,11 @@ def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected
 def line_stderr(columns: np.ndarray, residuals: np.ndarray, at_column: float) -> float:
     """1-sigma error (px) of a fitted line's row at ``at_column``.
 
-    The least-squares formula ``s^2 (1/n + (c0 - mean c)^2 / Sxx)`` with ``n`` and ``Sxx`` reduced
+    The least-squares formula ``s^2 (pi / (2 n) + (c0 - mean c)^2 / Sxx)`` (``pi / 2``: the intercept is
+    a median, see :func:`fit_base_line`) with ``n`` and ``Sxx`` reduced
     by the residuals' correlation along the columns (``n_eff = n / (1 + 2 sum_k rho_k)``, lags up
-    to 10 columns) and ``s`` the robust (MAD) scatter: neighbouring columns share smoothing and
-    codec blocks, so they are not independent.
+    to 10 columns) and ``s`` the larger of the residuals' std and MAD-based scatter: neighbouring
+    columns share smoothing and codec blocks, so they are not independent.
 
     Parameters
     ----------
@@ -175,9 +176,8 @@ def line_stderr(columns: np.ndarray, residuals: np.ndarray, at_column: float) ->
         return float("nan")
     order = np.argsort(c, kind="stable")
     rr = r[order] - np.mean(r)
-    s = 1.4826 * float(np.median(np.abs(rr)))
-    if s == 0:
-        s = float(np.std(rr))
+    # the residuals' std (they are the fit's inliers already): the MAD understates heavy tails
+    s = max(1.4826 * float(np.median(np.abs(rr))), float(np.std(rr, ddof=2)))
     var0 = float(np.dot(rr, rr))
     corr = 0.0
     if var0 > 0:
@@ -188,7 +188,9 @@ def line_stderr(columns: np.ndarray, residuals: np.ndarray, at_column: float) ->
             corr += rho
     inflate = 1.0 + 2.0 * corr
     sxx = float(np.sum((c - c.mean()) ** 2))
-    var = s * s * inflate * (1.0 / n + ((at_column - c.mean()) ** 2 / sxx if sxx > 0 else 0.0))
+    # the intercept is a median of y - slope x (variance pi/2 times the mean's); Theil-Sen's slope
+    # is ~90 % efficient, taken as least squares'
+    var = s * s * inflate * (0.5 * math.pi / n + ((at_column - c.mean()) ** 2 / sxx if sxx > 0 else 0.0))
     return float(math.sqrt(var))
 
 
