@@ -524,6 +524,11 @@ def plan_input(source: str | Path, scene: Scene, opts: ExtractOptions, extractor
         rate, rate_src = None, "unknown (times in frames only)"
     info["frame_rate"] = rate
     info["frame_rate_source"] = rate_src
+    if cinfo is not None and cinfo.constant_rate is False:
+        log.warning("%s: the first frames' time stamps (%s s) do not step by 1 / %g s: profile times are frame "
+                    "numbers and may not be proportional to capture time", source,
+                    ", ".join(f"{t:.4f}" for t in cinfo.first_pts_s), cinfo.frame_rate)
+        info["time_stamp_warning"] = "irregular time stamps: times in frames are not proportional to capture time"
     # --- base on whole frames, and the fields compared ---------------------------------------------
     need_comb = sc.interlaced is not True and not (sc.interlaced is None and cinfo is not None
                                                    and cinfo.interlaced is not None)

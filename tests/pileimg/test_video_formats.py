@@ -227,3 +227,14 @@ def test_sar_mismatch() -> None:
     assert sar_mismatch(22.5, 24.0, 16 / 15) is None  # DV's 16:15 pixels, right scales
     assert sar_mismatch(24.0, 24.0, 16 / 15) == pytest.approx(-0.0625)
     assert sar_mismatch(40.0, 40.0, 1.0) is None and sar_mismatch(40.0, 40.2, 1.0) is None  # 0.5 %: within 1 %
+
+
+def test_irregular_time_stamps_warn(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    # frame k shown at k^2 / 25 s: a variable-rate file whose frame numbers are not capture times
+    case = VideoCase("vfr", ".mkv", ("-vf", "setpts=N*N/(25*TB)", "-fps_mode", "passthrough", "-c:v", "ffv1"))
+    hs = _heap(FORMATS["png"])
+    src = encode(case, hs, SHIFTS, tmp_path / "v")
+    assert probe_container(src).constant_rate is False
+    with caplog.at_level(logging.WARNING):
+        run_profiles(src, _scene(hs), tmp_path / "out")
+    assert "irregular" in json.loads((tmp_path / "out" / "run.json").read_text())["video"]["time_stamp_warning"]
