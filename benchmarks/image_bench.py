@@ -28,7 +28,8 @@ Run ``python benchmarks/image_bench.py`` (or ``--quick``); ``pileimg bench`` cal
 ``formats``
     one row per lab format (renders encoded by FFmpeg, 720 x 576, dry heap, 2 mm grains, 24 px/cm;
     DV with 16:15 pixels): fields and order found, decode frames/s (``FrameReader``, CPU),
-    analysis frames/s (``run_analyze`` wall time per frame, fields counted as frames), base error,
+    analysis frames/s (``run_analyze`` wall time per frame or field, end to end: probe, base on up to
+    5 frames, extraction, fit and outputs), base error,
     gamma and l_e relative errors. Needs ``imageio-ffmpeg``.
 """
 
@@ -330,7 +331,8 @@ def main() -> None:
     tables = run(quick=args.quick, formats=True if args.formats else None)
     pd.set_option("display.width", 160)
     for name, df in tables.items():
-        print(f"\n== {name} ({W}x{H} px, 8-bit, 1 thread) ==")
+        size = "720x576 px, 16 frames (6 with --quick)" if name == "formats" else f"{W}x{H} px"
+        print(f"\n== {name} ({size}, 8-bit, 1 thread) ==")
         print(df.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
 
 
