@@ -321,8 +321,9 @@ def detect_plate(
        candidates of the most blocks; of two such lines of similar support the upper one is the
        plate's top (the lower may be its bottom edge).
     3. Per column, the edge row to sub-pixel precision by the area method: the row where a step
-       between the levels above and below holds the same amount of grey (exact for any
-       symmetric or asymmetric blur).
+       between the levels above and below holds the same amount of grey (exact for any blur the
+       window holds: it spans 2.5 edge widths, from the 10-90 % rise of the median step profile
+       over bare columns, at least 4 rows above and 5 below).
     4. Theil-Sen (:func:`fit_base_line`) over the columns of bare plate (not ``heap_columns``,
        with ``margin_px`` around them, where the heap's tail lies on the plate); when too few
        are bare, over every column with a clear edge.
@@ -415,12 +416,36 @@ def detect_plate(
     best = max(lines, key=lambda t: t[2])
     chosen = min((ln for ln in lines if ln[2] >= 0.6 * best[2]), key=lambda t: t[0] + t[1] * W / 2)
     icpt, slope = chosen[0], chosen[1]
+    near = np.zeros(W, dtype=bool)
+    if heap_columns is not None:
+        hc = np.asarray(heap_columns, dtype=bool)[x0:x1]
+        if hc.any():
+            # the tail thins out over a few l_e beyond the last column it visibly covers: keep wider
+            # clear of it where enough bare plate remains
+            for m in (max(margin_px, 3 * margin_px), margin_px):
+                near = ndimage.binary_dilation(hc, iterations=max(1, m))
+                if (~near).sum() >= 2 * need:
+                    break
     # --- sub-pixel edge per column (area method) -------------------------------------------
     cols = np.arange(W)
     yl = icpt + slope * cols  # rows (centres): the edge lies between floor(yl) and ceil(yl)
-    below = max(1, min(5, int(H - 1 - np.max(yl))))  # rows of plate below the transition (thin plates)
-    up = 4
     r_edge = np.floor(yl + 0.5).astype(int)  # the edge's boundary r_edge - 0.5 .. + 0.5
+    # the transition window must hold the whole blurred edge, or its area is cut: its width from
+    # the median step profile across the columns (1 px blur: 4 rows above, 5 below)
+    ks = np.arange(-12, 12)
+    wcols = cols[~near] if (~near).sum() >= need else cols  # bare plate: no grain texture above the edge
+    steps = np.diff(img, axis=0)[np.clip(r_edge[wcols][None, :] - 1 + ks[:, None], 0, H - 2), wcols[None, :]]
+    prof = np.abs(np.median(steps, axis=1))
+    prof = np.maximum(prof - np.median(prof), 0.0)
+    if prof.sum() > 0:
+        # 10-90 % rise of the step (2.563 sigma for a Gaussian blur): robust to noise in the tails
+        cum = np.cumsum(prof) / prof.sum()
+        width = float(np.interp(0.9, cum, ks) - np.interp(0.1, cum, ks)) / 2.563
+    else:
+        width = 1.0
+    up = int(min(12, max(4, math.ceil(2.5 * width))))
+    log.debug("plate edge width %.2f px: window %d rows above, below", width, up)
+    below = max(1, min(up + 1, int(H - 1 - np.max(yl))))  # rows of plate below the transition (thin plates)
     r_top = np.clip(r_edge - up, 0, H - 1)
     r_bot = np.clip(r_edge + below, 0, H - 1)
     # levels as means, not medians: grain shading is skewed (bright caps, dark gaps), and the area
@@ -438,16 +463,6 @@ def detect_plate(
         frac += np.where(inside, (img[rr, cols] - L_below) / np.where(delta == 0, 1.0, delta), 0.0)
     y_col = r_top - 0.5 + frac  # area-equivalent step from the top of row r_top
     strong = (np.abs(delta) > 4 * noise) & (np.abs(y_col - yl) < 2.5)
-    near = np.zeros(W, dtype=bool)
-    if heap_columns is not None:
-        hc = np.asarray(heap_columns, dtype=bool)[x0:x1]
-        if hc.any():
-            # the tail thins out over a few l_e beyond the last column it visibly covers: keep wider
-            # clear of it where enough bare plate remains
-            for m in (max(margin_px, 3 * margin_px), margin_px):
-                near = ndimage.binary_dilation(hc, iterations=max(1, m))
-                if (~near).sum() >= 2 * need:
-                    break
     # the plate's contrast has one sign against the background and may have the other under the
     # heap: take the sign of the bare plate where it is known
     bare = strong & ~near

@@ -236,3 +236,17 @@ def test_combine_base_lines_averages_and_keeps_an_honest_error():
                for k, b in enumerate(lines)]
     assert combine_base_lines(shifted, at_column=150.0).stderr_px > 0.1
 
+
+
+@pytest.mark.parametrize("blur", [0.0, 1.0, 2.0])
+@pytest.mark.parametrize("frac_row", [0.0, 0.25, 0.5, 0.75])
+def test_detect_plate_is_unbiased_without_noise(blur, frac_row):
+    from pileimg.geometry import detect_plate
+
+    # the area method is exact for any blur the window holds: measured <= 0.0002 px up to 1 px blur;
+    # at 2 px the window (2.5 edge widths, traded against noise) cuts the tails: <= 0.033 px
+    hs = HeapScene(width=480, height=320, px_per_cm_x=24.0, px_per_cm_y=24.0, h_m_cm=4.0,
+                   base_y_px=300.0 + frac_row, blur_sigma_px=blur, supersample=4)
+    img, truth = render_frame(hs, 0.0, float_image=True)
+    base = detect_plate(img, heap_columns=truth.base_y_of_x - truth.y_true_px > 0.5, at_column=truth.apex_x_px)
+    assert float(base.y_at(truth.apex_x_px)) == pytest.approx(truth.base_y_px, abs=0.005 if blur <= 1 else 0.04)
