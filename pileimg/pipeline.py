@@ -85,6 +85,10 @@ FRAME_COLUMNS = ("frame", "field", "time", "status", "reason", "n_valid", "apex_
 _PARTS_DIR = ".partial"  # checkpoint parts of an unfinished run
 #: Whole frames the base is detected on and averaged over (the plate does not move; noise does)
 BASE_FRAMES = 5
+#: Systematic error (px) added in quadrature to the stderr of a base from the surface's bare-plate
+#: stretch: its sub-pixel edge was measured 0.010-0.012 px off on a plate brighter than the pile
+#: (noise 3, blur 1, 24 px/cm), where the image's edge (detect_plate) is unbiased
+SURFACE_BASE_SYSTEMATIC_PX = 0.012
 
 
 @dataclass(frozen=True)
@@ -349,6 +353,9 @@ class ProfileExtractor:
                 alt = detect_base(plain.columns, plain.y, plain.valid, at_column=apex)
             except InputError:
                 alt = None
+            if alt is not None:
+                # the surface's sub-pixel edge is biased on some plates: a systematic term
+                alt = dataclasses.replace(alt, stderr_px=math.hypot(alt.stderr_px, SURFACE_BASE_SYSTEMATIC_PX))
             if alt is not None and math.isfinite(alt.stderr_px) and alt.stderr_px < base.stderr_px:
                 gap = abs(float(alt.y_at(apex)) - float(base.y_at(apex)))
                 if gap <= 3.0 * math.hypot(alt.stderr_px, base.stderr_px) + 0.05 and abs(alt.slope - base.slope) < 0.002:
