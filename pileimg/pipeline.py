@@ -514,7 +514,7 @@ def plan_input(source: str | Path, scene: Scene, opts: ExtractOptions, extractor
                     n, d = cinfo.sample_aspect_ratio  # type: ignore[misc]
                     msg = (f"the scene's px_per_cm_y / px_per_cm_x = {scene.px_per_cm_y:g} / {scene.px_per_cm_x:g} = "
                            f"{scene.px_per_cm_y / scene.px_per_cm_x:.4f} contradicts the container's sample aspect "
-                           f"ratio {n}:{d} = {sar:.4f} ({100 * bad:+.1f} %): for these pixels px_per_cm_x should be "
+                           f"ratio {n}:{d} = {sar:.4f}: for these pixels px_per_cm_x should be "
                            f"{scene.px_per_cm_y / sar:.4g} if px_per_cm_y = {scene.px_per_cm_y:g} is right; slopes "
                            f"(gamma) will be off by about {100 * (1 / (1 + bad) - 1):+.1f} %")
                     log.warning("%s: %s", source, msg)
