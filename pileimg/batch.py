@@ -74,7 +74,10 @@ def process_input(
         if command == "analyze":
             res = run_analyze(source, scene, out, options=opts, model=model, bin_width=bin_width, progress=progress, resume=resume)
             pr = res["profiles_run"]
-            extra = {"gamma": float(res["fit"].params["gamma"].value), "l_e": float(res["fit"].params["l_e"].value)}
+            from pileimg.fit.rounding import closing_line
+
+            extra = {"gamma": float(res["fit"].params["gamma"].value), "l_e": float(res["fit"].params["l_e"].value),
+                     "closing": closing_line(res["fit"])}
         elif command == "profiles":
             pr = run_profiles(source, scene, out, options=opts, progress=progress, resume=resume)
         else:

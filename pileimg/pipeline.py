@@ -47,6 +47,7 @@ import numpy as np
 import pandas as pd
 
 from pileimg.align import align_profiles
+from pileimg.fit.budget import Systematics
 from pileimg.average import deviation_profile
 from pileimg.errors import InputError
 from pileimg.geometry import TILT_THRESHOLD_DEG, BaseLine, detect_base, find_apex, split_sides, to_base_frame
@@ -66,6 +67,7 @@ __all__ = [
     "iter_frames",
     "run_profiles",
     "analyze_table",
+    "analysis_systematics",
     "run_analyze",
     "SURFACE_COLUMNS",
     "FRAME_COLUMNS",
@@ -639,23 +641,65 @@ def run_profiles(
                        bool(reader.truncated), reader.last_good_index, extractor._no_base)
 
 
+#: Standard uncertainty assumed for a base row typed into the scene (``base_y_px``), px.
+SCENE_BASE_SIGMA_PX = 0.5
+#: Heights above the lowest point at which the h-window is cut for the budget's hmin sensitivity, px.
+HMIN_STEPS_PX = (3.0, 6.0)
+
+
+def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systematics:
+    """The systematic uncertainties of one run, for the error budget (cm).
+
+    Parameters
+    ----------
+    scene : Scene
+        ``[scene] px_per_cm_rel_uncertainty`` (when the scene has it) is the calibration's.
+    base : dict or None
+        ``run.json``'s ``base`` block: a detected base uses its ``stderr_px`` (else
+        ``residual_rms_px / sqrt(n_points)``); a base from the scene :data:`SCENE_BASE_SIGMA_PX`.
+        The value used is written back into the block as ``sigma_px_used``.
+    """
+    ppy = scene.px_per_cm_y
+    sigma_px, note = 0.0, "no base line"
+    if base is not None:
+        if base.get("source") == "scene":
+            sigma_px, note = SCENE_BASE_SIGMA_PX, f"base_y_px typed in the scene, taken as known to {SCENE_BASE_SIGMA_PX} px"
+        elif base.get("stderr_px") is not None and math.isfinite(float(base["stderr_px"])):
+            sigma_px, note = float(base["stderr_px"]), "detected base line, its stderr_px"
+        else:
+            rms, n = base.get("residual_rms_px"), int(base.get("n_points") or 0)
+            if rms is not None and n > 0 and math.isfinite(float(rms)):
+                sigma_px, note = float(rms) / math.sqrt(n), f"detected base line, residual rms / sqrt({n} points)"
+            else:
+                sigma_px, note = SCENE_BASE_SIGMA_PX, "detected base line without a residual: assumed"
+        base["sigma_px_used"] = sigma_px
+    rel = getattr(scene.scene, "px_per_cm_rel_uncertainty", None)
+    return Systematics(
+        base_sigma=sigma_px / ppy, base_note=f"{note}; {sigma_px:.3g} px", scale_rel=float(rel or 0.0),
+        hmin_steps=tuple(s / ppy for s in HMIN_STEPS_PX),
+    )
+
+
 def analyze_table(
     table: ProfileTable,
     *,
-    model: str = "dry",
+    model: str = "auto",
     bin_width: float | None = None,
     h_range: tuple[float, float] | None = None,
     grain_size: float | None = None,
     apex: pd.DataFrame | None = None,
     record: RunRecord | None = None,
+    systematics: Systematics | None = None,
 ) -> dict[str, Any]:
-    """Alignment, fit and deviation profile of a profile table (one sample).
+    """Alignment, fit with its error budget and deviation profile of a profile table (one sample).
 
     Parameters
     ----------
     table : ProfileTable
         Profiles of one sample (cm).
-    model : {"dry", "wet"}
+    model : {"auto", "dry", "wet"}
+        ``auto`` fits both and chooses (:func:`pileimg.fit.select.select_model`); ``wet`` is the
+        wet fit held at the physical bound ``c >= 0``.
     bin_width : float, optional
         Bin width of δ(h) (length unit); default ``grain_size / 2``, else 1/50 of the tallest profile.
     h_range : (float, float), optional
@@ -667,14 +711,18 @@ def analyze_table(
         the alignment measures x from one common axis, the median apex, so that the scatter of
         the per-frame apex estimates does not enter the shifts (the source, hence the axis, is fixed).
     record : RunRecord, optional
+    systematics : Systematics, optional
+        Systematic uncertainties of the measurement chain for the error budget
+        (:func:`pileimg.fit.budget.fit_with_budget`).
 
     Returns
     -------
     dict
         ``alignment`` (DataFrame: sample, time, side, shift_cm, residual_rms_cm, n_points),
-        ``aligned`` (ProfileTable), ``fit`` (FitResult), ``deviation`` (DataFrame: side, h, mean, std, count).
+        ``aligned`` (ProfileTable), ``fit`` (FitResult: the chosen model, ci95 = total),
+        ``fits`` (``{"dry": ..., "wet": ...}``, both with ``auto``), ``deviation`` (DataFrame: side, h, mean, std, count).
     """
-    from pileimg.fit import fit_profiles
+    from pileimg.fit.select import select_model
 
     def ran(stage: str, why: str) -> None:
         log.info("stage %s: ran (%s)", stage, why)
@@ -727,13 +775,21 @@ def analyze_table(
     kw: dict[str, Any] = {}
     if grain_size is not None:
         kw["grain_size"] = grain_size
+    if model not in ("auto", "dry", "wet"):
+        raise InputError(f"model must be 'auto', 'dry' or 'wet', got {model!r}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        fit = fit_profiles(table, model=model, **kw)
-    fit_warnings = [f"{w.category.__name__}: {w.message}" for w in caught]
+        fit, fits = select_model(table, systematics=systematics, **kw)
+        if model != "auto":
+            fit = fits[model]
+            fits = {model: fit}
+    fit_warnings = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
     for msg in fit_warnings:
         log.warning("fit: %s", msg)
-    ran("fit", f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s)")
+    sel = fit.selection or {}
+    stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")
+    ran("fit", f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s); verdict "
+               f"{sel.get('chosen')} ({sel.get('reasons', '')}); ci95 = total error budget, statistical part: {stat}")
     gamma = float(fit.params["gamma"].value)
     hm_map = fit.h_m
     labels = (df["sample"].astype(str) + "/" + df["time"].map(lambda t: f"{float(t):g}") + "/"
@@ -752,7 +808,7 @@ def analyze_table(
     ran("average", f"delta(h) = x - (h_m - h)/gamma with the fitted gamma = {gamma:.4g} and per-frame h_m, "
                    f"bins of {bin_width:.3g} {unit}")
     aligned_table = ProfileTable(aligned.reset_index(drop=True), dict(table.meta))
-    return {"alignment": alignment, "aligned": aligned_table, "fit": fit, "deviation": deviation,
+    return {"alignment": alignment, "aligned": aligned_table, "fit": fit, "fits": fits, "deviation": deviation,
             "fit_warnings": fit_warnings}
 
 
@@ -762,13 +818,17 @@ def run_analyze(
     out_dir: str | Path,
     *,
     options: ExtractOptions | None = None,
-    model: str = "dry",
+    model: str = "auto",
     bin_width: float | None = None,
     progress: Callable[[int], None] | None = None,
     resume: bool = False,
 ) -> dict[str, Any]:
     """:func:`run_profiles` plus alignment, fit and averaging: adds ``alignment.csv``,
-    ``profiles_aligned.csv``, ``fit.json`` (``FitResult.summary()``) and ``deviation.csv``.
+    ``profiles_aligned.csv``, ``fit.json`` (``FitResult.summary()``: the chosen model, ci95 = total
+    budget, ``selection``), ``fit_dry.json`` and ``fit_wet.json`` (``auto``) and ``deviation.csv``.
+
+    The budget's systematics come from the run (:func:`analysis_systematics`): the base line's
+    uncertainty, the scene's ``px_per_cm_rel_uncertainty``, an h-window of 3 and 6 px.
     """
     record = RunRecord(command="analyze", parameters={"model": model, "bin_width": bin_width})
     pr = run_profiles(source, scene, out_dir, options=options, command="analyze", keep_table=True,
@@ -780,18 +840,26 @@ def run_analyze(
         raise InputError(f"{source}: no profile points above h_min in any frame")
     with record.timer.stage("analyze"):
         apex = pr.frames[pr.frames["status"] == "ok"][["time", "apex_u_cm"]]
+        systematics = analysis_systematics(scene, record.extra.get("base"))
+        record.extra.setdefault("budget", {})["systematics"] = systematics.to_dict()
         res = analyze_table(pr.table, model=model, bin_width=bin_width, grain_size=scene.material.grain_size_cm,
-                            apex=apex, record=record)
+                            apex=apex, record=record, systematics=systematics)
     write_table(res["alignment"], out / "alignment.csv", meta={"units": {"shift_cm": "cm", "residual_rms_cm": "cm"},
                                                                "sign": "shift = displacement from the reference "
                                                                        "(first) frame, positive away from the axis"})
     write_profiles(res["aligned"], out / "profiles_aligned.csv")
     write_table(res["deviation"], out / "deviation.csv", meta={"units": {"h": "cm", "mean": "cm", "std": "cm"}})
     write_json_atomic(out / "fit.json", res["fit"].summary())
+    fit_files = ["fit.json"]
+    if model == "auto":
+        for name, f in res["fits"].items():
+            write_json_atomic(out / f"fit_{name}.json", f.summary())
+            fit_files.append(f"fit_{name}.json")
+    record.extra["selection"] = res["fit"].selection
     write_table(res["fit"].residual_table(), out / "residuals.csv", meta={"units": {"h": "cm", "residual": "cm"}})
     record.extra["fit_warnings"] = res["fit_warnings"]
     record.extra["outputs"] = sorted({*record.extra.get("outputs", []), "alignment.csv", "profiles_aligned.csv",
-                                      "deviation.csv", "fit.json", "residuals.csv"})
+                                      "deviation.csv", *fit_files, "residuals.csv"})
     record.write(out)
     res["profiles_run"] = pr
     return res

@@ -95,7 +95,8 @@ def register(subparsers: Any) -> None:
         p.add_argument("--resume", action="store_true",
                        help="continue an interrupted run from its checkpoint in DIR/.partial")
         if name == "analyze":
-            p.add_argument("--model", choices=("dry", "wet"), default="dry", help="tail model (default: dry)")
+            p.add_argument("--model", choices=("auto", "dry", "wet"), default="auto",
+                           help="tail model: auto fits both and chooses with a test robust to correlated residuals (default: auto)")
             p.add_argument("--bin-width", type=float, default=None, metavar="CM",
                            help="bin width of delta(h) in cm (default: half a grain, else 1/50 of the height)")
         add_common(p)
@@ -116,7 +117,7 @@ def _run(args: argparse.Namespace) -> int:
         if not Path(src).exists():
             raise InputError(f"{src}: no such file or directory")
     opts = {"method": args.method, "h_min_px": args.h_min_px, "start": start, "stop": stop, "step": step}
-    kw = dict(command=name, options=opts, model=getattr(args, "model", "dry"), bin_width=getattr(args, "bin_width", None),
+    kw = dict(command=name, options=opts, model=getattr(args, "model", "auto"), bin_width=getattr(args, "bin_width", None),
               resume=args.resume)
     progress = show_progress(args)
     if len(args.inputs) == 1:
@@ -168,6 +169,8 @@ def _summary(r: dict[str, Any]) -> None:
         msg += f" (truncated input: last good frame {r['last_good_index']})"
     if r.get("touching_roi_edge"):
         msg += f" ({r['touching_roi_edge']} touch the ROI edge)"
-    if "gamma" in r:
+    if "closing" in r:
+        msg += f"; {r['closing']}"
+    elif "gamma" in r:
         msg += f"; gamma = {r['gamma']:.4g}, l_e = {r['l_e']:.4g} cm"
     print(msg)

@@ -58,6 +58,10 @@ class Param:
         95 % confidence interval ``(lo, hi)``.
     fixed : bool
         Held fixed (not fitted), e.g. ``gamma`` with ``gamma=...``.
+    budget : dict, optional
+        Error budget (:func:`pileimg.fit.budget.fit_with_budget`): ``components`` (name, stderr, ...),
+        ``total_stderr``, ``largest``, the covariance-only ``covariance_ci95``. When present,
+        ``stderr`` and ``ci95`` are the totals.
     """
 
     name: str
@@ -65,6 +69,7 @@ class Param:
     stderr: float = math.nan
     ci95: tuple[float, float] = (math.nan, math.nan)
     fixed: bool = False
+    budget: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """``{"value", "stderr", "ci95": [lo, hi]}`` (plus ``"fixed": true`` when fixed); NaN -> null."""
@@ -75,13 +80,17 @@ class Param:
         }
         if self.fixed:
             d["fixed"] = True
+        if self.budget is not None:
+            d["budget"] = _jsonable(self.budget)
         return d
 
     @classmethod
     def from_dict(cls, name: str, d: dict[str, Any]) -> "Param":
         """Inverse of :meth:`to_dict`."""
         lo, hi = d.get("ci95", [None, None])
-        return cls(name, _unnum(d.get("value")), _unnum(d.get("stderr")), (_unnum(lo), _unnum(hi)), bool(d.get("fixed", False)))
+        budget = d.get("budget")
+        return cls(name, _unnum(d.get("value")), _unnum(d.get("stderr")), (_unnum(lo), _unnum(hi)),
+                   bool(d.get("fixed", False)), budget)
 
 
 @dataclass
@@ -126,6 +135,9 @@ class FitResult:
         Heights of the fitted points (after ``hmin``), in the order of :attr:`residuals`.
     fitted_group : ndarray of int, shape (n,), optional
         Index into :attr:`groups` of each fitted point.
+    selection : dict, optional
+        The dry/wet verdict of :func:`pileimg.fit.select.select_model` (``chosen``, ``criterion``,
+        ``evidence``, ``reasons``) when this result is the chosen one of ``--model auto``.
     """
 
     model: str
@@ -145,6 +157,7 @@ class FitResult:
     info: dict[str, Any] = field(default_factory=dict)
     fitted_h: NDArray[np.float64] | None = None
     fitted_group: NDArray[np.intp] | None = None
+    selection: dict[str, Any] | None = None
 
     # --- goodness of fit -------------------------------------------------------------------
     @property
@@ -227,31 +240,52 @@ class FitResult:
             "bic": _num(self.bic),
             "absolute_sigma": bool(self.absolute_sigma),
             "info": _jsonable(self.info),
+            **({"selection": _jsonable(self.selection)} if self.selection is not None else {}),
         }
 
     def report(self) -> str:
-        """A human-readable multi-line report (parameters, ci95, goodness of fit)."""
-        lines = [
-            f"[[Tail fit: {self.model} model, method {self.method}]]",
+        """A human-readable multi-line report: verdict, parameters rounded to their uncertainty, budget, goodness of fit."""
+        from pileimg.fit.rounding import round_to_uncertainty
+
+        lines = [f"[[Tail fit: {self.model} model, method {self.method}]]"]
+        if self.selection is not None:
+            lines.append(f"    verdict    = {self.selection.get('chosen')}: {self.selection.get('reasons', '')}")
+        lines += [
             f"    points     = {self.n_points} in {len(self.groups)} profile(s); dof = {self.dof}",
             f"    chi-square = {self.chi2:.6g}; reduced = {self.redchi:.6g}",
-            f"    AIC = {self.aic:.6g}; BIC = {self.bic:.6g}",
+            f"    AIC = {self.aic:.6g}; BIC = {self.bic:.6g} (assume independent residuals)",
             f"    runtime    = {self.runtime_s * 1e3:.3g} ms",
             "[[Parameters]]",
         ]
         width = max(len(k) for k in self.params) if self.params else 4
         for k, p in self.params.items():
             unit = self.units.get(k.split("[")[0], "")
+            unit = "" if unit == "1" else unit
             if p.fixed:
                 lines.append(f"    {k:<{width}} = {p.value:.8g} (fixed) {unit}")
-            else:
-                rel = abs(p.stderr / p.value) * 100 if p.value != 0 and math.isfinite(p.stderr) else math.nan
-                lines.append(
-                    f"    {k:<{width}} = {p.value:.8g} +/- {p.stderr:.3g} ({rel:.2f}%) "
-                    f"ci95 [{p.ci95[0]:.6g}, {p.ci95[1]:.6g}] {unit}"
-                )
+                continue
+            v, e = round_to_uncertainty(p.value, p.stderr)
+            lo, hi = round_to_uncertainty(p.ci95[0], p.stderr)[0], round_to_uncertainty(p.ci95[1], p.stderr)[0]
+            rel = abs(p.stderr / p.value) * 100 if p.value != 0 and math.isfinite(p.stderr) else math.nan
+            tag = " (total)" if p.budget is not None else ""
+            if p.budget is not None and p.budget.get("at_bound"):
+                tag += " (at the bound c >= 0)"
+            lines.append(f"    {k:<{width}} = {v} +/- {e} ({rel:.2g}%) ci95 [{lo}, {hi}] {unit}{tag}".rstrip())
+        budgeted = [(k, p) for k, p in self.params.items() if p.budget is not None]
+        if budgeted:
+            lines.append("[[Error budget]] (standard uncertainties)")
+            names = [c["name"] for c in budgeted[0][1].budget["components"]]
+            lines.append("    " + f"{'':<{width}}  " + "  ".join(f"{n:>17}" for n in names) + f"  {'total':>12}")
+            for k, p in budgeted:
+                comp = {c["name"]: c["stderr"] for c in p.budget["components"]}
+                cells = "  ".join(f"{_g(comp.get(n)):>17}" for n in names)
+                lines.append(f"    {k:<{width}}  {cells}  {_g(p.budget.get('total_stderr')):>12}")
+            st = budgeted[0][1].budget["components"][0]
+            lines.append(f"    statistical part: {st.get('method')} (dof {_g(st.get('dof'))})")
         for w in self.info.get("warnings", []):
             lines.append(f"    warning: {w}")
+        for f in self.info.get("flags", []):
+            lines.append(f"    note: {f}")
         return "\n".join(lines)
 
     def to_json(self) -> str:
@@ -297,6 +331,7 @@ class FitResult:
             info=doc.get("info", {}),
             fitted_h=None if doc.get("fitted_h") is None else np.asarray(doc["fitted_h"], dtype=float),
             fitted_group=None if doc.get("fitted_group") is None else np.asarray(doc["fitted_group"], dtype=np.intp),
+            selection=doc.get("selection"),
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -307,6 +342,14 @@ class FitResult:
     def load(cls, path: str | os.PathLike[str]) -> "FitResult":
         """Read a result written by :meth:`save`."""
         return cls.from_json(read_text(path))
+
+
+def _g(v: Any) -> str:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return "-"
+    return f"{f:.2g}" if math.isfinite(f) else "-"
 
 
 def _jsonable(obj: Any) -> Any:

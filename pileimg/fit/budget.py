@@ -1,0 +1,352 @@
+"""Error budget of a tail fit: a statistical part that respects correlated residuals, plus systematics.
+
+The covariance of :func:`pileimg.fit.fit_tail` assumes independent residuals. Along a
+measured profile they are not (grain texture, blur, codec blocks), and the frames of one
+heap repeat nearly the same measurement. :func:`fit_with_budget` therefore replaces it by
+
+* a **statistical** part, from one of
+
+  - ``"jackknife over heaps"``: delete-one-heap jackknife when the table holds at least
+    :data:`MIN_HEAPS_FOR_RESAMPLING` samples (independent heaps or inputs), Student t with
+    ``K - 1`` degrees of freedom;
+  - ``"effective n (h-block sandwich)"``: otherwise, a cluster-robust sandwich covariance whose
+    clusters are blocks of height (every profile of one sample that falls in the same block of
+    ``h`` is one cluster, so frames of one heap count once at each height), with Bartlett weights
+    to the two neighbouring blocks; the block width is a few residual autocorrelation lengths.
+    Degrees of freedom: clusters minus parameters.
+
+* **systematic** parts propagated from the measurement chain (:class:`Systematics`):
+
+  - ``base line``: refit with every height moved by the base line's standard uncertainty;
+  - ``px/cm calibration``: a relative scale error moves ``l_e``, ``r``, ``c`` (not ``gamma``);
+  - ``h-window (hmin)``: the largest change when the lowest points (the foot, where blur and the
+    plate bias the edge most) are dropped in steps;
+  - ``edge method``: the spread between sub-pixel edge methods, when the caller measured it.
+
+The total standard uncertainty is the quadrature sum; the total ci95 uses Student t with the
+Welch-Satterthwaite effective degrees of freedom (normal when the systematics dominate).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.special import stdtrit
+
+from pileimg.errors import FitError, InputError
+from pileimg.fit.api import fit_profiles
+from pileimg.fit.derived import derive_params
+from pileimg.fit.linear import CoefFit, basis
+from pileimg.fit.result import FitResult, Param
+from pileimg.profiles import ProfileTable
+
+__all__ = ["Systematics", "fit_with_budget", "statistical_cov", "SHARED_PARAMS", "MIN_HEAPS_FOR_RESAMPLING"]
+
+log = logging.getLogger(__name__)
+
+#: Parameters that get a budget (per-profile ``h_m`` keep the covariance interval).
+SHARED_PARAMS: tuple[str, ...] = ("gamma", "theta_deg", "l_e", "r", "c", "c_prime")
+#: Independent heaps needed before the statistical part resamples heaps rather than blocks of height.
+MIN_HEAPS_FOR_RESAMPLING = 5
+_BLOCKS_PER_CORR = 3.0  # block width in residual autocorrelation lengths
+_MIN_BLOCKS = 12  # at least this many height blocks per heap
+
+
+@dataclass(frozen=True)
+class Systematics:
+    """What the measurement chain knows about its own systematic errors (length unit of the table).
+
+    Parameters
+    ----------
+    base_sigma : float
+        Standard uncertainty of the height origin (the base line), length unit; 0: not included.
+    base_note : str
+        Where ``base_sigma`` came from (recorded in the budget).
+    scale_rel : float
+        Relative standard uncertainty of the px/cm calibration (e.g. 0.005 for 0.5 %).
+    hmin_steps : tuple of float, optional
+        Heights above the lowest fitted point at which the h-window is cut for the ``hmin``
+        sensitivity; default: 3 and 6 median height spacings of a profile (about 3 and 6 px).
+    edge_method : dict, optional
+        ``{parameter: standard uncertainty}`` from the spread between sub-pixel edge methods,
+        measured by the caller (:func:`pileimg.pipeline.run_analyze`); ``None``: not included.
+    edge_note : str
+        How ``edge_method`` was measured.
+    """
+
+    base_sigma: float = 0.0
+    base_note: str = "not given"
+    scale_rel: float = 0.0
+    hmin_steps: tuple[float, ...] | None = None
+    edge_method: dict[str, float] | None = None
+    edge_note: str = "not measured"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (recorded in ``info["systematics"]``)."""
+        return {"base_sigma": self.base_sigma, "base_note": self.base_note, "scale_rel": self.scale_rel,
+                "hmin_steps": None if self.hmin_steps is None else list(self.hmin_steps),
+                "edge_method": None if self.edge_method is None else dict(self.edge_method),
+                "edge_note": self.edge_note}
+
+
+@dataclass
+class _Stat:
+    method: str
+    sigma: dict[str, float]
+    dof: float
+    detail: dict[str, Any] = field(default_factory=dict)
+
+
+def _shared_values(fit: FitResult) -> dict[str, float]:
+    return {k: fit.params[k].value for k in SHARED_PARAMS if k in fit.params and not fit.params[k].fixed}
+
+
+def _refit(table: ProfileTable, model: str, kw: dict[str, Any]) -> FitResult | None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            res = fit_profiles(table, model=model, **kw)
+        except (InputError, FitError) as exc:
+            log.info("budget refit failed: %s", exc)
+            return None
+    assert isinstance(res, FitResult)
+    return res
+
+
+def _corr_length(fit: FitResult) -> tuple[float, float]:
+    """Residual autocorrelation length along h (length unit) and the median height spacing."""
+    h = np.asarray(fit.fitted_h, dtype=float)
+    g = np.asarray(fit.fitted_group, dtype=np.intp)
+    e = np.asarray(fit.residuals, dtype=float)
+    spacings, acfs = [], []
+    for j in np.unique(g):
+        m = g == j
+        if m.sum() < 20:
+            continue
+        o = np.argsort(h[m])
+        hh, ee = h[m][o], e[m][o]
+        spacings.append(float(np.median(np.diff(hh))))
+        ee = ee - ee.mean()
+        var = float(ee @ ee)
+        if var <= 0:
+            continue
+        nl = min(200, ee.size // 4)
+        acfs.append(np.array([float(ee[: ee.size - k] @ ee[k:]) / var for k in range(nl)]))
+    dh = float(np.median(spacings)) if spacings else float(np.ptp(h)) / max(h.size, 1)
+    if not acfs:
+        return dh, dh
+    nl = min(a.size for a in acfs)
+    acf = np.mean([a[:nl] for a in acfs], axis=0)
+    below = np.flatnonzero(acf < 0.1)
+    lag = int(below[0]) if below.size else nl
+    return max(lag, 1) * max(dh, 1e-300), dh
+
+
+def statistical_cov(fit: FitResult, sample_of_group: np.ndarray, *, block: float) -> tuple[np.ndarray, int]:
+    """Cluster-robust (h-block) covariance of the free shared coefficients ``B, C, D``.
+
+    Parameters
+    ----------
+    fit : FitResult
+        A linear fit (``fit_h0`` not supported) with ``fitted_h``, ``fitted_group``, ``residuals``.
+    sample_of_group : ndarray of int, shape (G,)
+        Heap index of each profile: profiles of one heap that share a height block form one cluster.
+    block : float
+        Block width in ``h`` (length unit).
+
+    Returns
+    -------
+    cov : ndarray, shape (k, k)
+        Covariance of ``fit.coef["shared_names"]``.
+    n_clusters : int
+        Non-empty (heap, block) clusters.
+    """
+    names = [n for n in fit.coef["shared_names"] if n != "h0"]
+    s = np.asarray(fit.fitted_h, dtype=float) - float(fit.coef.get("h0", 0.0))
+    g = np.asarray(fit.fitted_group, dtype=np.intp)
+    e = np.asarray(fit.residuals, dtype=float)
+    G = len(fit.groups)
+    X = basis(s, names)
+    cnt = np.bincount(g, minlength=G).astype(float)
+    mX = np.column_stack([np.bincount(g, weights=X[:, j], minlength=G) for j in range(X.shape[1])]) / cnt[:, None]
+    Z = X - mX[g]
+    scale = np.sqrt((Z * Z).sum(axis=0))
+    Zs = Z / scale
+    bread = np.linalg.inv(Zs.T @ Zs)
+    u = Zs * e[:, None]
+    b = np.floor((s - s.min()) / block).astype(np.intp)
+    nb = int(b.max()) + 1
+    heap = np.asarray(sample_of_group, dtype=np.intp)[g]
+    K = int(heap.max()) + 1
+    S = np.zeros((K, nb, len(names)))
+    np.add.at(S, (heap, b), u)
+    meat = np.einsum("hai,haj->ij", S, S)
+    for lag, wt in ((1, 2.0 / 3.0), (2, 1.0 / 3.0)):  # Bartlett weights to the neighbouring blocks
+        if nb > lag:
+            cross = np.einsum("hai,haj->ij", S[:, :-lag], S[:, lag:])
+            meat += wt * (cross + cross.T)
+    n_cl = int(np.count_nonzero(np.abs(S).sum(axis=2) > 0))
+    p = len(names) + G
+    n = s.size
+    corr = (n_cl / max(n_cl - 1, 1)) * ((n - 1) / max(n - p, 1))
+    cov = bread @ meat @ bread * corr / np.outer(scale, scale)
+    return cov, n_cl
+
+
+def _sandwich_sigma(fit: FitResult, cov: np.ndarray) -> dict[str, float]:
+    """Delta-method standard errors of the shared parameters from a coefficient covariance."""
+    names = [n for n in fit.coef["shared_names"] if n != "h0"]
+    c = fit.coef
+    fixed = {n: float(c[n]) for n in ("B", "C", "D") if n not in names}
+    fixed["h0"] = float(c.get("h0", 0.0))
+    cf = CoefFit(
+        A=np.asarray(c["A"], dtype=float)[:1], shared_names=names, shared=np.array([float(c[n]) for n in names]),
+        fixed=fixed, cov_shared=cov, cov_os=np.zeros((1, len(names))), var_o=np.zeros(1),
+        residuals=np.asarray(fit.residuals), chi2=fit.chi2, dof=fit.dof,
+    )
+    info = fit.info
+    params, _, _ = derive_params(
+        cf, wet=fit.model == "wet", groups=["0"], s_top=np.array([float(np.max(fit.fitted_h))]), eta=info.get("eta"),
+        grain_size=float(info.get("grain_size", 1.0)), absolute_sigma=True, gamma_fixed=info.get("gamma_fixed"),
+    )
+    return {k: params[k].stderr for k in SHARED_PARAMS if k in params}
+
+
+def _statistical(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, Any]) -> _Stat:
+    df = table.data
+    samples = sorted(df["sample"].astype(str).unique())
+    K = len(samples)
+    base = _shared_values(fit)
+    if K >= MIN_HEAPS_FOR_RESAMPLING:
+        reps: dict[str, list[float]] = {k: [] for k in base}
+        for smp in samples:
+            sub = ProfileTable(df[df["sample"].astype(str) != smp].reset_index(drop=True), table.meta)
+            r = _refit(sub, model, kw)
+            if r is None:
+                continue
+            for k in base:
+                reps[k].append(r.params[k].value)
+        sig = {}
+        for k, v in reps.items():
+            a = np.asarray(v, dtype=float)
+            m = a.size
+            sig[k] = float(math.sqrt((m - 1) / m * np.sum((a - a.mean()) ** 2))) if m >= 2 else math.nan
+        return _Stat("jackknife over heaps", sig, float(K - 1), {"heaps": K})
+    corr, dh = _corr_length(fit)
+    h = np.asarray(fit.fitted_h, dtype=float)
+    span = float(np.ptp(h))
+    block = min(max(_BLOCKS_PER_CORR * corr, 4.0 * dh), span / _MIN_BLOCKS) if span > 0 else 1.0
+    label_sample = {lab: lab.rsplit("/", 2)[0] for lab in fit.groups}
+    codes = {s: i for i, s in enumerate(sorted(set(label_sample.values())))}
+    sog = np.array([codes[label_sample[lab]] for lab in fit.groups], dtype=np.intp)
+    cov, n_cl = statistical_cov(fit, sog, block=block)
+    sig = _sandwich_sigma(fit, cov)
+    k = len([n for n in fit.coef["shared_names"] if n != "h0"])
+    return _Stat("effective n (h-block sandwich)", sig, float(max(n_cl - k, 1)),
+                 {"block": block, "clusters": n_cl, "corr_length": corr, "heaps": K})
+
+
+def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, Any],
+                sysm: Systematics) -> list[tuple[str, dict[str, float], str]]:
+    base = _shared_values(fit)
+    out: list[tuple[str, dict[str, float], str]] = []
+    df = table.data
+    if sysm.base_sigma > 0:
+        moved = df.copy()
+        moved["h"] = moved["h"].to_numpy(float) + sysm.base_sigma
+        r = _refit(ProfileTable(moved, table.meta), model, kw)
+        if r is not None:
+            out.append(("base line", {k: abs(r.params[k].value - v) for k, v in base.items()},
+                        f"all heights moved by the base line's sigma = {sysm.base_sigma:.3g} ({sysm.base_note})"))
+    else:
+        out.append(("base line", {k: 0.0 for k in base}, f"not included ({sysm.base_note})"))
+    if sysm.scale_rel > 0:
+        eps = sysm.scale_rel
+        d = {k: 0.0 if k in ("gamma", "theta_deg") else abs(v) * eps for k, v in base.items()}
+        out.append(("px/cm calibration", d, f"relative scale uncertainty {eps:.3g} (scene px_per_cm_rel_uncertainty)"))
+    else:
+        out.append(("px/cm calibration", {k: 0.0 for k in base}, "not included (no px_per_cm_rel_uncertainty)"))
+    _, dh = _corr_length(fit)
+    steps = sysm.hmin_steps if sysm.hmin_steps is not None else (3.0 * dh, 6.0 * dh)
+    h_lo = float(np.min(fit.fitted_h))
+    worst = {k: 0.0 for k in base}
+    used = []
+    for st in steps:
+        r = _refit(table, model, {**kw, "hmin": h_lo + st})
+        if r is None:
+            continue
+        used.append(st)
+        for k, v in base.items():
+            worst[k] = max(worst[k], abs(r.params[k].value - v))
+    out.append(("h-window (hmin)", worst, "largest change with the foot cut at "
+                + ", ".join(f"{h_lo + s:.3g}" for s in used) + " (from the lowest point " + f"{h_lo:.3g})"))
+    if sysm.edge_method is not None:
+        out.append(("edge method", {k: abs(float(sysm.edge_method.get(k, 0.0))) for k in base}, sysm.edge_note))
+    return out
+
+
+def fit_with_budget(
+    table: ProfileTable, *, model: str = "dry", systematics: Systematics | None = None, **kw: Any
+) -> FitResult:
+    """Fit a profile table and replace the covariance ci95 of the shared parameters by the total budget.
+
+    Parameters
+    ----------
+    table : ProfileTable
+        Profiles (length unit of the table); the ``sample`` column names the independent heaps.
+    model : {"dry", "wet"}
+    systematics : Systematics, optional
+        The measurement chain's systematic uncertainties (default: none known; the h-window
+        sensitivity is always measured).
+    **kw
+        Passed to :func:`pileimg.fit.fit_profiles` (``grain_size``, ``hmin``, ``eta``, ``gamma``, ...;
+        ``fit_h0``, ``by`` and ``bootstrap`` are not supported here).
+
+    Returns
+    -------
+    FitResult
+        ``params[name].stderr`` and ``.ci95`` are the totals; ``.budget`` lists the components
+        (standard uncertainties, length unit of the parameter) and the covariance-only interval.
+    """
+    for bad in ("fit_h0", "by", "bootstrap"):
+        if kw.get(bad):
+            raise InputError(f"fit_with_budget does not support {bad}")
+    sysm = systematics or Systematics()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit = fit_profiles(table, model=model, **kw)
+    for w in caught:
+        warnings.warn(w.message, w.category, stacklevel=2)
+    assert isinstance(fit, FitResult)
+    stat = _statistical(table, fit, model, kw)
+    syst = _systematic(table, fit, model, kw, sysm)
+    params = dict(fit.params)
+    for k, p in fit.params.items():
+        if k not in SHARED_PARAMS or p.fixed:
+            continue
+        s_stat = stat.sigma.get(k, math.nan)
+        comps = [{"name": "statistical", "stderr": s_stat, "method": stat.method, "dof": stat.dof}]
+        for name, d, note in syst:
+            comps.append({"name": name, "stderr": float(d.get(k, 0.0)), "note": note})
+        s_sys2 = sum(c["stderr"] ** 2 for c in comps[1:] if math.isfinite(c["stderr"]))
+        total = math.sqrt(s_stat**2 + s_sys2) if math.isfinite(s_stat) else math.nan
+        # Welch-Satterthwaite: only the statistical part has finite degrees of freedom.
+        nu = total**4 / (s_stat**4 / stat.dof) if math.isfinite(total) and s_stat > 0 else math.inf
+        q = float(stdtrit(min(nu, 1e6), 0.975))
+        largest = max(comps, key=lambda c: c["stderr"] if math.isfinite(c["stderr"]) else -1.0)["name"]
+        budget = {
+            "components": comps, "total_stderr": total, "dof_effective": nu if math.isfinite(nu) else None,
+            "quantile": q, "largest": largest,
+            "covariance_stderr": p.stderr, "covariance_ci95": list(p.ci95),
+        }
+        params[k] = replace(p, stderr=total, ci95=(p.value - q * total, p.value + q * total), budget=budget)
+    info = dict(fit.info)
+    info["budget"] = {"statistical": {"method": stat.method, "dof": stat.dof, **stat.detail},
+                      "systematics": sysm.to_dict()}
+    return replace(fit, params=params, info=info, method=f"{fit.method}+budget")
