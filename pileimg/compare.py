@@ -11,7 +11,7 @@ import logging
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +42,14 @@ class Comparison:
         Normalised δ(h)/l against h/l per dataset: columns ``label, h, mean, std, count``.
     fits : dict
         ``{"experiment_dry": FitResult, "simulation_dry": ..., ...}``.
+    budget : DataFrame
+        Error-budget components (``fit, parameter, component, stderr``); empty unless ``auto``.
     """
 
     table: pd.DataFrame
     deviation: pd.DataFrame
     fits: dict[str, FitResult]
+    budget: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=["fit", "parameter", "component", "stderr"]))
 
 
 def _quantity(fit: FitResult, name: str, grain: float) -> tuple[float, float, float]:
@@ -110,7 +113,10 @@ def compare_tables(
         Grain size l in each table's length unit.
     exp_eta, sim_eta : float, optional
         Blocking probability, for c' of the wet model (known for simulations).
-    models : tuple of {"dry", "wet"}
+    models : tuple of {"dry", "wet", "auto"}
+        ``("auto",)`` fits both models of each dataset with their error budgets
+        (:func:`pileimg.fit.select.select_model`): the ci95 are the totals, a ``verdict`` row
+        gives each dataset's choice, and :attr:`Comparison.budget` the components.
     bootstrap : int
         Resamples of whole profiles for the ci95 (0: the fitter's covariance, which assumes
         independent residuals and is too narrow when points along a profile are correlated).
@@ -121,10 +127,21 @@ def compare_tables(
         raise InputError("grain sizes must be positive")
     rows: list[dict[str, Any]] = []
     fits: dict[str, FitResult] = {}
+    auto = tuple(models) == ("auto",)
+    selected: dict[str, tuple[FitResult, dict[str, FitResult]]] = {}
+    if auto:
+        from pileimg.fit.select import select_model
+
+        selected["experiment"] = select_model(experiment, grain_size=exp_grain_size)
+        selected["simulation"] = select_model(simulation, grain_size=sim_grain_size)
+        models = ("dry", "wet")
     for model in models:
         boot: dict[str, Any] = {"bootstrap": bootstrap, "rng": seed} if bootstrap else {}
-        exp_fit = fit_profiles(experiment, model=model, grain_size=exp_grain_size, eta=exp_eta if model == "wet" and exp_eta else None, **boot)
-        sim_fit = fit_profiles(simulation, model=model, grain_size=sim_grain_size, eta=sim_eta if model == "wet" and sim_eta else None, **boot)
+        if auto:
+            exp_fit, sim_fit = selected["experiment"][1][model], selected["simulation"][1][model]
+        else:
+            exp_fit = fit_profiles(experiment, model=model, grain_size=exp_grain_size, eta=exp_eta if model == "wet" and exp_eta else None, **boot)
+            sim_fit = fit_profiles(simulation, model=model, grain_size=sim_grain_size, eta=sim_eta if model == "wet" and sim_eta else None, **boot)
         assert isinstance(exp_fit, FitResult) and isinstance(sim_fit, FitResult)
         fits[f"experiment_{model}"], fits[f"simulation_{model}"] = exp_fit, sim_fit
         for q in _QUANTITIES:
@@ -137,11 +154,20 @@ def compare_tables(
             rows.append(
                 {"model": model, "quantity": q, "experiment": e[0], "experiment_ci95_low": e[1], "experiment_ci95_high": e[2],
                  "simulation": s[0], "simulation_ci95_low": s[1], "simulation_ci95_high": s[2],
-                 "ci95_from": f"bootstrap over profiles, B = {bootstrap}" if bootstrap else "fitter covariance"}
+                 "ci95_from": "total error budget" if auto else (f"bootstrap over profiles, B = {bootstrap}" if bootstrap
+                                                                  else "fitter covariance")}
             )
         rows.append(
             {"model": model, "quantity": "aic", "experiment": exp_fit.aic, "simulation": sim_fit.aic}
         )
+    budget_rows = []
+    for name, f in fits.items():
+        for k, p in f.params.items():
+            for c in (p.budget or {}).get("components", []):
+                budget_rows.append({"fit": name, "parameter": k, "component": c["name"], "stderr": c["stderr"]})
+    for ds, (chosen, _) in selected.items():
+        sel = chosen.selection or {}
+        rows.append({"model": "auto", "quantity": "verdict", ds: sel.get("chosen"), "ci95_from": sel.get("reasons")})
     dry_exp = fits.get("experiment_dry") or fits[f"experiment_{models[0]}"]
     dry_sim = fits.get("simulation_dry") or fits[f"simulation_{models[0]}"]
     dev = pd.concat(
@@ -151,7 +177,8 @@ def compare_tables(
         ],
         ignore_index=True,
     )[["label", "h", "mean", "std", "count"]]
-    return Comparison(table=pd.DataFrame(rows), deviation=dev, fits=fits)
+    return Comparison(table=pd.DataFrame(rows), deviation=dev, fits=fits,
+                      budget=pd.DataFrame(budget_rows, columns=["fit", "parameter", "component", "stderr"]))
 
 
 def find_parameter(run: Mapping[str, Any], *names: str) -> Any:
@@ -197,6 +224,8 @@ def compare_run_dirs(
     if l_exp is None:
         raise InputError(f"{exp.path}: the experiment's grain size is unknown; give --exp-grain-size (cm) or set [material] grain_size_cm in the scene")
     exp_profiles = exp.profiles_aligned if exp.profiles_aligned is not None else exp.profiles
+    if model not in ("both", "auto", "dry", "wet"):
+        raise InputError(f"model must be auto, both, dry or wet; got {model!r}")
     models = ("dry", "wet") if model == "both" else (model,)
     record = RunRecord("compare", parameters={"exp_dir": str(exp.path), "sim_dir": str(sim.path), "models": list(models), "exp_grain_size_cm": float(l_exp),
                                                           "bootstrap": bootstrap}, seed=seed if bootstrap else None)
@@ -213,6 +242,8 @@ def compare_run_dirs(
     out = Path(out_dir)
     write_table(cmp.table, out / "compare.csv", meta={"normalisation": "lengths in grain sizes l"})
     write_table(cmp.deviation, out / "compare_deviation.csv", meta={"units": {"h": "l", "mean": "l", "std": "l"}})
+    if len(cmp.budget):
+        write_table(cmp.budget, out / "compare_budget.csv", meta={"units": "each parameter's own"})
     for name, fit in cmp.fits.items():
         write_json_atomic(out / f"fit_{name}.json", fit.summary())
     record.ran("fit", f"models {', '.join(models)} on both datasets")

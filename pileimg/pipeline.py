@@ -47,7 +47,7 @@ import numpy as np
 import pandas as pd
 
 from pileimg.align import align_profiles
-from pileimg.fit.budget import Systematics
+from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
 from pileimg.average import deviation_profile
 from pileimg.errors import InputError
 from pileimg.geometry import TILT_THRESHOLD_DEG, BaseLine, detect_base, find_apex, split_sides, to_base_frame
@@ -68,6 +68,7 @@ __all__ = [
     "run_profiles",
     "analyze_table",
     "analysis_systematics",
+    "with_edge_spread",
     "run_analyze",
     "SURFACE_COLUMNS",
     "FRAME_COLUMNS",
@@ -643,8 +644,11 @@ def run_profiles(
 
 #: Standard uncertainty assumed for a base row typed into the scene (``base_y_px``), px.
 SCENE_BASE_SIGMA_PX = 0.5
-#: Heights above the lowest point at which the h-window is cut for the budget's hmin sensitivity, px.
-HMIN_STEPS_PX = (3.0, 6.0)
+#: Lower end of the fitted h-window above the base, px: the lowest few px, where blur mixes heap and
+#: plate, bias the edge (l_e by up to 20 % on blurred scenes of benchmarks/calibration.py).
+HMIN_PX = 6.0
+#: Other lower ends tried for the budget's h-window sensitivity, px.
+HMIN_ALTERNATIVES_PX = (9.0, 12.0)
 
 
 def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systematics:
@@ -676,8 +680,71 @@ def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systemati
     rel = getattr(scene.scene, "px_per_cm_rel_uncertainty", None)
     return Systematics(
         base_sigma=sigma_px / ppy, base_note=f"{note}; {sigma_px:.3g} px", scale_rel=float(rel or 0.0),
-        hmin_steps=tuple(s / ppy for s in HMIN_STEPS_PX),
+        hmin=HMIN_PX / ppy,
+        hmin_alternatives=tuple(s / ppy for s in HMIN_ALTERNATIVES_PX),
     )
+
+
+#: Sub-pixel methods compared with the run's own for the budget's edge-method spread.
+EDGE_METHODS = ("linear", "area", "parabola", "erf")
+#: Frames re-extracted with each method for the spread.
+EDGE_FRAMES = 3
+
+
+def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, pr: ProfilesRun,
+                      systematics: Systematics, record: RunRecord) -> Systematics:
+    """Add the spread between sub-pixel edge methods (re-extracting a few frames) to the systematics."""
+    import tempfile
+
+    from pileimg.fit import fit_profiles
+
+    ok = pr.frames[pr.frames["status"] == "ok"]
+    frames = sorted({int(f) for f in ok["frame"]})
+    if not frames or pr.table is None:
+        record.skipped("edge-spread", "no analysed frame")
+        return systematics
+    pick = sorted({frames[int(round(i))] for i in np.linspace(0, len(frames) - 1, min(EDGE_FRAMES, len(frames)))})
+    t0 = _time.perf_counter()
+    tables: dict[str, ProfileTable] = {}
+    with tempfile.TemporaryDirectory(prefix="pileimg-edge-") as tmp:
+        for method in EDGE_METHODS:
+            parts = []
+            for k, fr in enumerate(pick):
+                opts = dataclasses.replace(options, method=method, start=fr, stop=fr + 1, step=1)
+                try:
+                    sub = run_profiles(source, scene, Path(tmp) / f"{method}_{k}", options=opts, keep_table=True,
+                                       write_record=False)
+                except InputError as exc:
+                    log.info("edge spread: %s on frame %d failed (%s)", method, fr, exc)
+                    continue
+                if sub.table is not None:
+                    parts.append(sub.table.data)
+            if parts:
+                tables[method] = ProfileTable(pd.concat(parts, ignore_index=True), pr.table.meta)
+    if len(tables) < 2:
+        record.skipped("edge-spread", "fewer than two sub-pixel methods gave profiles")
+        return systematics
+    spread: dict[str, dict[str, float]] = {}
+    kw: dict[str, Any] = {"hmin": systematics.hmin}
+    if scene.material.grain_size_cm is not None:
+        kw["grain_size"] = scene.material.grain_size_cm
+    for model in ("dry", "wet"):
+        vals: dict[str, list[float]] = {}
+        for t in tables.values():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    f = fit_profiles(drop_outliers(t, **kw)[0], model=model, **kw)
+                except InputError:
+                    continue
+            for name, p in f.params.items():
+                if "[" not in name and name != "h_m":
+                    vals.setdefault(name, []).append(p.value)
+        spread[model] = {k: float(np.std(v, ddof=1)) for k, v in vals.items() if len(v) >= 2}
+    note = (f"standard deviation of the fits with the sub-pixel methods {', '.join(tables)} on frame(s) "
+            f"{', '.join(map(str, pick))}")
+    record.ran("edge-spread", f"{note} ({_time.perf_counter() - t0:.2g} s)")
+    return dataclasses.replace(systematics, edge_method=spread, edge_note=note)
 
 
 def analyze_table(
@@ -773,13 +840,21 @@ def analyze_table(
     alignment = pd.DataFrame(rows, columns=["frame", "sample", "time", "side", "shift_cm", "residual_rms_cm",
                                             "n_points"])
     kw: dict[str, Any] = {}
+    if systematics is not None and systematics.hmin is not None:
+        kw["hmin"] = systematics.hmin
     if grain_size is not None:
         kw["grain_size"] = grain_size
     if model not in ("auto", "dry", "wet"):
         raise InputError(f"model must be 'auto', 'dry' or 'wet', got {model!r}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        fit, fits = select_model(table, systematics=systematics, **kw)
+        clean, n_out = drop_outliers(table, **kw)
+        if n_out:
+            ran("outliers", f"{n_out} point(s) more than {OUTLIER_MADS:g} robust sigma from the wet fit dropped "
+                            "(stray edges)")
+        else:
+            skipped("outliers", f"no point more than {OUTLIER_MADS:g} robust sigma from the wet fit")
+        fit, fits = select_model(clean, systematics=systematics, **kw)
         if model != "auto":
             fit = fits[model]
             fits = {model: fit}
@@ -828,7 +903,8 @@ def run_analyze(
     budget, ``selection``), ``fit_dry.json`` and ``fit_wet.json`` (``auto``) and ``deviation.csv``.
 
     The budget's systematics come from the run (:func:`analysis_systematics`): the base line's
-    uncertainty, the scene's ``px_per_cm_rel_uncertainty``, an h-window of 3 and 6 px.
+    uncertainty, the scene's ``px_per_cm_rel_uncertainty``, the h-window's lower end (fitted from
+    :data:`HMIN_PX` above the base; 9 and 12 px tried).
     """
     record = RunRecord(command="analyze", parameters={"model": model, "bin_width": bin_width})
     pr = run_profiles(source, scene, out_dir, options=options, command="analyze", keep_table=True,
@@ -841,6 +917,7 @@ def run_analyze(
     with record.timer.stage("analyze"):
         apex = pr.frames[pr.frames["status"] == "ok"][["time", "apex_u_cm"]]
         systematics = analysis_systematics(scene, record.extra.get("base"))
+        systematics = with_edge_spread(source, scene, options or ExtractOptions(), pr, systematics, record)
         record.extra.setdefault("budget", {})["systematics"] = systematics.to_dict()
         res = analyze_table(pr.table, model=model, bin_width=bin_width, grain_size=scene.material.grain_size_cm,
                             apex=apex, record=record, systematics=systematics)

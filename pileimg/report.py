@@ -22,7 +22,7 @@ import pandas as pd
 from pileimg import plots
 from pileimg.io.rundir import RunOutputs
 
-__all__ = ["render_report", "fit_deviation_curve", "params_table"]
+__all__ = ["render_report", "fit_deviation_curve", "params_table", "budget_table", "summary_box", "dry_wet_pairs"]
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +33,8 @@ h3{font-size:1.05em}table{border-collapse:collapse;margin:0.5em 0 1em}td,th{bord
 th{background:#eee}td.l,th.l{text-align:left}figure{margin:1em 0;display:inline-block;vertical-align:top}
 figcaption{font-size:0.85em;color:#555;max-width:600px}img{max-width:100%;height:auto;border:1px solid #ddd}
 .muted{color:#777;font-size:0.85em}code{background:#f4f4f4;padding:0 3px}
+.summary{border:2px solid #2a6;background:#f3fbf6;padding:0.6em 1.2em;margin:1em 0}.summary h2{margin-top:0.2em;border:0}
+.flag{color:#a40;font-weight:bold}
 """
 
 
@@ -73,19 +75,135 @@ def _per_profile(name: str) -> bool:
 
 
 def params_table(fit: Mapping[str, Any], *, per_profile: bool = True) -> pd.DataFrame:
-    """A fit JSON's parameters as a table: name, value, stderr, ci95 low, ci95 high.
+    """A fit JSON's parameters as a table: name, value +/- total (rounded to the uncertainty), value,
+    stderr, ci95 low, ci95 high.
 
     With ``per_profile=False`` the per-profile entries (``h_m[label]``) are left out.
     """
+    from pileimg.fit.rounding import format_measurement
+
+    units = fit.get("units") or {}
     rows = []
     for name, p in (fit.get("params") or {}).items():
         if not isinstance(p, Mapping) or (not per_profile and _per_profile(name)):
             continue
         ci = p.get("ci95") or [None, None]
-        rows.append(
-            {"parameter": name, "value": p.get("value"), "stderr": p.get("stderr"), "ci95 low": ci[0], "ci95 high": ci[1]}
-        )
-    return pd.DataFrame(rows, columns=["parameter", "value", "stderr", "ci95 low", "ci95 high"])
+        v, se = p.get("value"), p.get("stderr")
+        shown = "–"
+        if v is not None:
+            shown = format_measurement(float(v), float(se) if se is not None else math.nan,
+                                       str(units.get(name.split("[")[0], "")))
+            if (p.get("budget") or {}).get("at_bound"):
+                shown += " (at the bound)"
+        rows.append({"parameter": name, "value ± total": shown, "value": v, "stderr": se,
+                     "ci95 low": ci[0], "ci95 high": ci[1]})
+    return pd.DataFrame(rows, columns=["parameter", "value ± total", "value", "stderr", "ci95 low", "ci95 high"])
+
+
+def budget_table(fit: Mapping[str, Any]) -> pd.DataFrame:
+    """The error budget of a fit JSON: one row per budgeted parameter, one column per component
+    (standard uncertainties, the parameter's unit), then the total and the largest item. Empty when
+    the fit has no budget."""
+    rows = []
+    for name, p in (fit.get("params") or {}).items():
+        b = p.get("budget") if isinstance(p, Mapping) else None
+        if not b:
+            continue
+        row: dict[str, Any] = {"parameter": name}
+        for c in b.get("components", []):
+            row[str(c.get("name"))] = c.get("stderr")
+        row["total"] = b.get("total_stderr")
+        row["covariance only"] = b.get("covariance_stderr")
+        row["largest"] = b.get("largest")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _main_fit(r: RunOutputs) -> tuple[str, Mapping[str, Any]] | None:
+    if "fit" in r.fits:
+        return "fit", r.fits["fit"]
+    for name, f in r.fits.items():
+        return name, f
+    return None
+
+
+def _verdict_sentence(fit: Mapping[str, Any]) -> str:
+    sel = fit.get("selection") or {}
+    if sel:
+        return str(sel.get("reasons", sel.get("chosen", "?")))
+    return f"Model {fit.get('model', '?')} as requested (no dry/wet selection in this fit)."
+
+
+def summary_box(fit: Mapping[str, Any], *, title: str = "Result") -> str:
+    """The answer first: verdict, each main parameter as value +/- total uncertainty with its unit
+    (rounded to two significant digits of the error), the largest budget item, and the flags."""
+    from pileimg.fit.rounding import format_measurement
+
+    units = fit.get("units") or {}
+    items = []
+    largest: dict[str, str] = {}
+    for name in ("gamma", "theta_deg", "l_e", "r", "c", "c_prime"):
+        p = (fit.get("params") or {}).get(name)
+        if not isinstance(p, Mapping) or p.get("value") is None:
+            continue
+        se = p.get("stderr")
+        text = format_measurement(float(p["value"]), float(se) if se is not None else math.nan, str(units.get(name, "")))
+        b = p.get("budget") or {}
+        if b.get("at_bound"):
+            text += " (at the bound c ≥ 0)"
+        if b.get("largest"):
+            largest[name] = str(b["largest"])
+        items.append(f"<li><b>{_e(name)}</b> = {_e(text)}"
+                     + (f' <span class="muted">(largest item: {_e(b["largest"])})</span>' if b.get("largest") else "")
+                     + "</li>")
+    flags = list((fit.get("info") or {}).get("flags") or [])
+    flag_html = "".join(f'<p class="flag">{_e(f)}</p>' for f in flags)
+    ci_note = ("ci95 and ± are the total uncertainty (statistical part and systematics; the budget table below)."
+               if largest else "± is the fitter's standard error (no error budget in this fit).")
+    return (f'<div class="summary"><h2>{_e(title)}</h2><p><b>Verdict:</b> {_e(_verdict_sentence(fit))}</p>'
+            f"<ul>{''.join(items)}</ul>{flag_html}<p class=\"muted\">{_e(ci_note)}</p></div>")
+
+
+def dry_wet_pairs(runs: Sequence[RunOutputs]) -> list[tuple[RunOutputs, RunOutputs]]:
+    """Pairs of runs of one input (same ``parameters.input``) whose main fits are dry and wet."""
+    by_input: dict[str, dict[str, RunOutputs]] = {}
+    for r in runs:
+        main = _main_fit(r)
+        src = (r.run.get("parameters") or {}).get("input")
+        if main is None or src is None:
+            continue
+        by_input.setdefault(str(src), {})[str(main[1].get("model"))] = r
+    return [(d["dry"], d["wet"]) for d in by_input.values() if "dry" in d and "wet" in d]
+
+
+def _dry_wet_section(dry: RunOutputs, wet: RunOutputs) -> str:
+    from pileimg.fit.rounding import format_measurement
+
+    fd, fw = _main_fit(dry), _main_fit(wet)
+    assert fd is not None and fw is not None
+    d, w = fd[1], fw[1]
+    rows = []
+    for name in ("gamma", "l_e", "r", "c"):
+        cells = {}
+        for label, f in (("dry run", d), ("wet run", w)):
+            p = (f.get("params") or {}).get(name)
+            if isinstance(p, Mapping) and p.get("value") is not None:
+                se = p.get("stderr")
+                cells[label] = format_measurement(float(p["value"]), float(se) if se is not None else math.nan,
+                                                  str((f.get("units") or {}).get(name, "")))
+            else:
+                cells[label] = "–"
+        rows.append({"parameter": name, **cells})
+    sel = w.get("selection") or d.get("selection") or {}
+    ev = sel.get("evidence") or {}
+    out = [f"<h2>Dry against wet: <code>{_e(dry.path)}</code> and <code>{_e(wet.path)}</code></h2>",
+           _table_html(pd.DataFrame(rows))]
+    if sel:
+        out.append(f"<p><b>Verdict: {_e(str(sel.get('chosen')).upper())}.</b> {_e(sel.get('reasons', ''))}</p>")
+        out.append(f'<p class="muted">Criterion: {_e(sel.get("criterion", ""))}. '
+                   f"Naive ΔAIC (dry − wet) = {_fmt(ev.get('delta_aic_naive'))}: it assumes independent residuals "
+                   "and is not used.</p>")
+    return "".join(out)
 
 
 def _param(fit: Mapping[str, Any], name: str) -> float | None:
@@ -162,6 +280,14 @@ def _fit_sections(r: RunOutputs, unit: str) -> str:
         if facts:
             out.append(_table_html(pd.DataFrame({"quantity": list(facts), "value": list(facts.values())})))
         out.append(_table_html(params_table(fit, per_profile=False)))
+        bt = budget_table(fit)
+        if len(bt):
+            stat = ((fit.get("info") or {}).get("budget") or {}).get("statistical") or {}
+            out.append("<p>Error budget (standard uncertainties; the total is their quadrature sum, and "
+                       f"ci95 = value ± t × total). Statistical part: {_e(stat.get('method', '?'))}.</p>")
+            out.append(_table_html(bt))
+        for f in (fit.get("info") or {}).get("flags") or []:
+            out.append(f'<p class="flag">{_e(f)}</p>')
         per = params_table(fit)
         per = per[per["parameter"].map(_per_profile)]
         if len(per):
@@ -172,8 +298,16 @@ def _fit_sections(r: RunOutputs, unit: str) -> str:
                 f"values {_fmt(float(v.min()))} to {_fmt(float(v.max()))}, median stderr {_fmt(float(se.median()))}; "
                 "every value with its ci95 is in the fit JSON.</p>"
             )
+    main = _main_fit(r)
+    sel = (main[1].get("selection") if main else None) or {}
+    if sel:
+        ev = sel.get("evidence") or {}
+        out.append("<h3>Dry or wet</h3>")
+        out.append(f"<p><b>Verdict: {_e(str(sel.get('chosen')).upper())}.</b> {_e(sel.get('reasons', ''))}</p>")
+        out.append(_table_html(pd.DataFrame({"evidence": list(ev), "value": list(ev.values())})))
+        out.append(f'<p class="muted">Criterion: {_e(sel.get("criterion", ""))}.</p>')
     for dataset, names in _model_groups(r.fits).items():
-        if len(names) < 2:
+        if len(names) < 2 or sel:
             continue
         rows = [
             {"fit": n, "model": r.fits[n].get("model"), "aic": r.fits[n].get("aic"), "bic": r.fits[n].get("bic"), "redchi": r.fits[n].get("redchi")}
@@ -186,7 +320,9 @@ def _fit_sections(r: RunOutputs, unit: str) -> str:
             best = df.loc[cast(int, aic.idxmin()), "fit"]  # df has a RangeIndex
             label = f" ({_e(dataset)})" if dataset else ""
             out.append(f"<h3>Model comparison (AIC){label}</h3>" + _table_html(df))
-            out.append(f"<p>Lowest AIC: <code>{_e(best)}</code> (ΔAIC &gt; 10 is strong evidence against a model).</p>")
+            out.append(f"<p>Lowest AIC: <code>{_e(best)}</code>. AIC counts every point as independent; "
+                       "correlated residuals along a profile make it favour the larger model, so it is no verdict "
+                       "(use <code>--model auto</code>).</p>")
     return "".join(out)
 
 
@@ -290,6 +426,21 @@ def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: s
 
     runs = list(runs)
     body = [f"<h1>{_e(title)}</h1>", f'<p class="muted">pileimg {_e(__version__)}; {len(runs)} run(s).</p>']
+    pairs = dry_wet_pairs(runs)
+    paired = {id(x) for pair in pairs for x in pair}
+    for dry, wet in pairs:
+        sel = (_main_fit(wet) or ("", {}))[1].get("selection") or {}
+        chosen = dry if sel.get("chosen", "dry") == "dry" else wet
+        main = _main_fit(chosen)
+        assert main is not None
+        body.append(summary_box(main[1], title=f"Result: {(chosen.run.get('parameters') or {}).get('input', chosen.path)}"))
+    for r in runs:
+        main = _main_fit(r)
+        if main is not None and id(r) not in paired and "params" in main[1] and r.kind != "simulation":
+            src = (r.run.get("parameters") or {}).get("input", r.path)
+            body.append(summary_box(main[1], title=f"Result: {src}"))
+    for dry, wet in pairs:
+        body.append(_dry_wet_section(dry, wet))
     for i, r in enumerate(runs, start=1):
         body.append(_run_section(r, i))
     return (

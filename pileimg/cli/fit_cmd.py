@@ -2,12 +2,13 @@
 
 Contract (other tools rely on it)::
 
-    pileimg fit PROFILES.csv|.parquet --model dry|wet [--gamma G] [--eta E] [--grain-size L]
+    pileimg fit PROFILES.csv|.parquet --model dry|wet|auto [--gamma G] [--eta E] [--grain-size L]
                 [--hmin H] --json OUT.json
 
 writes ``{"model", "params": {"gamma": {"value", "stderr", "ci95": [lo, hi]}, "l_e", "c",
 "c_prime", ...}, "units", "n_points", "method", "runtime_s", ...}`` plus the run's
-provenance under ``"provenance"``. With ``--by`` the document is
+provenance under ``"provenance"``. ``--model auto`` adds ``"selection"`` and makes the shared
+parameters' ``stderr``/``ci95`` the totals of their ``"budget"``. With ``--by`` the document is
 ``{"by": COLUMN, "fits": {VALUE: <the document above>}, "provenance": ...}``.
 """
 
@@ -69,7 +70,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("profiles", metavar="PROFILES", help="profile table, .csv or .parquet")
-    p.add_argument("--model", choices=("dry", "wet"), default="dry", help="tail model (default: dry)")
+    p.add_argument("--model", choices=("auto", "dry", "wet"), default="dry",
+                   help="tail model; auto fits both with error budgets and writes a dry/wet selection (default: dry)")
     p.add_argument("--gamma", type=_positive, default=None, help="hold gamma = tan(theta) fixed (lattice: 1.7320508)")
     p.add_argument("--eta", type=_positive, default=None, help="blocking probability eta: report c_prime (wet model)")
     p.add_argument("--grain-size", type=_positive, default=1.0, help="grain size l for r = l/l_e and c_prime (default: 1)")
@@ -107,10 +109,18 @@ def run_fit(args: argparse.Namespace) -> int:
         record.ran("bootstrap", f"B = {args.bootstrap} requested")
     else:
         record.skipped("bootstrap", "not requested (--bootstrap 0): covariance uncertainties")
+    if args.model == "auto" and (args.by or args.method != "linear" or args.fit_h0 or args.bootstrap):
+        raise InputError("--model auto works with the linear method, joint fits, no --fit-h0 and no --bootstrap")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with record.timer.stage("fit"):
-            result = fit_profiles(table, model=args.model, by=args.by, **kw)
+            if args.model == "auto":
+                from pileimg.fit.select import select_model
+
+                kw.pop("method"), kw.pop("fit_h0")
+                result, _ = select_model(table, **kw)
+            else:
+                result = fit_profiles(table, model=args.model, by=args.by, **kw)
     for w in caught:
         log.warning("warning: %s", w.message)
     record.ran("fit", f"{args.model} model, method {args.method}" + (f", by {args.by}" if args.by else ", joint"))

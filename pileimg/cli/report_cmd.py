@@ -51,7 +51,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("exp_dir", type=Path, metavar="EXP_DIR", help="output directory of 'pileimg analyze' (or 'profiles')")
     p.add_argument("sim_dir", type=Path, metavar="SIM_DIR", help="output directory of 'pileimg simulate'")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--model", choices=("dry", "wet", "both"), default="both", help="tail model(s) to fit (default both)")
+    p.add_argument("--model", choices=("auto", "dry", "wet", "both"), default="both",
+                   help="tail model(s) to fit; auto: both with error budgets and a dry/wet verdict per dataset (default both)")
     p.add_argument("--exp-grain-size", type=float, default=None, metavar="L_CM", help="experiment grain size in cm (default: from the run's scene)")
     p.add_argument("--bootstrap", type=int, default=200, metavar="B",
                    help="ci95 from B resamples of whole profiles (default 200; 0: the fitter's covariance, too narrow for correlated residuals)")

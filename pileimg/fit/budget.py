@@ -46,7 +46,7 @@ from pileimg.fit.linear import CoefFit, basis
 from pileimg.fit.result import FitResult, Param
 from pileimg.profiles import ProfileTable
 
-__all__ = ["Systematics", "fit_with_budget", "statistical_cov", "SHARED_PARAMS", "MIN_HEAPS_FOR_RESAMPLING"]
+__all__ = ["Systematics", "fit_with_budget", "drop_outliers", "OUTLIER_MADS", "statistical_cov", "SHARED_PARAMS", "MIN_HEAPS_FOR_RESAMPLING"]
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +56,8 @@ SHARED_PARAMS: tuple[str, ...] = ("gamma", "theta_deg", "l_e", "r", "c", "c_prim
 MIN_HEAPS_FOR_RESAMPLING = 5
 _BLOCKS_PER_CORR = 3.0  # block width in residual autocorrelation lengths
 _MIN_BLOCKS = 12  # at least this many height blocks per heap
+#: A point is an outlier when its residual from the wet fit exceeds this many robust standard deviations.
+OUTLIER_MADS = 10.0
 
 
 @dataclass(frozen=True)
@@ -70,12 +72,16 @@ class Systematics:
         Where ``base_sigma`` came from (recorded in the budget).
     scale_rel : float
         Relative standard uncertainty of the px/cm calibration (e.g. 0.005 for 0.5 %).
-    hmin_steps : tuple of float, optional
-        Heights above the lowest fitted point at which the h-window is cut for the ``hmin``
-        sensitivity; default: 3 and 6 median height spacings of a profile (about 3 and 6 px).
+    hmin_alternatives : tuple of float, optional
+        Other lower ends of the h-window (absolute heights, length unit) for the ``hmin``
+        sensitivity; default: 3 and 6 median height spacings of a profile (about 3 and 6 px)
+        above the lowest fitted point.
+    hmin : float, optional
+        Lower end of the fitted h-window that the caller recommends (used by
+        :func:`pileimg.pipeline.analyze_table`; ``fit_with_budget`` itself takes ``hmin=``).
     edge_method : dict, optional
-        ``{parameter: standard uncertainty}`` from the spread between sub-pixel edge methods,
-        measured by the caller (:func:`pileimg.pipeline.run_analyze`); ``None``: not included.
+        ``{model: {parameter: standard uncertainty}}`` from the spread between sub-pixel edge
+        methods, measured by the caller (:func:`pileimg.pipeline.run_analyze`); ``None``: not included.
     edge_note : str
         How ``edge_method`` was measured.
     """
@@ -83,15 +89,17 @@ class Systematics:
     base_sigma: float = 0.0
     base_note: str = "not given"
     scale_rel: float = 0.0
-    hmin_steps: tuple[float, ...] | None = None
-    edge_method: dict[str, float] | None = None
+    hmin_alternatives: tuple[float, ...] | None = None
+    hmin: float | None = None
+    edge_method: dict[str, dict[str, float]] | None = None
     edge_note: str = "not measured"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (recorded in ``info["systematics"]``)."""
         return {"base_sigma": self.base_sigma, "base_note": self.base_note, "scale_rel": self.scale_rel,
-                "hmin_steps": None if self.hmin_steps is None else list(self.hmin_steps),
-                "edge_method": None if self.edge_method is None else dict(self.edge_method),
+                "hmin": self.hmin,
+                "hmin_alternatives": None if self.hmin_alternatives is None else list(self.hmin_alternatives),
+                "edge_method": None if self.edge_method is None else {k: dict(v) for k, v in self.edge_method.items()},
                 "edge_note": self.edge_note}
 
 
@@ -272,23 +280,71 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
         out.append(("px/cm calibration", d, f"relative scale uncertainty {eps:.3g} (scene px_per_cm_rel_uncertainty)"))
     else:
         out.append(("px/cm calibration", {k: 0.0 for k in base}, "not included (no px_per_cm_rel_uncertainty)"))
-    _, dh = _corr_length(fit)
-    steps = sysm.hmin_steps if sysm.hmin_steps is not None else (3.0 * dh, 6.0 * dh)
     h_lo = float(np.min(fit.fitted_h))
+    if sysm.hmin_alternatives is not None:
+        cuts = tuple(sysm.hmin_alternatives)
+    else:
+        _, dh = _corr_length(fit)
+        cuts = (h_lo + 3.0 * dh, h_lo + 6.0 * dh)
     worst = {k: 0.0 for k in base}
     used = []
-    for st in steps:
-        r = _refit(table, model, {**kw, "hmin": h_lo + st})
+    for cut in cuts:
+        r = _refit(table, model, {**kw, "hmin": cut})
         if r is None:
             continue
-        used.append(st)
+        used.append(cut)
         for k, v in base.items():
             worst[k] = max(worst[k], abs(r.params[k].value - v))
-    out.append(("h-window (hmin)", worst, "largest change with the foot cut at "
-                + ", ".join(f"{h_lo + s:.3g}" for s in used) + " (from the lowest point " + f"{h_lo:.3g})"))
-    if sysm.edge_method is not None:
-        out.append(("edge method", {k: abs(float(sysm.edge_method.get(k, 0.0))) for k in base}, sysm.edge_note))
+    out.append(("h-window (hmin)", worst, "largest change with the lower end of the h-window at "
+                + ", ".join(f"{c:.3g}" for c in used) + f" instead of {kw.get('hmin') if kw.get('hmin') is not None else h_lo:.3g}"))
+    if sysm.edge_method is not None and model in sysm.edge_method:
+        em = sysm.edge_method[model]
+        out.append(("edge method", {k: abs(float(em.get(k, 0.0))) for k in base}, sysm.edge_note))
+    else:
+        out.append(("edge method", {k: 0.0 for k in base}, f"not included ({sysm.edge_note})"))
     return out
+
+
+def drop_outliers(table: ProfileTable, *, n_mad: float = OUTLIER_MADS, **kw: Any) -> tuple[ProfileTable, int]:
+    """Remove points far from the wet fit (stray edges: a wall, a plate reflection), for both models.
+
+    The wet model is the more flexible one, so a dry heap or a wet one fits it without
+    systematic residuals; a point whose residual exceeds ``n_mad`` robust standard deviations
+    (1.4826 MAD) of all residuals is dropped. One pass.
+
+    Parameters
+    ----------
+    table : ProfileTable
+    n_mad : float
+    **kw
+        Passed to :func:`pileimg.fit.fit_profiles` (``hmin``, ``grain_size``...).
+
+    Returns
+    -------
+    (ProfileTable, int)
+        The table without the outliers, and how many were dropped.
+    """
+    fit = _refit(table, "wet", kw)
+    if fit is None or fit.fitted_h is None:
+        return table, 0
+    e = np.asarray(fit.residuals, dtype=float)
+    scale = 1.4826 * float(np.median(np.abs(e - np.median(e))))
+    if not scale > 0:
+        return table, 0
+    bad = np.abs(e) > n_mad * scale
+    if not bad.any():
+        return table, 0
+    df = table.data
+    hmin = kw.get("hmin")
+    # fit_tail keeps the input order after the hmin cut: fitted point i is row used[i]
+    used = np.flatnonzero(df["h"].to_numpy(float) >= hmin) if hmin is not None else np.arange(len(df))
+    if used.size != e.size:
+        return table, 0
+    keep_rows = np.ones(len(df), dtype=bool)
+    keep_rows[used[bad]] = False
+    out = ProfileTable(df[keep_rows].reset_index(drop=True), table.meta)
+    log.info("dropped %d outlier point(s) (> %g robust sigma from the wet fit)", int(bad.sum()), n_mad)
+    return out, int(bad.sum())
 
 
 def fit_with_budget(

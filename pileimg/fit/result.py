@@ -249,7 +249,7 @@ class FitResult:
 
         lines = [f"[[Tail fit: {self.model} model, method {self.method}]]"]
         if self.selection is not None:
-            lines.append(f"    verdict    = {self.selection.get('chosen')}: {self.selection.get('reasons', '')}")
+            lines.append(f"    verdict    = {self.selection.get('reasons', self.selection.get('chosen'))}")
         lines += [
             f"    points     = {self.n_points} in {len(self.groups)} profile(s); dof = {self.dof}",
             f"    chi-square = {self.chi2:.6g}; reduced = {self.redchi:.6g}",
