@@ -1,9 +1,10 @@
 """``pileimg demo``: the whole flow on the bundled ``data_samples`` and a small simulation.
 
-1. Analyse the lead-sphere video (profiles, alignment, averaging, dry fit) and
-   fit the wet model too, for the AIC comparison.
+1. Analyse the bundled video with ``--model auto``: profiles, alignment, averaging,
+   both tail models with their error budgets, and the dry/wet verdict (``fit.json``,
+   ``fit_dry.json``, ``fit_wet.json``).
 2. Run a small dry lattice-gas ensemble.
-3. Compare experiment and simulation in grain units.
+3. Compare experiment and simulation in grain units (``--model auto``: budgets and verdicts).
 4. A quick error-against-run-time table of the fitter.
 5. One self-contained HTML report of all of it.
 """
@@ -53,6 +54,21 @@ def data_samples_dir() -> Path:
     )
 
 
+def _material(data: Path) -> str:
+    """What the bundled sample is, from its ``truth.json`` description (no truth in the code)."""
+    import json
+
+    try:
+        desc = str(json.loads((data / "truth.json").read_text(encoding="utf-8")).get("description", ""))
+    except (OSError, ValueError):
+        return "the bundled heap"
+    low = desc.lower()
+    for word in ("polenta", "lead spheres", "glass beads", "sand"):
+        if word in low:
+            return word
+    return "the bundled heap"
+
+
 def run_demo(
     out_dir: str | os.PathLike[str],
     *,
@@ -72,10 +88,9 @@ def run_demo(
         Called with each stage's name as it starts.
     """
     from pileimg.compare import compare_run_dirs
-    from pileimg.fit import fit_profiles
-    from pileimg.io.atomic import write_json_atomic, write_text_atomic
+    from pileimg.io.atomic import write_text_atomic
     from pileimg.io.rundir import load_run_dir
-    from pileimg.io.tables import read_profiles, write_table
+    from pileimg.io.tables import write_table
     from pileimg.pipeline import run_analyze
     from pileimg.provenance import RunRecord
     from pileimg.report import render_report
@@ -101,13 +116,10 @@ def run_demo(
     exp_dir = out / "experiment"
     with record.timer.stage("experiment"):
         scene = load_scene(data / "scene.toml")
-        run_analyze(video, scene, exp_dir, model="dry")
-        # the same points the dry fit of run_analyze used, so that the AICs compare
-        measured = read_profiles(exp_dir / "profiles.csv")
-        wet = fit_profiles(measured, model="wet", grain_size=scene.material.grain_size_cm)
-        assert not isinstance(wet, dict)  # no by=: one joint fit
-        write_json_atomic(exp_dir / "fit_wet.json", wet.summary())
-    record.ran("experiment", f"analyze {video.name} with {data.name}/scene.toml; dry and wet fits")
+        res = run_analyze(video, scene, exp_dir, model="auto")
+    from pileimg.fit.rounding import closing_line
+
+    record.ran("experiment", f"analyze --model auto {video.name} with {data.name}/scene.toml: {closing_line(res['fit'])}")
 
     stage("simulation")
     sim_dir = out / "simulation"
@@ -120,7 +132,7 @@ def run_demo(
     stage("compare")
     cmp_dir = out / "compare"
     with record.timer.stage("compare"):
-        compare_run_dirs(exp_dir, sim_dir, out_dir=cmp_dir, model="both")
+        compare_run_dirs(exp_dir, sim_dir, out_dir=cmp_dir, model="auto")
     record.ran("compare", "same fitter on experiment and simulation, in grain units")
 
     stage("bench")
@@ -142,7 +154,7 @@ def run_demo(
     stage("report")
     with record.timer.stage("report"):
         runs = [load_run_dir(d) for d in (exp_dir, sim_dir, cmp_dir, bench_dir) if d.is_dir()]
-        report = write_text_atomic(out / "report.html", render_report(runs, title="pileimg demo: lead spheres and the lattice gas"))
+        report = write_text_atomic(out / "report.html", render_report(runs, title=f"pileimg demo: {_material(data)} and the lattice gas"))
     record.ran("report", "report.html from the run directories")
     record.write(out)
     return report

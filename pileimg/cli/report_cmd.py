@@ -61,7 +61,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.set_defaults(func=_compare)
 
     p = sub.add_parser("demo", help="run the whole flow on the bundled data_samples", epilog=_DEMO_EXAMPLES, formatter_class=fmt,
-                       description="Analyse the bundled lead-sphere video, run a small simulation, compare them and write DIR/report.html.")
+                       description="Analyse the bundled sample video (--model auto), run a small simulation, compare them and write DIR/report.html.")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory (default demo_out)")
     p.add_argument("--seed", type=int, default=2024, help="seed of the demo simulation")
     add_common(p)

@@ -12,7 +12,8 @@ heap repeat nearly the same measurement. :func:`fit_with_budget` therefore repla
   - ``"effective n (h-block sandwich)"``: otherwise, a cluster-robust sandwich covariance whose
     clusters are blocks of height (every profile of one sample that falls in the same block of
     ``h`` is one cluster, so frames of one heap count once at each height), with Bartlett weights
-    to the two neighbouring blocks; the block width is a few residual autocorrelation lengths.
+    to the neighbouring blocks within one residual autocorrelation length (at least two); the block
+    width is three autocorrelation lengths, at most a twelfth of the height range.
     Degrees of freedom: clusters minus parameters.
 
 * **systematic** parts propagated from the measurement chain (:class:`Systematics`):
@@ -156,7 +157,7 @@ def _corr_length(fit: FitResult) -> tuple[float, float]:
     return max(lag, 1) * max(dh, 1e-300), dh
 
 
-def statistical_cov(fit: FitResult, sample_of_group: np.ndarray, *, block: float) -> tuple[np.ndarray, int]:
+def statistical_cov(fit: FitResult, sample_of_group: np.ndarray, *, block: float, lags: int = 2) -> tuple[np.ndarray, int]:
     """Cluster-robust (h-block) covariance of the free shared coefficients ``B, C, D``.
 
     Parameters
@@ -167,6 +168,9 @@ def statistical_cov(fit: FitResult, sample_of_group: np.ndarray, *, block: float
         Heap index of each profile: profiles of one heap that share a height block form one cluster.
     block : float
         Block width in ``h`` (length unit).
+    lags : int
+        Neighbouring blocks given Bartlett weights ``1 - j / (lags + 1)`` (at least 2, at most a
+        third of the blocks).
 
     Returns
     -------
@@ -195,7 +199,9 @@ def statistical_cov(fit: FitResult, sample_of_group: np.ndarray, *, block: float
     S = np.zeros((K, nb, len(names)))
     np.add.at(S, (heap, b), u)
     meat = np.einsum("hai,haj->ij", S, S)
-    for lag, wt in ((1, 2.0 / 3.0), (2, 1.0 / 3.0)):  # Bartlett weights to the neighbouring blocks
+    L = max(2, min(int(lags), nb // 3))
+    for lag in range(1, L + 1):  # Bartlett weights to the neighbouring blocks
+        wt = 1.0 - lag / (L + 1.0)
         if nb > lag:
             cross = np.einsum("hai,haj->ij", S[:, :-lag], S[:, lag:])
             meat += wt * (cross + cross.T)
@@ -253,11 +259,12 @@ def _statistical(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, 
     label_sample = {lab: lab.rsplit("/", 2)[0] for lab in fit.groups}
     codes = {s: i for i, s in enumerate(sorted(set(label_sample.values())))}
     sog = np.array([codes[label_sample[lab]] for lab in fit.groups], dtype=np.intp)
-    cov, n_cl = statistical_cov(fit, sog, block=block)
+    lags = int(math.ceil(corr / block)) + 1 if block > 0 else 2
+    cov, n_cl = statistical_cov(fit, sog, block=block, lags=lags)
     sig = _sandwich_sigma(fit, cov)
     k = len([n for n in fit.coef["shared_names"] if n != "h0"])
     return _Stat("effective n (h-block sandwich)", sig, float(max(n_cl - k, 1)),
-                 {"block": block, "clusters": n_cl, "corr_length": corr, "heaps": K})
+                 {"block": block, "lags": lags, "clusters": n_cl, "corr_length": corr, "heaps": K})
 
 
 def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, Any],

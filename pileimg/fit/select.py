@@ -52,13 +52,19 @@ def _h_m_max(fit: FitResult) -> float:
 def bound_wet(wet: FitResult, dry: FitResult) -> FitResult:
     """The wet result held at the physical bound ``c >= 0``.
 
-    For ``c >= 0`` it is *wet* unchanged. For ``c < 0`` the constrained optimum is the dry
+    For ``c >= 0`` it is *wet*, its ci95 cut at 0. For ``c < 0`` the constrained optimum is the dry
     curve (``c = 0``): the dry fit's parameters, plus ``c = 0`` with ``ci95 = [0, q sigma_c]``
     (``q`` and ``sigma_c`` of the unconstrained wet budget) and ``at_bound`` recorded.
     """
     c = wet.params.get("c")
-    if c is None or not c.value < 0.0:
+    if c is None:
         return wet
+    if c.value >= 0.0:
+        if c.ci95[0] >= 0.0:
+            return wet
+        params = dict(wet.params)
+        params["c"] = replace(c, ci95=(0.0, c.ci95[1]))  # the interval ends at the physical bound
+        return replace(wet, params=params)
     q = float((c.budget or {}).get("quantile", 1.96))
     budget = dict(c.budget or {})
     budget.update({"at_bound": True, "unconstrained_value": c.value, "unconstrained_ci95": list(c.ci95)})

@@ -41,7 +41,7 @@ def test_demo_writes_report_and_machine_readable_outputs(demo_dir):
     report = demo_dir / "report.html"
     assert report.is_file() and report.stat().st_size > 50_000
     text = report.read_text(encoding="utf-8")
-    for section in ("Frame", "after horizontal alignment", "Deviation from the straight line", "Model comparison (AIC)",
+    for section in ("Frame", "after horizontal alignment", "Deviation from the straight line", "Dry or wet", "Verdict:",
                     "Kink density", "Stages run", "Error against run time", "Provenance", "Experiment against simulation",
                     "Residuals x − x_model"):
         assert section in text, section
@@ -51,6 +51,21 @@ def test_demo_writes_report_and_machine_readable_outputs(demo_dir):
         assert (demo_dir / sub / "run.json").is_file(), sub
     assert (demo_dir / "experiment" / "fit.json").is_file()
     assert (demo_dir / "simulation" / "profiles.parquet").is_file()
+
+
+def test_demo_story_is_right(demo_dir):
+    """The bundled heap's model is the verdict, and the total ci95 hold its true gamma and l_e."""
+    from pileimg.demo import data_samples_dir
+
+    truth = json.loads((data_samples_dir() / "truth.json").read_text())
+    fit = json.loads((demo_dir / "experiment" / "fit.json").read_text())
+    assert fit["selection"]["chosen"] == truth["model"]
+    for name, key in (("gamma", "gamma"), ("l_e", "l_e_cm")):
+        lo, hi = fit["params"][name]["ci95"]
+        assert lo <= truth[key] <= hi, (name, lo, hi, truth[key])
+        assert fit["params"][name]["budget"]["components"][0]["name"] == "statistical"
+    text = (demo_dir / "report.html").read_text(encoding="utf-8")
+    assert text.index('class="summary"') < text.index("1. Experiment")  # the answer first
 
 
 @pytest.mark.browser

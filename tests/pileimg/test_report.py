@@ -55,7 +55,7 @@ def test_report_is_self_contained_and_escaped(tmp_path):
     assert not re.search(r'src="(?!data:image/png;base64,)', html_text), "every image must be embedded"
     assert html_text.count("<img") == 3  # profiles, deviation with fit, kink density
     assert "Stages skipped" in html_text and "deinterlace" in html_text
-    assert "Model comparison (AIC)" in html_text
+    assert "Model comparison (AIC)" in html_text and "no verdict" in html_text
 
 
 def test_sections_appear_only_with_their_data(tmp_path):
@@ -64,6 +64,50 @@ def test_sections_appear_only_with_their_data(tmp_path):
     html_text = render_report([load_run_dir(d)])
     assert "Model comparison" not in html_text
     assert "Kink density" not in html_text
+
+
+def _budget_fit(model: str, chosen: str) -> dict:
+    comps = [{"name": "statistical", "stderr": 0.0004, "method": "effective n (h-block sandwich)", "dof": 40},
+             {"name": "base line", "stderr": 0.0011}]
+    params = {"gamma": {"value": 0.98012, "stderr": 0.0011, "ci95": [0.978, 0.982],
+                        "budget": {"components": comps, "total_stderr": 0.0011, "largest": "base line"}},
+              "l_e": {"value": 0.150911, "stderr": 0.00123, "ci95": [0.1485, 0.1533],
+                      "budget": {"components": comps, "total_stderr": 0.00123, "largest": "base line"}},
+              "r": {"value": 1.33, "stderr": 0.01, "ci95": [1.31, 1.35]}}
+    if model == "wet":
+        params["c"] = {"value": 0.0, "stderr": 0.0002, "ci95": [0.0, 0.0004],
+                       "budget": {"components": comps, "total_stderr": 0.0002, "largest": "statistical", "at_bound": True}}
+    sel = {"chosen": chosen, "criterion": "Wald", "evidence": {"z": -0.4, "delta_aic_naive": 13.0},
+           "reasons": f"{chosen.capitalize()}: c held at the bound."}
+    return {"model": model, "method": "linear+budget", "params": params, "units": {"gamma": "1", "l_e": "cm", "c": "1/cm"},
+            "selection": sel, "info": {"flags": ["r = l / l_e = 1.33 > 1: r is a trapping probability"]}}
+
+
+def test_summary_box_opens_the_report_rounded_to_the_uncertainty(tmp_path):
+    d = _fake_run(tmp_path)
+    (d / "fit_wet.json").unlink()
+    write_json_atomic(d / "fit.json", _budget_fit("dry", "dry"))
+    text = render_report([load_run_dir(d)])
+    box = text.index('class="summary"')
+    assert box < text.index("1. Experiment") if "1. Experiment" in text else box < text.index("<h2>1.")
+    assert "l_e</b> = 0.1509 +/- 0.0012 cm" in text and "gamma</b> = 0.9801 +/- 0.0011" in text
+    assert "largest item: base line" in text and "Verdict:" in text
+    assert "trapping probability" in text  # the r > 1 flag
+    assert "covariance only" in text and "base line" in text  # the budget table
+
+
+def test_report_of_a_dry_and_a_wet_run_of_one_input_compares_them(tmp_path):
+    dirs = []
+    for model in ("dry", "wet"):
+        sub = tmp_path / model
+        sub.mkdir()
+        d = _fake_run(sub)
+        (d / "fit_wet.json").unlink()
+        write_json_atomic(d / "fit.json", _budget_fit(model, "dry"))
+        dirs.append(d)
+    text = render_report([load_run_dir(d) for d in dirs])
+    assert "Dry against wet" in text and "Verdict: DRY" in text
+    assert text.count('class="summary"') == 1  # one answer for the one input
 
 
 def test_fit_curve_matches_eq3():

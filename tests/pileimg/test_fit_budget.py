@@ -1,0 +1,156 @@
+"""Error budget, dry/wet verdict and rounding (pileimg.fit.budget / select / rounding).
+
+The profiles are built from the model with noise that is correlated along h and shared by the
+frames of one heap (AR(1) in h, as grain texture and blur make it), plus a foot bias: the case
+where the covariance interval is far too narrow.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pileimg.fit import FitResult, fit_profiles
+from pileimg.fit.budget import Systematics, drop_outliers, fit_with_budget
+from pileimg.fit.rounding import format_measurement, round_to_uncertainty
+from pileimg.fit.select import Z_CRIT, select_model
+from pileimg.models import WetTail
+from pileimg.profiles import ProfileTable, make_profile_table
+
+GAMMA, L_E, H_M = 0.98, 0.15, 8.0
+
+
+def _heap_table(rng, *, c=0.0, frames=4, heaps=1, corr=0.9, sigma=0.004, foot_bias=0.0) -> ProfileTable:
+    """Profiles (cm) of `heaps` heaps, `frames` frames each, both sides; noise AR(1) along h, shared by frames."""
+    h = np.arange(0.15, H_M, 0.025)
+    parts = []
+    for k in range(heaps):
+        base_noise = np.empty(h.size)
+        e = rng.normal(0, sigma)
+        for i in range(h.size):
+            e = corr * e + math.sqrt(1 - corr**2) * rng.normal(0, sigma)
+            base_noise[i] = e
+        for t in range(frames):
+            s = 0.03 * t
+            m = WetTail(GAMMA, L_E, H_M + s * GAMMA, c)
+            for side in ("left", "right"):
+                hh = h[h < m.h_m * 0.999]
+                x = m.x_of_h(hh) + base_noise[: hh.size] + rng.normal(0, sigma / 4, hh.size)
+                x += foot_bias * np.exp(-hh / 0.1)
+                parts.append(pd.DataFrame({"sample": f"heap{k}", "time": float(t), "side": side, "h": hh, "x": x}))
+    df = pd.concat(parts, ignore_index=True)
+    return make_profile_table(df["h"].to_numpy(), df["x"].to_numpy(), sample=df["sample"].to_numpy(),
+                              time=df["time"].to_numpy(), side=df["side"].to_numpy(), units="cm")
+
+
+def _covered(p, truth):
+    return p.ci95[0] <= truth <= p.ci95[1]
+
+
+def test_budget_covers_where_the_covariance_does_not():
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(11).spawn(30)]
+    hits_b = {"gamma": 0, "l_e": 0}
+    hits_c = {"gamma": 0, "l_e": 0}
+    for rng in rngs:
+        t = _heap_table(rng, foot_bias=0.002)
+        b = fit_with_budget(t, model="dry", grain_size=0.05, systematics=Systematics(hmin_alternatives=(0.3, 0.45)))
+        c = fit_profiles(t, model="dry", grain_size=0.05)
+        for k, tv in (("gamma", GAMMA), ("l_e", L_E)):
+            hits_b[k] += _covered(b.params[k], tv)
+            hits_c[k] += _covered(c.params[k], tv)
+    assert all(v >= 26 for v in hits_b.values()), hits_b  # >= 87 % of 30
+    assert all(v <= 20 for v in hits_c.values()), hits_c  # the covariance interval is too narrow here
+    # and the interval stays useful
+    assert b.params["gamma"].stderr / GAMMA < 0.0075 and b.params["l_e"].stderr / L_E < 0.075
+
+
+def test_budget_components_json_round_trip_and_report():
+    t = _heap_table(np.random.default_rng(3))
+    res = fit_with_budget(t, model="dry", grain_size=0.05,
+                          systematics=Systematics(base_sigma=0.0125, base_note="0.5 px", scale_rel=0.01))
+    p = res.params["l_e"]
+    names = [c["name"] for c in p.budget["components"]]
+    assert names == ["statistical", "base line", "px/cm calibration", "h-window (hmin)", "edge method"]
+    comp = {c["name"]: c["stderr"] for c in p.budget["components"]}
+    assert comp["px/cm calibration"] == pytest.approx(0.01 * p.value)
+    assert res.params["gamma"].budget["components"][2]["stderr"] == 0.0  # a scale error leaves gamma alone
+    assert p.stderr == pytest.approx(math.sqrt(sum(v**2 for v in comp.values())))
+    q = p.budget["quantile"]
+    assert p.ci95 == pytest.approx((p.value - q * p.stderr, p.value + q * p.stderr))
+    back = FitResult.from_json(res.to_json())
+    assert back.params["l_e"] == p and back.params["l_e"].budget == p.budget
+    text = res.report()
+    assert "[[Error budget]]" in text and "effective n" in text
+    v, e = round_to_uncertainty(p.value, p.stderr)
+    assert f"l_e = {v} +/- {e}" in " ".join(text.split())
+
+
+def test_statistical_part_resamples_heaps_when_there_are_enough():
+    t = _heap_table(np.random.default_rng(4), heaps=6, frames=1)
+    res = fit_with_budget(t, model="dry", grain_size=0.05)
+    assert res.info["budget"]["statistical"]["method"] == "jackknife over heaps"
+    one = fit_with_budget(_heap_table(np.random.default_rng(4), heaps=1), model="dry", grain_size=0.05)
+    assert one.info["budget"]["statistical"]["method"].startswith("effective n")
+
+
+@pytest.mark.parametrize("c_true", [0.0, 0.0125])
+def test_verdict_right_on_correlated_dry_and_wet_heaps(c_true):
+    for seed in range(4):
+        t = _heap_table(np.random.default_rng(100 + seed), c=c_true, foot_bias=0.002)
+        chosen, fits = select_model(t, grain_size=0.05)
+        assert chosen.selection["chosen"] == ("wet" if c_true else "dry"), chosen.selection
+        assert set(chosen.selection) == {"chosen", "criterion", "evidence", "reasons"}
+        c = fits["wet"].params["c"]
+        assert c.value >= 0.0 and c.ci95[0] >= 0.0  # the physical bound
+        if c_true:
+            assert _covered(c, c_true) and c.stderr / c_true < 0.2
+            assert chosen.selection["evidence"]["z"] > Z_CRIT
+
+
+def test_naive_aic_would_call_these_dry_heaps_wet_but_the_verdict_does_not():
+    fooled = 0
+    for seed in range(6):
+        t = _heap_table(np.random.default_rng(200 + seed), foot_bias=0.003)
+        chosen, _ = select_model(t, grain_size=0.05)
+        ev = chosen.selection["evidence"]
+        fooled += ev["delta_aic_naive"] > 2
+        assert chosen.selection["chosen"] == "dry"
+    assert fooled >= 3  # the correlation makes AIC prefer the wet model on most of them
+
+
+def test_c_at_the_bound_is_flagged():
+    t = _heap_table(np.random.default_rng(7), c=-0.004)  # a curve the wet fit can only meet with c < 0
+    _, fits = select_model(t, grain_size=0.05)
+    wet = fits["wet"]
+    assert wet.params["c"].value == 0.0 and wet.params["c"].budget["at_bound"]
+    assert any("bound" in f for f in wet.info["flags"])
+    assert "at the bound" in wet.report()
+
+
+def test_r_above_one_is_flagged():
+    t = _heap_table(np.random.default_rng(8))
+    chosen, _ = select_model(t, grain_size=0.2)  # r = 0.2 / 0.15 > 1
+    assert any("r = l / l_e" in f and "> 1" in f for f in chosen.info["flags"])
+
+
+def test_outliers_dropped():
+    t = _heap_table(np.random.default_rng(9))
+    df = t.data.copy()
+    df.loc[[10, 500], "x"] += 3.0
+    clean, n = drop_outliers(ProfileTable(df, t.meta), grain_size=0.05)
+    assert n == 2 and len(clean) == len(df) - 2
+
+
+@pytest.mark.parametrize(("value", "err", "expect"), [
+    (0.150911, 0.00123, ("0.1509", "0.0012")),
+    (0.150911, 0.000163011, ("0.15091", "0.00016")),
+    (0.98, 0.0996, ("0.98", "0.10")),
+    (12345.6, 23.4, ("12346", "23")),
+    (0.0125, 0.00031, ("0.01250", "0.00031")),
+])
+def test_rounding_to_two_digits_of_the_error(value, err, expect):
+    assert round_to_uncertainty(value, err) == expect
+    assert format_measurement(value, err, "cm") == f"{expect[0]} +/- {expect[1]} cm"
