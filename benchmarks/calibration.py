@@ -136,7 +136,7 @@ def _extract(spec: dict[str, Any], work: Path) -> tuple[ProfileTable, Any, HeapS
     return table, systematics, sc, time.perf_counter() - t0
 
 
-def run_spec(spec: dict[str, Any], work: Path) -> list[dict[str, Any]]:
+def run_spec(spec: dict[str, Any], work: Path, *, methods: tuple[str, ...] = METHODS) -> list[dict[str, Any]]:
     """Rows ``method, parameter, truth, value, lo, hi, time_s`` (+ verdict fields) for one spec."""
     table, systematics, sc, t_ext = _extract(spec, work)
     truth = {"gamma": sc.gamma, "l_e": sc.l_e_cm, "c": sc.c_per_cm}
@@ -151,7 +151,7 @@ def run_spec(spec: dict[str, Any], work: Path) -> list[dict[str, Any]]:
         t0 = time.perf_counter()
         table, _ = drop_outliers(table, **kw)  # all methods see the same points
         t_clean = time.perf_counter() - t0
-        for method in ("covariance", "bootstrap"):
+        for method in [m for m in ("covariance", "bootstrap") if m in methods]:
             t0 = time.perf_counter()
             extra = {"bootstrap": 200, "rng": spec["seed"]} if method == "bootstrap" else {}
             f = fit_profiles(table, model=sc.model, **kw, **extra)

@@ -165,9 +165,10 @@ def compare_tables(
         for k, p in f.params.items():
             for c in (p.budget or {}).get("components", []):
                 budget_rows.append({"fit": name, "parameter": k, "component": c["name"], "stderr": c["stderr"]})
-    for ds, (chosen, _) in selected.items():
-        sel = chosen.selection or {}
-        rows.append({"model": "auto", "quantity": "verdict", ds: sel.get("chosen"), "ci95_from": sel.get("reasons")})
+    if selected:
+        sels = {ds: chosen.selection or {} for ds, (chosen, _) in selected.items()}
+        rows.append({"model": "auto", "quantity": "verdict", **{ds: v.get("chosen") for ds, v in sels.items()},
+                     "ci95_from": " | ".join(f"{ds}: {v.get('reasons')}" for ds, v in sels.items())})
     dry_exp = fits.get("experiment_dry") or fits[f"experiment_{models[0]}"]
     dry_sim = fits.get("simulation_dry") or fits[f"simulation_{models[0]}"]
     dev = pd.concat(

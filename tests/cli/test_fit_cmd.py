@@ -166,3 +166,21 @@ def test_subprocess_exit_code_and_no_traceback(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert proc.stdout == ""
+
+
+@pytest.mark.parametrize(("model", "chosen"), [(DryTail(SQRT3, 3.0, 100.0), "dry"), (WetTail(SQRT3, 3.0, 100.0, 2e-3), "wet")])
+def test_model_auto_writes_selection_and_total_budget(model, chosen, tmp_path, capsys):
+    src = write_profiles(_table(model, noise=0.1, seed=5), tmp_path / "p.csv")
+    out = tmp_path / "fit.json"
+    assert main(["fit", str(src), "--model", "auto", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["selection"]["chosen"] == chosen and doc["model"] == chosen
+    le = doc["params"]["l_e"]
+    assert le["stderr"] == pytest.approx(le["budget"]["total_stderr"])
+    assert le["stderr"] >= le["budget"]["covariance_stderr"]
+    assert "[[Error budget]]" in capsys.readouterr().out
+
+
+def test_model_auto_refuses_options_it_cannot_budget(dry_csv, capsys):
+    assert main(["fit", str(dry_csv), "--model", "auto", "--method", "odr"]) == 2
+    assert "--model auto" in capsys.readouterr().err

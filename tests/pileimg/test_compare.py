@@ -116,3 +116,19 @@ def test_bootstrap_intervals_account_for_correlated_profiles():
     assert row(plain)["ci95_from"] == "fitter covariance"
     assert width(row(boot)) > 3 * width(row(plain))
     assert row(boot)["experiment_ci95_low"] < 0.75 < row(boot)["experiment_ci95_high"]
+
+
+def test_auto_gives_verdicts_budgets_and_total_intervals():
+    rng = np.random.default_rng(3)
+    exp = _profiles(EXP, 8.0, units="cm", n=300)
+    exp.data["x"] += rng.normal(0, 0.003, len(exp.data))
+    sim = _profiles(SIM, 150.0, units="lattice", n=300)
+    sim.data["x"] += rng.normal(0, 0.2, len(sim.data))
+    cmp = compare_tables(exp, sim, exp_grain_size=0.2, models=("auto",))
+    t = cmp.table.set_index(["model", "quantity"])
+    assert t.loc[("auto", "verdict"), "experiment"] == "dry"
+    assert t.loc[("auto", "verdict"), "simulation"] == "wet"
+    assert (t["ci95_from"].dropna() != "fitter covariance").all()
+    assert {"statistical", "base line", "h-window (hmin)"} <= set(cmp.budget["component"])
+    lo, hi = t.loc[("dry", "l_e_over_l"), ["experiment_ci95_low", "experiment_ci95_high"]]
+    assert lo <= 0.15 / 0.2 <= hi
