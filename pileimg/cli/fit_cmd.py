@@ -20,6 +20,7 @@ import logging
 import math
 import sys
 import warnings
+from typing import Any
 
 from pileimg.cli import add_common
 from pileimg.errors import InputError
@@ -111,6 +112,7 @@ def run_fit(args: argparse.Namespace) -> int:
         record.skipped("bootstrap", "not requested (--bootstrap 0): covariance uncertainties")
     if args.model == "auto" and (args.by or args.method != "linear" or args.fit_h0 or args.bootstrap):
         raise InputError("--model auto works with the linear method, joint fits, no --fit-h0 and no --bootstrap")
+    result: Any
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with record.timer.stage("fit"):

@@ -226,7 +226,7 @@ def _sandwich_sigma(fit: FitResult, cov: np.ndarray) -> dict[str, float]:
     )
     info = fit.info
     params, _, _ = derive_params(
-        cf, wet=fit.model == "wet", groups=["0"], s_top=np.array([float(np.max(fit.fitted_h))]), eta=info.get("eta"),
+        cf, wet=fit.model == "wet", groups=["0"], s_top=np.array([float(np.max(np.asarray(fit.fitted_h, dtype=float)))]), eta=info.get("eta"),
         grain_size=float(info.get("grain_size", 1.0)), absolute_sigma=True, gamma_fixed=info.get("gamma_fixed"),
     )
     return {k: params[k].stderr for k in SHARED_PARAMS if k in params}
@@ -257,13 +257,13 @@ def _statistical(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, 
     span = float(np.ptp(h))
     block = min(max(_BLOCKS_PER_CORR * corr, 4.0 * dh), span / _MIN_BLOCKS) if span > 0 else 1.0
     label_sample = {lab: lab.rsplit("/", 2)[0] for lab in fit.groups}
-    codes = {s: i for i, s in enumerate(sorted(set(label_sample.values())))}
+    codes = {smp: i for i, smp in enumerate(sorted(set(label_sample.values())))}
     sog = np.array([codes[label_sample[lab]] for lab in fit.groups], dtype=np.intp)
     lags = int(math.ceil(corr / block)) + 1 if block > 0 else 2
     cov, n_cl = statistical_cov(fit, sog, block=block, lags=lags)
     sig = _sandwich_sigma(fit, cov)
-    k = len([n for n in fit.coef["shared_names"] if n != "h0"])
-    return _Stat("effective n (h-block sandwich)", sig, float(max(n_cl - k, 1)),
+    n_coef = len([n for n in fit.coef["shared_names"] if n != "h0"])
+    return _Stat("effective n (h-block sandwich)", sig, float(max(n_cl - n_coef, 1)),
                  {"block": block, "lags": lags, "clusters": n_cl, "corr_length": corr, "heaps": K})
 
 
@@ -287,7 +287,7 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
         out.append(("px/cm calibration", d, f"relative scale uncertainty {eps:.3g} (scene px_per_cm_rel_uncertainty)"))
     else:
         out.append(("px/cm calibration", {k: 0.0 for k in base}, "not included (no px_per_cm_rel_uncertainty)"))
-    h_lo = float(np.min(fit.fitted_h))
+    h_lo = float(np.min(np.asarray(fit.fitted_h, dtype=float)))
     if sysm.hmin_alternatives is not None:
         cuts = tuple(sysm.hmin_alternatives)
     else:
@@ -394,15 +394,16 @@ def fit_with_budget(
         if k not in SHARED_PARAMS or p.fixed:
             continue
         s_stat = stat.sigma.get(k, math.nan)
-        comps = [{"name": "statistical", "stderr": s_stat, "method": stat.method, "dof": stat.dof}]
-        for name, d, note in syst:
-            comps.append({"name": name, "stderr": float(d.get(k, 0.0)), "note": note})
-        s_sys2 = sum(c["stderr"] ** 2 for c in comps[1:] if math.isfinite(c["stderr"]))
+        sizes = [s_stat] + [float(d.get(k, 0.0)) for _, d, _ in syst]
+        comps: list[dict[str, Any]] = [{"name": "statistical", "stderr": s_stat, "method": stat.method, "dof": stat.dof}]
+        for (name, _, note), size in zip(syst, sizes[1:]):
+            comps.append({"name": name, "stderr": size, "note": note})
+        s_sys2 = sum(v**2 for v in sizes[1:] if math.isfinite(v))
         total = math.sqrt(s_stat**2 + s_sys2) if math.isfinite(s_stat) else math.nan
         # Welch-Satterthwaite: only the statistical part has finite degrees of freedom.
         nu = total**4 / (s_stat**4 / stat.dof) if math.isfinite(total) and s_stat > 0 else math.inf
         q = float(stdtrit(min(nu, 1e6), 0.975))
-        largest = max(comps, key=lambda c: c["stderr"] if math.isfinite(c["stderr"]) else -1.0)["name"]
+        largest = comps[int(np.argmax([v if math.isfinite(v) else -1.0 for v in sizes]))]["name"]
         budget = {
             "components": comps, "total_stderr": total, "dof_effective": nu if math.isfinite(nu) else None,
             "quantile": q, "largest": largest,

@@ -271,16 +271,16 @@ class FitResult:
             if p.budget is not None and p.budget.get("at_bound"):
                 tag += " (at the bound c >= 0)"
             lines.append(f"    {k:<{width}} = {v} +/- {e} ({rel:.2g}%) ci95 [{lo}, {hi}] {unit}{tag}".rstrip())
-        budgeted = [(k, p) for k, p in self.params.items() if p.budget is not None]
+        budgeted = [(k, p.budget) for k, p in self.params.items() if p.budget is not None]
         if budgeted:
             lines.append("[[Error budget]] (standard uncertainties)")
-            names = [c["name"] for c in budgeted[0][1].budget["components"]]
+            names = [c["name"] for c in budgeted[0][1]["components"]]
             lines.append("    " + f"{'':<{width}}  " + "  ".join(f"{n:>17}" for n in names) + f"  {'total':>12}")
-            for k, p in budgeted:
-                comp = {c["name"]: c["stderr"] for c in p.budget["components"]}
+            for k, b in budgeted:
+                comp = {c["name"]: c["stderr"] for c in b["components"]}
                 cells = "  ".join(f"{_g(comp.get(n)):>17}" for n in names)
-                lines.append(f"    {k:<{width}}  {cells}  {_g(p.budget.get('total_stderr')):>12}")
-            st = budgeted[0][1].budget["components"][0]
+                lines.append(f"    {k:<{width}}  {cells}  {_g(b.get('total_stderr')):>12}")
+            st = budgeted[0][1]["components"][0]
             lines.append(f"    statistical part: {st.get('method')} (dof {_g(st.get('dof'))})")
         for w in self.info.get("warnings", []):
             lines.append(f"    warning: {w}")

@@ -83,8 +83,9 @@ def physics_flags(fit: FitResult) -> list[str]:
         out.append(f"r = l / l_e = {r.value:.3g} > 1: r is a trapping probability and cannot exceed 1; the grain size "
                    "or l_e is wrong (the paper's materials give r close to 1/3).")
     c = fit.params.get("c")
-    if c is not None and (c.budget or {}).get("at_bound"):
-        out.append(f"The wet fit gave c = {c.budget['unconstrained_value']:.3g} < 0, which has no physical meaning "
+    cb = (c.budget if c is not None else None) or {}
+    if cb.get("at_bound"):
+        out.append(f"The wet fit gave c = {cb['unconstrained_value']:.3g} < 0, which has no physical meaning "
                    "(c = (sqrt 3/2) c' eta >= 0); c is reported at the bound c = 0.")
     return out
 
@@ -132,8 +133,9 @@ def select_model(
     else:
         reasons = (f"c = {c.value:.3g} {unit} is significant (z = {z:.1f}) but its largest effect on x, "
                    f"max c (h + h_m) = {effect:.3g}, is below the systematic floor {floor:.3g}.")
-    selection = {
-        "chosen": "wet" if is_wet else "dry",
+    chosen = "wet" if is_wet else "dry"
+    selection: dict[str, Any] = {
+        "chosen": chosen,
         "criterion": CRITERION,
         "evidence": {
             "c": c.value, "c_stderr_total": sig, "c_stderr_systematic": _sys_sigma(c), "z": z, "z_crit": Z_CRIT,
@@ -150,4 +152,4 @@ def select_model(
         info = dict(f.info)
         info["flags"] = physics_flags(f)
         out[name] = replace(f, selection=selection, info=info)
-    return out[selection["chosen"]], out
+    return out[chosen], out
