@@ -95,7 +95,7 @@ def draw_specs(n: int, *, seed: int = 0) -> list[dict[str, Any]]:
         specs.append({
             "scene": scene, "frames": 1 if kind == "still" else int(rng.integers(6, 13)),
             "video": None if kind == "still" else f".{kind}", "base": "detect" if detect else "scene",
-            "base_offset_px": 0.0 if detect else float(rng.normal(0.0, 0.25)), "heaps": heaps if kind == "still" else 1,
+            "base_offset_px": 0.0 if detect else float(rng.normal(0.0, 0.3)), "heaps": heaps if kind == "still" else 1,
             "seed": int(rng.integers(2**31)),
         })
     return specs

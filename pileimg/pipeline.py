@@ -643,7 +643,7 @@ def run_profiles(
 
 
 #: Standard uncertainty assumed for a base row typed into the scene (``base_y_px``), px.
-SCENE_BASE_SIGMA_PX = 0.5
+SCENE_BASE_SIGMA_PX = 0.3
 #: Lower end of the fitted h-window above the base, px: the lowest few px, where blur mixes heap and
 #: plate, bias the edge (l_e by up to 20 % on blurred scenes of benchmarks/calibration.py).
 HMIN_PX = 6.0
@@ -680,11 +680,13 @@ def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systemati
     rel = getattr(scene.scene, "px_per_cm_rel_uncertainty", None)
     return Systematics(
         base_sigma=sigma_px / ppy, base_note=f"{note}; {sigma_px:.3g} px", scale_rel=float(rel or 0.0),
-        hmin=HMIN_PX / ppy,
+        hmin=HMIN_PX / ppy, rms_limit=RMS_LIMIT_PX / ppy,
         hmin_alternatives=tuple(s / ppy for s in HMIN_ALTERNATIVES_PX),
     )
 
 
+#: Residual RMS (px) above which a fit is flagged as unreliable (edge noise is a fraction of a px).
+RMS_LIMIT_PX = 1.5
 #: Sub-pixel methods compared with the run's own for the budget's edge-method spread.
 EDGE_METHODS = ("linear", "area", "parabola", "erf")
 #: Frames re-extracted with each method for the spread.
@@ -728,9 +730,10 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
     kw: dict[str, Any] = {"hmin": systematics.hmin}
     if scene.material.grain_size_cm is not None:
         kw["grain_size"] = scene.material.grain_size_cm
+    ref = options.method if options.method in tables else next(iter(tables))
     for model in ("dry", "wet"):
-        vals: dict[str, list[float]] = {}
-        for t in tables.values():
+        vals: dict[str, dict[str, float]] = {}
+        for method, t in tables.items():
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 try:
@@ -739,9 +742,12 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
                     continue
             for name, p in f.params.items():
                 if "[" not in name and name != "h_m":
-                    vals.setdefault(name, []).append(p.value)
-        spread[model] = {k: float(np.std(v, ddof=1)) for k, v in vals.items() if len(v) >= 2}
-    note = (f"standard deviation of the fits with the sub-pixel methods {', '.join(tables)} on frame(s) "
+                    vals.setdefault(name, {})[method] = p.value
+        # median distance from the run's own method: one method that fails on a scene cannot blow it up
+        spread[model] = {k: float(np.median([abs(x - v[ref]) for m, x in v.items() if m != ref]))
+                         for k, v in vals.items() if ref in v and len(v) >= 2}
+    note = (f"median |change| of the fit when the sub-pixel method {ref} is replaced by "
+            f"{', '.join(m for m in tables if m != ref)}, on frame(s) "
             f"{', '.join(map(str, pick))}")
     record.ran("edge-spread", f"{note} ({_time.perf_counter() - t0:.2g} s)")
     return dataclasses.replace(systematics, edge_method=spread, edge_note=note)
@@ -861,6 +867,16 @@ def analyze_table(
     fit_warnings = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
     for msg in fit_warnings:
         log.warning("fit: %s", msg)
+    if systematics is not None and systematics.rms_limit is not None:
+        rms = float(np.sqrt(np.mean(np.square(fit.residuals)))) if fit.n_points else math.nan
+        if rms > systematics.rms_limit:
+            msg = (f"the profiles scatter about the fitted curve by {rms:.3g} {unit} RMS, more than "
+                   f"{systematics.rms_limit:.3g} {unit} (about {RMS_LIMIT_PX:g} px): the surface extraction has "
+                   "probably gone wrong (tilt, stray edges); these numbers are not reliable")
+            log.warning(msg)
+            fits = {k: dataclasses.replace(f, info={**f.info, "flags": [*f.info.get("flags", []), msg]})
+                    for k, f in fits.items()}
+            fit = fits[fit.model] if fit.model in fits else fit
     sel = fit.selection or {}
     stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")
     ran("fit", f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s); verdict "

@@ -20,9 +20,11 @@ heap repeat nearly the same measurement. :func:`fit_with_budget` therefore repla
 
   - ``base line``: refit with every height moved by the base line's standard uncertainty;
   - ``px/cm calibration``: a relative scale error moves ``l_e``, ``r``, ``c`` (not ``gamma``);
-  - ``h-window (hmin)``: the largest change when the lowest points (the foot, where blur and the
-    plate bias the edge most) are dropped in steps;
+  - ``h-window (hmin)``: the largest change when more of the lowest points (the foot, where blur
+    and the plate bias the edge most) are dropped, less what dropping points changes by chance;
   - ``edge method``: the spread between sub-pixel edge methods, when the caller measured it.
+
+Besides, :func:`drop_outliers` removes stray points (far from the wet fit) before fitting.
 
 The total standard uncertainty is the quadrature sum; the total ci95 uses Student t with the
 Welch-Satterthwaite effective degrees of freedom (normal when the systematics dominate).
@@ -80,6 +82,8 @@ class Systematics:
     hmin : float, optional
         Lower end of the fitted h-window that the caller recommends (used by
         :func:`pileimg.pipeline.analyze_table`; ``fit_with_budget`` itself takes ``hmin=``).
+    rms_limit : float, optional
+        Residual RMS (length unit) above which :func:`pileimg.pipeline.analyze_table` flags the fit.
     edge_method : dict, optional
         ``{model: {parameter: standard uncertainty}}`` from the spread between sub-pixel edge
         methods, measured by the caller (:func:`pileimg.pipeline.run_analyze`); ``None``: not included.
@@ -92,13 +96,14 @@ class Systematics:
     scale_rel: float = 0.0
     hmin_alternatives: tuple[float, ...] | None = None
     hmin: float | None = None
+    rms_limit: float | None = None
     edge_method: dict[str, dict[str, float]] | None = None
     edge_note: str = "not measured"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (recorded in ``info["systematics"]``)."""
         return {"base_sigma": self.base_sigma, "base_note": self.base_note, "scale_rel": self.scale_rel,
-                "hmin": self.hmin,
+                "hmin": self.hmin, "rms_limit": self.rms_limit,
                 "hmin_alternatives": None if self.hmin_alternatives is None else list(self.hmin_alternatives),
                 "edge_method": None if self.edge_method is None else {k: dict(v) for k, v in self.edge_method.items()},
                 "edge_note": self.edge_note}
