@@ -22,6 +22,8 @@ heap repeat nearly the same measurement. :func:`fit_with_budget` therefore repla
   - ``px/cm calibration``: a relative scale error moves ``l_e``, ``r``, ``c`` (not ``gamma``);
   - ``h-window (hmin)``: the largest change when more of the lowest points (the foot, where blur
     and the plate bias the edge most) are dropped, less what dropping points changes by chance;
+  - ``left/right``: half the difference between the two sides fitted apart (a residual tilt,
+    a light gradient or an off-centre apex axis move the sides in opposite directions);
   - ``edge method``: the spread between sub-pixel edge methods, when the caller measured it.
 
 Besides, :func:`drop_outliers` removes stray points (far from the wet fit) before fitting.
@@ -309,6 +311,19 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
             worst[k] = max(worst[k], abs(r.params[k].value - v))
     out.append(("h-window (hmin)", worst, "largest change with the lower end of the h-window at "
                 + ", ".join(f"{c:.3g}" for c in used) + f" instead of {kw.get('hmin') if kw.get('hmin') is not None else h_lo:.3g}"))
+    sides = sorted(df["side"].astype(str).unique())
+    if len(sides) == 2:
+        per_side = [_refit(ProfileTable(df[df["side"].astype(str) == sd].reset_index(drop=True), table.meta), model, kw)
+                    for sd in sides]
+        if all(r is not None for r in per_side):
+            a, b = per_side
+            assert a is not None and b is not None
+            out.append(("left/right", {k: abs(a.params[k].value - b.params[k].value) / 2.0 for k in base},
+                        "half the difference between the sides fitted apart (tilt, light gradient, apex axis)"))
+        else:
+            out.append(("left/right", {k: 0.0 for k in base}, "not included (a side alone could not be fitted)"))
+    else:
+        out.append(("left/right", {k: 0.0 for k in base}, "not included (one side measured)"))
     if sysm.edge_method is not None and model in sysm.edge_method:
         em = sysm.edge_method[model]
         out.append(("edge method", {k: abs(float(em.get(k, 0.0))) for k in base}, sysm.edge_note))

@@ -73,7 +73,7 @@ def test_budget_components_json_round_trip_and_report():
                           systematics=Systematics(base_sigma=0.0125, base_note="0.5 px", scale_rel=0.01))
     p = res.params["l_e"]
     names = [c["name"] for c in p.budget["components"]]
-    assert names == ["statistical", "base line", "px/cm calibration", "h-window (hmin)", "edge method"]
+    assert names == ["statistical", "base line", "px/cm calibration", "h-window (hmin)", "left/right", "edge method"]
     comp = {c["name"]: c["stderr"] for c in p.budget["components"]}
     assert comp["px/cm calibration"] == pytest.approx(0.01 * p.value)
     assert res.params["gamma"].budget["components"][2]["stderr"] == 0.0  # a scale error leaves gamma alone
