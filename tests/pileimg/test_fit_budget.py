@@ -154,3 +154,14 @@ def test_outliers_dropped():
 def test_rounding_to_two_digits_of_the_error(value, err, expect):
     assert round_to_uncertainty(value, err) == expect
     assert format_measurement(value, err, "cm") == f"{expect[0]} +/- {expect[1]} cm"
+
+
+def test_analyze_table_flags_a_fit_that_scatters_more_than_the_limit():
+    from pileimg.pipeline import analyze_table
+
+    t = _heap_table(np.random.default_rng(12), frames=2)
+    quiet = analyze_table(t, grain_size=0.05, systematics=Systematics(rms_limit=1.0))
+    assert not any("not reliable" in f for f in quiet["fit"].info["flags"])
+    loud = analyze_table(t, grain_size=0.05, systematics=Systematics(rms_limit=1e-4))
+    assert any("not reliable" in f for f in loud["fit"].info["flags"])
+    assert loud["fit"].selection["chosen"] == "dry" and set(loud["fits"]) == {"dry", "wet"}
