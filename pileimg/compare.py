@@ -102,6 +102,7 @@ def compare_tables(
     models: tuple[str, ...] = ("dry", "wet"),
     bootstrap: int = 200,
     seed: int = 0,
+    exp_systematics: Any = None,
 ) -> Comparison:
     """Fit both tables with the same fitter and tabulate the parameters in grain units.
 
@@ -122,6 +123,9 @@ def compare_tables(
         independent residuals and is too narrow when points along a profile are correlated).
     seed : int
         Seed of the bootstrap.
+    exp_systematics : Systematics, optional
+        The experiment's systematic uncertainties for ``auto`` (as ``analyze`` recorded them in
+        ``run.json``; its recommended ``hmin`` is used too).
     """
     if exp_grain_size <= 0 or sim_grain_size <= 0:
         raise InputError("grain sizes must be positive")
@@ -132,7 +136,10 @@ def compare_tables(
     if auto:
         from pileimg.fit.select import select_model
 
-        selected["experiment"] = select_model(experiment, grain_size=exp_grain_size)
+        exp_kw: dict[str, Any] = {"grain_size": exp_grain_size}
+        if exp_systematics is not None and exp_systematics.hmin is not None:
+            exp_kw["hmin"] = exp_systematics.hmin
+        selected["experiment"] = select_model(experiment, systematics=exp_systematics, **exp_kw)
         selected["simulation"] = select_model(simulation, grain_size=sim_grain_size)
         models = ("dry", "wet")
     for model in models:
@@ -230,6 +237,18 @@ def compare_run_dirs(
     models = ("dry", "wet") if model == "both" else (model,)
     record = RunRecord("compare", parameters={"exp_dir": str(exp.path), "sim_dir": str(sim.path), "models": list(models), "exp_grain_size_cm": float(l_exp),
                                                           "bootstrap": bootstrap}, seed=seed if bootstrap else None)
+    sysm = None
+    recorded = (exp.run.get("budget") or {}).get("systematics")
+    if model == "auto" and isinstance(recorded, Mapping):
+        from pileimg.fit.budget import Systematics
+
+        fields = dict(recorded)
+        if fields.get("hmin_alternatives") is not None:
+            fields["hmin_alternatives"] = tuple(fields["hmin_alternatives"])
+        try:
+            sysm = Systematics(**fields)
+        except TypeError as exc:
+            log.warning("%s: run.json's budget systematics not understood (%s); none used", exp.path, exc)
     with record.timer.stage("fit"):
         cmp = compare_tables(
             exp_profiles,  # type: ignore[arg-type]
@@ -239,6 +258,7 @@ def compare_run_dirs(
             models=models,
             bootstrap=bootstrap,
             seed=seed,
+            exp_systematics=sysm,
         )
     out = Path(out_dir)
     write_table(cmp.table, out / "compare.csv", meta={"normalisation": "lengths in grain sizes l"})

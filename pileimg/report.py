@@ -436,7 +436,7 @@ def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: s
         body.append(summary_box(main[1], title=f"Result: {(chosen.run.get('parameters') or {}).get('input', chosen.path)}"))
     for r in runs:
         main = _main_fit(r)
-        if main is not None and id(r) not in paired and "params" in main[1] and r.kind != "simulation":
+        if main is not None and id(r) not in paired and main[0] == "fit" and "params" in main[1]:
             src = (r.run.get("parameters") or {}).get("input", r.path)
             body.append(summary_box(main[1], title=f"Result: {src}"))
     for dry, wet in pairs:
