@@ -66,4 +66,5 @@ def closing_line(fit: "FitResult") -> str:
             text += " (at the bound)"
         parts.append(text)
     verdict = (fit.selection or {}).get("chosen", fit.model)
-    return f"{verdict}; " + ", ".join(parts)
+    head = verdict if verdict == fit.model else f"{fit.model} fit (verdict: {verdict})"
+    return f"{head}; " + ", ".join(parts)

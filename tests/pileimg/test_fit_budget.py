@@ -165,3 +165,13 @@ def test_analyze_table_flags_a_fit_that_scatters_more_than_the_limit():
     loud = analyze_table(t, grain_size=0.05, systematics=Systematics(rms_limit=1e-4))
     assert any("not reliable" in f for f in loud["fit"].info["flags"])
     assert loud["fit"].selection["chosen"] == "dry" and set(loud["fits"]) == {"dry", "wet"}
+
+
+def test_closing_line_names_the_verdict_and_rounds():
+    from pileimg.fit.rounding import closing_line
+
+    chosen, fits = select_model(_heap_table(np.random.default_rng(13)), grain_size=0.05)
+    line = closing_line(chosen)
+    v, e = round_to_uncertainty(chosen.params["l_e"].value, chosen.params["l_e"].stderr)
+    assert line.startswith("dry; ") and f"l_e = {v} +/- {e} cm" in line
+    assert closing_line(fits["wet"]).startswith("wet fit (verdict: dry); ")
