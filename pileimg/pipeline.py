@@ -19,7 +19,9 @@ resume        ``--resume`` and a checkpoint of the same input, scene and options
 common-axis   ``analyze``: x measured from the median apex of all frames for the alignment
 align         ``analyze`` and at least 2 frames
 average       ``analyze`` (after the fit, which gives gamma and h_m)
-fit           ``analyze``
+edge-spread   ``analyze``: up to 3 frames re-extracted with the other sub-pixel methods (error budget)
+outliers      ``analyze``, when points lie more than 10 robust sigma from the wet fit (dropped)
+fit           ``analyze``: both models with error budgets and the dry/wet verdict (``--model auto``)
 ============  =====================================================================
 
 Frames are read one at a time (:class:`pileimg.io.frames.FrameReader`) and
