@@ -21,7 +21,9 @@ resume        ``--resume`` and a checkpoint of the same input, scene and options
 common-axis   ``analyze``: x measured from the median apex of all frames for the alignment
 align         ``analyze`` and at least 2 frames
 average       ``analyze`` (after the fit, which gives gamma and h_m)
-fit           ``analyze``
+edge-spread   ``analyze``: up to 3 frames re-extracted with the other sub-pixel methods (error budget)
+outliers      ``analyze``, when points lie more than 10 robust sigma from the wet fit (dropped)
+fit           ``analyze``: both models with error budgets and the dry/wet verdict (``--model auto``)
 ============  =====================================================================
 
 Frames are read one at a time (:class:`pileimg.io.frames.FrameReader`) and
@@ -49,6 +51,7 @@ import numpy as np
 import pandas as pd
 
 from pileimg.align import align_profiles
+from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
 from pileimg.average import deviation_profile
 from pileimg.errors import InputError
 from pileimg.fields import FieldMotion, field_motion, field_time
@@ -73,6 +76,8 @@ __all__ = [
     "iter_frames",
     "run_profiles",
     "analyze_table",
+    "analysis_systematics",
+    "with_edge_spread",
     "run_analyze",
     "SURFACE_COLUMNS",
     "FRAME_COLUMNS",
@@ -963,23 +968,137 @@ def run_profiles(
                        bool(reader.truncated), reader.last_good_index, extractor._no_base)
 
 
+#: Standard uncertainty assumed for a base row typed into the scene (``base_y_px``), px.
+SCENE_BASE_SIGMA_PX = 0.3
+#: Lower end of the fitted h-window above the base, px: the lowest few px, where blur mixes heap and
+#: plate, bias the edge (l_e by up to 20 % on blurred scenes of benchmarks/calibration.py).
+HMIN_PX = 6.0
+#: Other lower ends tried for the budget's h-window sensitivity, px.
+HMIN_ALTERNATIVES_PX = (9.0, 12.0)
+
+
+def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systematics:
+    """The systematic uncertainties of one run, for the error budget (cm).
+
+    Parameters
+    ----------
+    scene : Scene
+        ``[scene] px_per_cm_rel_uncertainty`` (when the scene has it) is the calibration's.
+    base : dict or None
+        ``run.json``'s ``base`` block: a detected base uses its ``stderr_px`` (else
+        ``residual_rms_px / sqrt(n_points)``); a base from the scene :data:`SCENE_BASE_SIGMA_PX`.
+        The value used is written back into the block as ``sigma_px_used``.
+    """
+    ppy = scene.px_per_cm_y
+    sigma_px, note = 0.0, "no base line"
+    if base is not None:
+        if base.get("source") == "scene":
+            sigma_px, note = SCENE_BASE_SIGMA_PX, f"base_y_px typed in the scene, taken as known to {SCENE_BASE_SIGMA_PX} px"
+        elif base.get("stderr_px") is not None and math.isfinite(float(base["stderr_px"])):
+            sigma_px, note = float(base["stderr_px"]), "detected base line, its stderr_px"
+        else:
+            rms, n = base.get("residual_rms_px"), int(base.get("n_points") or 0)
+            if rms is not None and n > 0 and math.isfinite(float(rms)):
+                sigma_px, note = float(rms) / math.sqrt(n), f"detected base line, residual rms / sqrt({n} points)"
+            else:
+                sigma_px, note = SCENE_BASE_SIGMA_PX, "detected base line without a residual: assumed"
+        base["sigma_px_used"] = sigma_px
+    rel = getattr(scene.scene, "px_per_cm_rel_uncertainty", None)
+    return Systematics(
+        base_sigma=sigma_px / ppy, base_note=f"{note}; {sigma_px:.3g} px", scale_rel=float(rel or 0.0),
+        hmin=HMIN_PX / ppy, rms_limit=RMS_LIMIT_PX / ppy,
+        hmin_alternatives=tuple(s / ppy for s in HMIN_ALTERNATIVES_PX),
+    )
+
+
+#: Residual RMS (px) above which a fit is flagged as unreliable (edge noise is a fraction of a px).
+RMS_LIMIT_PX = 1.5
+#: Sub-pixel methods compared with the run's own for the budget's edge-method spread.
+EDGE_METHODS = ("linear", "area", "parabola", "erf")
+#: Frames re-extracted with each method for the spread.
+EDGE_FRAMES = 3
+
+
+def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, pr: ProfilesRun,
+                      systematics: Systematics, record: RunRecord) -> Systematics:
+    """Add the spread between sub-pixel edge methods (re-extracting a few frames) to the systematics."""
+    import tempfile
+
+    from pileimg.fit import fit_profiles
+
+    ok = pr.frames[pr.frames["status"] == "ok"]
+    frames = sorted({int(f) for f in ok["frame"]})
+    if not frames or pr.table is None:
+        record.skipped("edge-spread", "no analysed frame")
+        return systematics
+    pick = sorted({frames[int(round(i))] for i in np.linspace(0, len(frames) - 1, min(EDGE_FRAMES, len(frames)))})
+    t0 = _time.perf_counter()
+    tables: dict[str, ProfileTable] = {}
+    with tempfile.TemporaryDirectory(prefix="pileimg-edge-") as tmp:
+        for method in EDGE_METHODS:
+            parts = []
+            for k, fr in enumerate(pick):
+                opts = dataclasses.replace(options, method=method, start=fr, stop=fr + 1, step=1)
+                try:
+                    sub = run_profiles(source, scene, Path(tmp) / f"{method}_{k}", options=opts, keep_table=True,
+                                       write_record=False)
+                except InputError as exc:
+                    log.info("edge spread: %s on frame %d failed (%s)", method, fr, exc)
+                    continue
+                if sub.table is not None:
+                    parts.append(sub.table.data)
+            if parts:
+                tables[method] = ProfileTable(pd.concat(parts, ignore_index=True), pr.table.meta)
+    if len(tables) < 2:
+        record.skipped("edge-spread", "fewer than two sub-pixel methods gave profiles")
+        return systematics
+    spread: dict[str, dict[str, float]] = {}
+    kw: dict[str, Any] = {"hmin": systematics.hmin}
+    if scene.material.grain_size_cm is not None:
+        kw["grain_size"] = scene.material.grain_size_cm
+    ref = options.method if options.method in tables else next(iter(tables))
+    for model in ("dry", "wet"):
+        vals: dict[str, dict[str, float]] = {}
+        for method, t in tables.items():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    f = fit_profiles(drop_outliers(t, **kw)[0], model=model, **kw)
+                except InputError:
+                    continue
+            for name, p in f.params.items():
+                if "[" not in name and name != "h_m":
+                    vals.setdefault(name, {})[method] = p.value
+        # median distance from the run's own method: one method that fails on a scene cannot blow it up
+        spread[model] = {k: float(np.median([abs(x - v[ref]) for m, x in v.items() if m != ref]))
+                         for k, v in vals.items() if ref in v and len(v) >= 2}
+    note = (f"median |change| of the fit when the sub-pixel method {ref} is replaced by "
+            f"{', '.join(m for m in tables if m != ref)}, on frame(s) "
+            f"{', '.join(map(str, pick))}")
+    record.ran("edge-spread", f"{note} ({_time.perf_counter() - t0:.2g} s)")
+    return dataclasses.replace(systematics, edge_method=spread, edge_note=note)
+
+
 def analyze_table(
     table: ProfileTable,
     *,
-    model: str = "dry",
+    model: str = "auto",
     bin_width: float | None = None,
     h_range: tuple[float, float] | None = None,
     grain_size: float | None = None,
     apex: pd.DataFrame | None = None,
     record: RunRecord | None = None,
+    systematics: Systematics | None = None,
 ) -> dict[str, Any]:
-    """Alignment, fit and deviation profile of a profile table (one sample).
+    """Alignment, fit with its error budget and deviation profile of a profile table (one sample).
 
     Parameters
     ----------
     table : ProfileTable
         Profiles of one sample (cm).
-    model : {"dry", "wet"}
+    model : {"auto", "dry", "wet"}
+        ``auto`` fits both and chooses (:func:`pileimg.fit.select.select_model`); ``wet`` is the
+        wet fit held at the physical bound ``c >= 0``.
     bin_width : float, optional
         Bin width of δ(h) (length unit); default ``grain_size / 2``, else 1/50 of the tallest profile.
     h_range : (float, float), optional
@@ -991,14 +1110,18 @@ def analyze_table(
         the alignment measures x from one common axis, the median apex, so that the scatter of
         the per-frame apex estimates does not enter the shifts (the source, hence the axis, is fixed).
     record : RunRecord, optional
+    systematics : Systematics, optional
+        Systematic uncertainties of the measurement chain for the error budget
+        (:func:`pileimg.fit.budget.fit_with_budget`).
 
     Returns
     -------
     dict
         ``alignment`` (DataFrame: sample, time, side, shift_cm, residual_rms_cm, n_points),
-        ``aligned`` (ProfileTable), ``fit`` (FitResult), ``deviation`` (DataFrame: side, h, mean, std, count).
+        ``aligned`` (ProfileTable), ``fit`` (FitResult: the chosen model, ci95 = total),
+        ``fits`` (``{"dry": ..., "wet": ...}``, both with ``auto``), ``deviation`` (DataFrame: side, h, mean, std, count).
     """
-    from pileimg.fit import fit_profiles
+    from pileimg.fit.select import select_model
 
     def ran(stage: str, why: str) -> None:
         log.info("stage %s: ran (%s)", stage, why)
@@ -1049,15 +1172,41 @@ def analyze_table(
     alignment = pd.DataFrame(rows, columns=["frame", "sample", "time", "side", "shift_cm", "residual_rms_cm",
                                             "n_points"])
     kw: dict[str, Any] = {}
+    if systematics is not None and systematics.hmin is not None:
+        kw["hmin"] = systematics.hmin
     if grain_size is not None:
         kw["grain_size"] = grain_size
+    if model not in ("auto", "dry", "wet"):
+        raise InputError(f"model must be 'auto', 'dry' or 'wet', got {model!r}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        fit = fit_profiles(table, model=model, **kw)
-    fit_warnings = [f"{w.category.__name__}: {w.message}" for w in caught]
+        clean, n_out = drop_outliers(table, **kw)
+        if n_out:
+            ran("outliers", f"{n_out} point(s) more than {OUTLIER_MADS:g} robust sigma from the wet fit dropped "
+                            "(stray edges)")
+        else:
+            skipped("outliers", f"no point more than {OUTLIER_MADS:g} robust sigma from the wet fit")
+        fit, fits = select_model(clean, systematics=systematics, **kw)
+        if model != "auto":
+            fit = fits[model]
+            fits = {model: fit}
+    fit_warnings = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
     for msg in fit_warnings:
         log.warning("fit: %s", msg)
-    ran("fit", f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s)")
+    if systematics is not None and systematics.rms_limit is not None:
+        rms = float(np.sqrt(np.mean(np.square(fit.residuals)))) if fit.n_points else math.nan
+        if rms > systematics.rms_limit:
+            msg = (f"the profiles scatter about the fitted curve by {rms:.3g} {unit} RMS, more than "
+                   f"{systematics.rms_limit:.3g} {unit} (about {RMS_LIMIT_PX:g} px): the surface extraction has "
+                   "probably gone wrong (tilt, stray edges); these numbers are not reliable")
+            log.warning(msg)
+            fits = {k: dataclasses.replace(f, info={**f.info, "flags": [*f.info.get("flags", []), msg]})
+                    for k, f in fits.items()}
+            fit = fits[fit.model] if fit.model in fits else fit
+    sel = fit.selection or {}
+    stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")
+    ran("fit", f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s); verdict "
+               f"{sel.get('chosen')} ({sel.get('reasons', '')}); ci95 = total error budget, statistical part: {stat}")
     gamma = float(fit.params["gamma"].value)
     hm_map = fit.h_m
     labels = (df["sample"].astype(str) + "/" + df["time"].map(lambda t: f"{float(t):g}") + "/"
@@ -1076,7 +1225,7 @@ def analyze_table(
     ran("average", f"delta(h) = x - (h_m - h)/gamma with the fitted gamma = {gamma:.4g} and per-frame h_m, "
                    f"bins of {bin_width:.3g} {unit}")
     aligned_table = ProfileTable(aligned.reset_index(drop=True), dict(table.meta))
-    return {"alignment": alignment, "aligned": aligned_table, "fit": fit, "deviation": deviation,
+    return {"alignment": alignment, "aligned": aligned_table, "fit": fit, "fits": fits, "deviation": deviation,
             "fit_warnings": fit_warnings}
 
 
@@ -1086,13 +1235,18 @@ def run_analyze(
     out_dir: str | Path,
     *,
     options: ExtractOptions | None = None,
-    model: str = "dry",
+    model: str = "auto",
     bin_width: float | None = None,
     progress: Callable[[int], None] | None = None,
     resume: bool = False,
 ) -> dict[str, Any]:
     """:func:`run_profiles` plus alignment, fit and averaging: adds ``alignment.csv``,
-    ``profiles_aligned.csv``, ``fit.json`` (``FitResult.summary()``) and ``deviation.csv``.
+    ``profiles_aligned.csv``, ``fit.json`` (``FitResult.summary()``: the chosen model, ci95 = total
+    budget, ``selection``), ``fit_dry.json`` and ``fit_wet.json`` (``auto``) and ``deviation.csv``.
+
+    The budget's systematics come from the run (:func:`analysis_systematics`): the base line's
+    uncertainty, the scene's ``px_per_cm_rel_uncertainty``, the h-window's lower end (fitted from
+    :data:`HMIN_PX` above the base; 9 and 12 px tried).
     """
     record = RunRecord(command="analyze", parameters={"model": model, "bin_width": bin_width})
     pr = run_profiles(source, scene, out_dir, options=options, command="analyze", keep_table=True,
@@ -1104,18 +1258,27 @@ def run_analyze(
         raise InputError(f"{source}: no profile points above h_min in any frame")
     with record.timer.stage("analyze"):
         apex = pr.frames[pr.frames["status"] == "ok"][["time", "apex_u_cm"]]
+        systematics = analysis_systematics(scene, record.extra.get("base"))
+        systematics = with_edge_spread(source, scene, options or ExtractOptions(), pr, systematics, record)
+        record.extra.setdefault("budget", {})["systematics"] = systematics.to_dict()
         res = analyze_table(pr.table, model=model, bin_width=bin_width, grain_size=scene.material.grain_size_cm,
-                            apex=apex, record=record)
+                            apex=apex, record=record, systematics=systematics)
     write_table(res["alignment"], out / "alignment.csv", meta={"units": {"shift_cm": "cm", "residual_rms_cm": "cm"},
                                                                "sign": "shift = displacement from the reference "
                                                                        "(first) frame, positive away from the axis"})
     write_profiles(res["aligned"], out / "profiles_aligned.csv")
     write_table(res["deviation"], out / "deviation.csv", meta={"units": {"h": "cm", "mean": "cm", "std": "cm"}})
     write_json_atomic(out / "fit.json", res["fit"].summary())
+    fit_files = ["fit.json"]
+    if model == "auto":
+        for name, f in res["fits"].items():
+            write_json_atomic(out / f"fit_{name}.json", f.summary())
+            fit_files.append(f"fit_{name}.json")
+    record.extra["selection"] = res["fit"].selection
     write_table(res["fit"].residual_table(), out / "residuals.csv", meta={"units": {"h": "cm", "residual": "cm"}})
     record.extra["fit_warnings"] = res["fit_warnings"]
     record.extra["outputs"] = sorted({*record.extra.get("outputs", []), "alignment.csv", "profiles_aligned.csv",
-                                      "deviation.csv", "fit.json", "residuals.csv"})
+                                      "deviation.csv", *fit_files, "residuals.csv"})
     record.write(out)
     res["profiles_run"] = pr
     return res
