@@ -7,7 +7,7 @@ from decimal import Decimal, localcontext
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
@@ -202,6 +202,7 @@ def test_x_of_h_refuses_nonpositive_heights():
     h_m=st.floats(1e-2, 1e3),
     frac=st.floats(0.0, 0.95),
 )
+@example(gamma=1.0, log_ratio=3.0, h_m=1.0, frac=0.0)  # hypothesis found it: x = l_e eps at h = h_m
 def test_inverse_round_trip_and_monotone(gamma, log_ratio, h_m, frac):
     l_e = 10.0**log_ratio * h_m
     c0 = WetTail(gamma, l_e, h_m, 1.0)
@@ -213,9 +214,12 @@ def test_inverse_round_trip_and_monotone(gamma, log_ratio, h_m, frac):
     x = m.x_of_h(h)
     assert np.all(np.diff(x) < 0)  # single valued tail
     back = m.h_of_x(x)
-    # backward error: x(h(x)) reproduces x to rounding of the terms
+    # backward error: x(h(x)) reproduces x to rounding of the terms, plus the change of x from
+    # rounding h itself (|dx/dh| h = h/gamma (1 + ...) + l_e): near h = h_m the log terms vanish
+    # and that l_e eps is all that any float64 inverse can reach
     resid = np.abs(m.x_of_h(back) - x)
-    assert np.all(resid <= 64 * EPS * (np.abs(x) + h_m / gamma * (1 + c * 2 * h_m) + l_e * (abs(math.log(h_m)) + np.abs(np.log(h)))))
+    assert np.all(resid <= 64 * EPS * (np.abs(x) + h_m / gamma * (1 + c * 2 * h_m)
+                                       + l_e * (1 + abs(math.log(h_m)) + np.abs(np.log(h)))))
 
 
 @settings(max_examples=25, deadline=None)
