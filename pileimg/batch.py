@@ -16,9 +16,92 @@ from typing import Any
 from pileimg.errors import InputError, PileimgError
 from pileimg.parallel import BACKENDS
 
-__all__ = ["process_input", "run_batch", "unique_out_dirs"]
+__all__ = ["process_input", "run_batch", "unique_out_dirs", "resolve_frames", "preflight", "brightness_hint"]
 
 log = logging.getLogger(__name__)
+
+
+def resolve_frames(source: str | os.PathLike[str], start: int, stop: int | None, step: int) -> tuple[int, int | None, int]:
+    """Resolve negative START/STOP (counted from the end, as a Python slice) against the input's frame count.
+
+    Raises
+    ------
+    InputError
+        Negative indices on an input whose frame count is unknown, or an empty selection.
+    """
+    if start >= 0 and (stop is None or stop >= 0):
+        return start, stop, step
+    from pileimg.io.frames import FrameReader
+
+    n = FrameReader(source).expected_count
+    if n is None:
+        raise InputError(f"{source}: --frames with negative indices needs the frame count, which this input "
+                         "does not announce; give non-negative indices")
+    r0, r1, _ = slice(start, stop, step).indices(n)
+    if r1 <= r0:
+        raise InputError(f"{source}: --frames {start}:{'' if stop is None else stop}:{step} selects no frame of {n}")
+    return r0, r1, step
+
+
+def preflight(source: str | os.PathLike[str], scene: Any, options: Any) -> None:
+    """Check the scene and options against the first selected frame, before any work.
+
+    Errors: a region of interest, base line or background image that does not fit the frame.
+    Warnings: a region of interest clipped to the frame.
+
+    Raises
+    ------
+    InputError
+        Naming the setting and the frame size.
+    """
+    from pileimg.io.frames import FrameReader
+
+    reader = FrameReader(source, start=options.start, stop=options.start + 1, gray=True)
+    first = next(iter(reader), None)
+    if first is None:
+        raise InputError(f"{source}: no frame at index {options.start} (--frames selects none)")
+    h, w = first.image.shape[:2]
+    sc = scene.scene
+    if sc.roi is not None:
+        x0, y0, x1, y1 = sc.roi
+        if x0 >= w or y0 >= h:
+            raise InputError(f"scene roi = {list(sc.roi)} lies outside the {w}x{h} px frames of {source}")
+        if x1 > w or y1 > h:
+            log.warning("scene roi = %s extends beyond the %dx%d px frames of %s: clipped to %s", list(sc.roi), w, h,
+                        source, [x0, y0, min(x1, w), min(y1, h)])
+    if sc.base_y_px is not None and not sc.base_y_px < h:
+        raise InputError(f"scene base_y_px = {sc.base_y_px} is below the {h} px tall frames of {source}")
+    if sc.roi is not None and sc.base_y_px is not None and not sc.roi[1] <= sc.base_y_px <= sc.roi[3]:
+        log.warning("scene base_y_px = %s lies outside the roi rows %d..%d", sc.base_y_px, sc.roi[1], sc.roi[3])
+    bg_path = scene.background_path
+    if bg_path is not None and bg_path.is_file():
+        bg = next(iter(FrameReader(bg_path, gray=True))).image
+        if bg.shape[:2] != (h, w):
+            raise InputError(f"background image {bg_path} is {bg.shape[1]}x{bg.shape[0]} px but the frames of "
+                             f"{source} are {w}x{h} px")
+
+
+def brightness_hint(source: str | os.PathLike[str], scene: Any, options: Any) -> str:
+    """A hint for "no heap found": whether the first frame shows a heap with the brightness swapped."""
+    from pileimg.geometry import detect_base
+    from pileimg.io.frames import FrameReader
+    from pileimg.surface import extract_surface
+
+    try:
+        first = next(iter(FrameReader(source, start=options.start, stop=options.start + 1, gray=True)))
+        img = first.image
+        roi = scene.scene.roi
+        if roi is not None:
+            roi = (roi[0], roi[1], min(roi[2], img.shape[1]), min(roi[3], img.shape[0]))
+        swapped = not scene.heap_is_brighter
+        surf = extract_surface(img, heap_brighter=swapped, method=options.method, roi=roi, grain_px=scene.grain_px)
+        detect_base(surf.columns, surf.y, surf.valid)
+    except (PileimgError, StopIteration, ValueError):
+        return ""
+    now = scene.scene.heap_brightness
+    other = "darker" if now == "brighter" else "brighter"
+    return (f"; the heap is found with heap_brightness = \"{other}\" (the scene says \"{now}\"): "
+            "is it swapped?")
 
 
 def process_input(
@@ -33,6 +116,9 @@ def process_input(
     resume: bool = False,
     progress: Callable[[int], None] | None = None,
     log_level: int | None = None,
+    checkpoint_every: int | None = None,
+    check_first: bool = True,
+    worker: bool = False,
 ) -> dict[str, Any]:
     """Run ``profiles`` or ``analyze`` on one input; errors come back as data (``ok=False``).
 
@@ -55,6 +141,12 @@ def process_input(
         Called with the number of frames done since the last call.
     log_level : int, optional
         Level of the ``pileimg`` logger in a worker process.
+    checkpoint_every : int, optional
+        Frames per checkpoint (default: about every 30 s).
+    check_first : bool
+        Check scene and options against the first frame before the work (:func:`preflight`).
+    worker : bool
+        Running in a worker process: exit when the parent dies (:func:`pileimg.parallel.die_with_parent`).
 
     Returns
     -------
@@ -64,23 +156,40 @@ def process_input(
     from pileimg.pipeline import ExtractOptions, run_analyze, run_profiles
     from pileimg.scene import load_scene
 
+    if worker:
+        from pileimg.parallel import die_with_parent
+
+        die_with_parent()
     if log_level is not None:
         logging.getLogger("pileimg").setLevel(log_level)
     source, out = str(source), str(out_dir)
+    opts = None
+    scene = None
     try:
+        if command not in ("profiles", "analyze"):
+            raise InputError(f"command must be 'profiles' or 'analyze', got {command!r}")
+        if bin_width is not None and not bin_width > 0:
+            raise InputError(f"bin_width (--bin-width) must be > 0 cm, got {bin_width}")
         scene = load_scene(scene_path)
-        opts = ExtractOptions(**dict(options or {}))
+        o = dict(options or {})
+        o["start"], o["stop"], o["step"] = resolve_frames(source, int(o.get("start", 0)), o.get("stop"), int(o.get("step", 1)))
+        opts = ExtractOptions(**o)
+        if check_first:
+            preflight(source, scene, opts)
         extra: dict[str, Any] = {}
+        ck: dict[str, Any] = {} if checkpoint_every is None else {"checkpoint_every": checkpoint_every}
         if command == "analyze":
-            res = run_analyze(source, scene, out, options=opts, model=model, bin_width=bin_width, progress=progress, resume=resume)
+            res = run_analyze(source, scene, out, options=opts, model=model, bin_width=bin_width, progress=progress,
+                              resume=resume, **ck)
             pr = res["profiles_run"]
             extra = {"gamma": float(res["fit"].params["gamma"].value), "l_e": float(res["fit"].params["l_e"].value)}
-        elif command == "profiles":
-            pr = run_profiles(source, scene, out, options=opts, progress=progress, resume=resume)
         else:
-            raise InputError(f"command must be 'profiles' or 'analyze', got {command!r}")
+            pr = run_profiles(source, scene, out, options=opts, progress=progress, resume=resume, **ck)
     except PileimgError as exc:
-        return {"input": source, "out": out, "ok": False, "error": str(exc)}
+        msg = str(exc)
+        if "no heap" in msg and scene is not None and opts is not None:
+            msg += brightness_hint(source, scene, opts)
+        return {"input": source, "out": out, "ok": False, "error": msg}
     return {"input": source, "out": out, "ok": True, "frames": pr.n_frames, "analysed": pr.n_ok,
             "skipped": pr.n_skipped, "touching_roi_edge": pr.n_touching, "truncated": pr.truncated,
             "last_good_index": pr.last_good_index, **extra}
@@ -113,6 +222,7 @@ def run_batch(
     backend: str = "loky",
     client: Any = None,
     resume: bool = False,
+    checkpoint_every: int | None = None,
     on_result: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Process several inputs into ``out_dir/<name>/`` and write a batch ``run.json``.
@@ -122,7 +232,7 @@ def run_batch(
     inputs : sequence of path
         The inputs.
     jobs : int
-        Parallel workers (1: in this process).
+        Parallel workers (1: in this process); capped at the number of inputs and of cores.
     backend : {"sequential", "loky", "dask"}
         joblib backend; ``"dask"`` needs *client* (see :func:`pileimg.parallel.dask_cluster`).
     on_result : callable, optional
@@ -139,8 +249,13 @@ def run_batch(
 
     from pileimg.provenance import RunRecord
 
+    from pileimg.parallel import cap_jobs, loky_backend
+
     if jobs < 1:
         raise InputError(f"jobs (--jobs) must be >= 1, got {jobs}")
+    jobs, note = cap_jobs(jobs, len(inputs))
+    if note:
+        log.info("jobs: %s", note)
     if backend not in BACKENDS:
         raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if backend == "dask" and client is None:
@@ -150,7 +265,8 @@ def run_batch(
     record = RunRecord(command=command, parameters={"inputs": [str(s) for s in inputs], "scene_file": str(scene_path),
                                                     **dict(options or {}), "model": model, "bin_width": bin_width,
                                                     "jobs": jobs, "backend": backend})
-    kw: dict[str, Any] = dict(command=command, options=dict(options or {}), model=model, bin_width=bin_width, resume=resume, log_level=level)
+    kw: dict[str, Any] = dict(command=command, options=dict(options or {}), model=model, bin_width=bin_width, resume=resume,
+                              log_level=level, checkpoint_every=checkpoint_every)
     results: list[dict[str, Any]] = []
 
     def collect(stream: Any) -> None:
@@ -163,11 +279,15 @@ def run_batch(
         if jobs == 1 or backend == "sequential":
             collect(process_input(s, scene_path, o, **kw) for s, o in zip(inputs, outs))
         else:
-            tasks = [joblib.delayed(process_input)(s, scene_path, o, **kw) for s, o in zip(inputs, outs)]
-            config = {"backend": "dask", "client": client} if backend == "dask" else {"backend": "loky"}
-            with joblib.parallel_config(**config):
-                collect(joblib.Parallel(n_jobs=jobs, return_as="generator")(tasks))
+            tasks = [joblib.delayed(process_input)(s, scene_path, o, worker=backend == "loky", **kw)
+                     for s, o in zip(inputs, outs)]
+            if backend == "dask":
+                with joblib.parallel_config(backend="dask", client=client):
+                    collect(joblib.Parallel(n_jobs=jobs, return_as="generator")(tasks))
+            else:
+                collect(joblib.Parallel(n_jobs=jobs, backend=loky_backend(), return_as="generator")(tasks))
     record.ran("batch", f"{len(outs)} inputs, {jobs} job(s), {backend} backend")
-    record.extra["results"] = results
+    # sub-directory names, not paths: the directory may be staged and moved (pileimg.io.outdir)
+    record.extra["results"] = [{**r, "out": Path(r["out"]).name} for r in results]
     record.write(out_dir)
     return results

@@ -14,9 +14,140 @@ from typing import Any
 
 from pileimg.errors import InputError
 
-__all__ = ["BACKENDS", "dask_cluster"]
+__all__ = ["BACKENDS", "available_cores", "available_memory", "check_memory", "parse_bytes", "cap_jobs", "die_with_parent", "loky_backend", "dask_cluster"]
 
 BACKENDS = ("sequential", "loky", "dask")
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS tells it)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to new allocations (``MemAvailable``, and the cgroup limit), or None."""
+    avail: list[int] = []
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail.append(int(line.split()[1]) * 1024)
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        with open("/sys/fs/cgroup/memory.max", encoding="ascii") as fh:
+            limit = fh.read().strip()
+        with open("/sys/fs/cgroup/memory.current", encoding="ascii") as fh:
+            used = int(fh.read().strip())
+        if limit != "max":
+            avail.append(int(limit) - used)
+    except (OSError, ValueError):
+        pass
+    return max(0, min(avail)) if avail else None
+
+
+_UNITS = {"": 1, "b": 1, "k": 1024, "kb": 1024, "m": 1024**2, "mb": 1024**2, "g": 1024**3, "gb": 1024**3,
+          "t": 1024**4, "tb": 1024**4}
+
+
+def parse_bytes(text: str) -> int:
+    """``"8G"``, ``"500M"``, ``"123456"`` -> bytes (binary units).
+
+    Raises
+    ------
+    InputError
+        Not a positive size.
+    """
+    t = str(text).strip().lower().replace(" ", "").removesuffix("ib").removesuffix("i")
+    num = t.rstrip("kmgtb")
+    unit = t[len(num):]
+    try:
+        value = float(num)
+    except ValueError:
+        raise InputError(f"expected a memory size such as 8G or 500M, got {text!r}") from None
+    if unit not in _UNITS or not value > 0 or value != value:
+        raise InputError(f"expected a memory size such as 8G or 500M, got {text!r}")
+    return int(value * _UNITS[unit])
+
+
+def _human(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} TiB"
+
+
+def check_memory(need: int, *, what: str, limit: int | None = None, option: str = "--max-memory") -> None:
+    """Refuse work that needs more memory than is available (or than *limit*), before allocating it.
+
+    Raises
+    ------
+    InputError
+        ``<what> needs about X, but only Y is available``.
+    """
+    avail = available_memory()
+    if limit is not None and need > limit:
+        raise InputError(f"{what} needs about {_human(need)} of memory, more than {option} {_human(limit)}")
+    if avail is not None and need > avail and limit is None:
+        raise InputError(f"{what} needs about {_human(need)} of memory, but only {_human(avail)} is available; "
+                         f"make it smaller (or set {option} if you know better)")
+
+
+def cap_jobs(jobs: int, tasks: int, *, cores: int | None = None) -> tuple[int, str]:
+    """Worker processes worth starting: ``min(jobs, tasks, cores)`` (``jobs = -1``: all cores).
+
+    Returns
+    -------
+    n : int
+        At least 1.
+    note : str
+        Why *jobs* was lowered ("" when it was not).
+    """
+    cores = available_cores() if cores is None else max(1, int(cores))
+    want = cores if jobs < 0 else max(1, int(jobs))
+    n = max(1, min(want, max(1, int(tasks)), cores))
+    if n >= want or jobs < 0:
+        return n, ""
+    why = []
+    if n == tasks:
+        why.append(f"{tasks} task(s)")
+    if n == cores:
+        why.append(f"{cores} core(s)")
+    return n, f"capped to {n} worker(s) ({' and '.join(why)})"
+
+
+def die_with_parent() -> None:
+    """Make this (worker) process exit when its parent dies, even by kill -9 (Linux; elsewhere nothing).
+
+    Used as the initializer of joblib's loky workers (:func:`loky_backend`), so that a killed
+    command leaves no workers running and writing.
+    """
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the prctl took effect
+        os._exit(1)
+
+
+def loky_backend() -> Any:
+    """joblib's loky backend whose workers exit with their parent (:func:`die_with_parent`)."""
+    from joblib.parallel import LokyBackend
+
+    return LokyBackend(initializer=die_with_parent)
 
 
 @contextlib.contextmanager

@@ -122,14 +122,23 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
         Missing, unreadable or foreign file.
     """
     p = Path(path)
-    d = load_npz(p, what="checkpoint")
+    try:
+        d = load_npz(p, what="checkpoint")
+    except InputError as exc:
+        if not p.exists():
+            raise
+        raise InputError(f"{exc}; run again without --resume (with --fresh) to start afresh") from exc
     missing = [k for k in (*_STATE_KEYS, "format", "params_json", "seed", "kernel", "snapshot_at") if k not in d]
     if missing:
         raise InputError(f"{p}: not a pileimg simulator checkpoint (missing {missing[0]!r})")
     if int(d["format"]) != _FORMAT:
         raise InputError(f"{p}: checkpoint format {int(d['format'])} is not supported (expected {_FORMAT})")
-    state = SimState.from_arrays({k: d[k] for k in _STATE_KEYS})
-    params = SimParams.from_dict(json.loads(str(d["params_json"])))
+    try:
+        state = SimState.from_arrays({k: d[k] for k in _STATE_KEYS})
+        params = SimParams.from_dict(json.loads(str(d["params_json"])))
+    except (ValueError, KeyError, TypeError) as exc:  # InputError and ConfigError are ValueErrors
+        raise InputError(f"{p}: a damaged checkpoint ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+                         "run again without --resume (with --fresh) to start afresh") from exc
     snaps = [
         Snapshot(int(n), int(s), c.copy(), f.copy())
         for n, s, c, f in zip(d["snap_n"], d["snap_step"], d["snap_cells"], d["snap_flags"])

@@ -14,11 +14,12 @@ import importlib
 import logging
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from pileimg import __version__
 from pileimg.errors import PileimgError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "OneLineParser", "add_common", "add_output_policy", "show_progress"]
 
 log = logging.getLogger("pileimg")
 
@@ -28,9 +29,37 @@ _COMMANDS = ("fit_cmd", "profiles_cmd", "simulate_cmd", "report_cmd")
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INTERRUPT = 0, 1, 2, 130
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line on stderr (exit 2), as every other bad input."""
+
+    def error(self, message: str) -> NoReturn:
+        first = message.splitlines()[0] if message else "bad arguments"
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {first} (see '{self.prog} --help')\n")
+
+
+# Options whose values may start with '-' (``--frames -5:``), which argparse takes for options.
+_DASH_VALUES = ("--frames",)
+
+
+def _join_dash_values(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    it = iter(range(len(argv)))
+    for i in it:
+        a = argv[i]
+        if a == "--":
+            out.extend(argv[i:])
+            break
+        if a in _DASH_VALUES and i + 1 < len(argv) and argv[i + 1].startswith("-") and argv[i + 1][1:2].isdigit():
+            out.append(f"{a}={argv[i + 1]}")
+            next(it, None)
+        else:
+            out.append(a)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every available sub-command."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="pileimg",
         description="Surface profiles of 2-D sand heaps, tail fits (Alonso & Herrmann 1996) and a lattice-gas heap simulator.",
         epilog="Run 'pileimg COMMAND --help' for a command's options and examples.",
@@ -54,6 +83,16 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     group = parser.add_mutually_exclusive_group()
     group.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     group.add_argument("-q", "--quiet", action="store_true", help="only errors; no progress bars")
+
+
+def add_output_policy(parser: argparse.ArgumentParser, *, resume: bool = False) -> None:
+    """Add ``--force`` (and ``--fresh`` where a run can be resumed) for commands writing a directory."""
+    parser.add_argument("--force", action="store_true",
+                        help="replace the outputs of another command's run in DIR (refused otherwise)")
+    if resume:
+        parser.add_argument("--fresh", action="store_true",
+                            help="discard the checkpoint of an interrupted run in DIR and start again (without "
+                                 "--resume or --fresh such a run is refused)")
 
 
 def _configure_logging(args: argparse.Namespace) -> None:
@@ -84,12 +123,15 @@ def show_progress(args: argparse.Namespace) -> bool:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pileimg`` command; returns the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_dash_values(list(sys.argv[1:] if argv is None else argv)))
     _configure_logging(args)
     try:
         return int(args.func(args) or EXIT_OK)
     except PileimgError as exc:
         print(f"pileimg {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except MemoryError:
+        print(f"pileimg {args.command}: error: out of memory; try a smaller size, fewer samples or --jobs 1", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:
         print(f"pileimg {args.command}: interrupted", file=sys.stderr)

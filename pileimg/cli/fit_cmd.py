@@ -89,8 +89,14 @@ def run_fit(args: argparse.Namespace) -> int:
     """Run ``pileimg fit``; returns the exit code (errors are raised as PileimgError)."""
     from pileimg.fit import fit_profiles
 
+    from pileimg.io.outdir import check_out_file
+
     if args.bootstrap < 0:
         raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    if args.seed is not None and args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    if args.json_out:
+        check_out_file(args.json_out, option="--json")  # before the work, not after it
     params = {
         "profiles": str(args.profiles), "model": args.model, "gamma": args.gamma, "eta": args.eta,
         "grain_size": args.grain_size, "hmin": args.hmin, "method": args.method, "fit_h0": args.fit_h0,

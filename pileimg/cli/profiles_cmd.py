@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import math
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -43,14 +45,18 @@ examples:
 
 
 def parse_frames(text: str | None) -> tuple[int, int | None, int]:
-    """Parse ``START:STOP:STEP`` (parts optional, like a Python slice; ``N`` alone is frame N)."""
+    """Parse ``START:STOP:STEP`` (parts optional, like a Python slice; ``N`` alone is frame N).
+
+    START and STOP may be negative, counted from the end as in Python (``-5:`` is the last five
+    frames); :func:`pileimg.batch.resolve_frames` resolves them against the input's frame count.
+    """
     if text is None or text.strip() == "":
         return 0, None, 1
     parts = text.split(":")
     try:
         if len(parts) == 1:
             n = int(parts[0])
-            return n, n + 1, 1
+            return n, (n + 1 if n != -1 else None), 1
         if len(parts) > 3:
             raise ValueError
         start = int(parts[0]) if parts[0].strip() else 0
@@ -58,14 +64,16 @@ def parse_frames(text: str | None) -> tuple[int, int | None, int]:
         step = int(parts[2]) if len(parts) == 3 and parts[2].strip() else 1
     except ValueError:
         raise InputError(f"--frames {text!r}: expected START:STOP:STEP with integers, e.g. 0:1000:5") from None
-    if start < 0 or (stop is not None and stop < start) or step < 1:
-        raise InputError(f"--frames {text!r}: need 0 <= START <= STOP and STEP >= 1")
+    if step < 1:
+        raise InputError(f"--frames {text!r}: need STEP >= 1")
+    if start >= 0 and stop is not None and stop >= 0 and stop < start:
+        raise InputError(f"--frames {text!r}: need START <= STOP")
     return start, stop, step
 
 
 def register(subparsers: Any) -> None:
     """Add the ``profiles`` and ``analyze`` sub-commands."""
-    from pileimg.cli import add_common
+    from pileimg.cli import add_common, add_output_policy
     from pileimg.surface import DEFAULT_METHOD, SUBPIXEL_METHODS
 
     for name, helptext, epilog in (
@@ -93,7 +101,10 @@ def register(subparsers: Any) -> None:
         p.add_argument("--dask-scheduler", default=None, metavar="ADDRESS",
                        help="scheduler address for --backend dask (default: a local cluster of --jobs workers)")
         p.add_argument("--resume", action="store_true",
-                       help="continue an interrupted run from its checkpoint in DIR/.partial")
+                       help="continue an interrupted run from its checkpoint in DIR")
+        p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                       help="checkpoint every N frames (default: about every 30 s)")
+        add_output_policy(p, resume=True)
         if name == "analyze":
             p.add_argument("--model", choices=("dry", "wet"), default="dry", help="tail model (default: dry)")
             p.add_argument("--bin-width", type=float, default=None, metavar="CM",
@@ -103,60 +114,89 @@ def register(subparsers: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from pileimg.batch import process_input, run_batch
+    from pileimg.batch import process_input, run_batch, unique_out_dirs
     from pileimg.cli import show_progress
+    from pileimg.io.outdir import staged_output
+    from pileimg.parallel import cap_jobs
     from pileimg.scene import load_scene
 
     name = args.command_name
+    # every option checked before any work
     start, stop, step = parse_frames(args.frames)
     if args.jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.checkpoint_every is not None and args.checkpoint_every < 1:
+        raise InputError(f"--checkpoint-every must be >= 1 frame, got {args.checkpoint_every}")
+    bin_width = getattr(args, "bin_width", None)
+    if bin_width is not None and not (math.isfinite(bin_width) and bin_width > 0):
+        raise InputError(f"--bin-width must be a finite number of cm > 0, got {bin_width}")
+    if args.resume and args.fresh:
+        raise InputError("--resume and --fresh exclude each other")
     load_scene(args.scene)  # fail early, with one line, on a bad scene
     for src in args.inputs:
         if not Path(src).exists():
             raise InputError(f"{src}: no such file or directory")
     opts = {"method": args.method, "h_min_px": args.h_min_px, "start": start, "stop": stop, "step": step}
-    kw = dict(command=name, options=opts, model=getattr(args, "model", "dry"), bin_width=getattr(args, "bin_width", None),
-              resume=args.resume)
+    from pileimg.pipeline import ExtractOptions
+
+    ExtractOptions(**{**opts, "start": max(start, 0), "stop": None if stop is None or stop < 0 else stop})
+    kw = dict(command=name, options=opts, model=getattr(args, "model", "dry"), bin_width=bin_width,
+              resume=args.resume, checkpoint_every=args.checkpoint_every)
     progress = show_progress(args)
     if len(args.inputs) == 1:
+        bar = None
+        with staged_output(args.out, command=name, force=args.force, resume=args.resume, fresh=args.fresh) as stage:
+            if progress:
+                from tqdm import tqdm
+
+                bar = tqdm(desc=Path(args.inputs[0]).name, unit="frame", leave=False, file=sys.stderr)
+            try:
+                r = process_input(args.inputs[0], args.scene, stage.path, progress=bar.update if bar else None,
+                                  **kw)
+            finally:
+                if bar is not None:
+                    bar.close()
+            if not r["ok"]:
+                raise InputError(r["error"])
+            r["out"] = str(stage.shown(r["out"]))
+        _summary(r)
+        return 0
+    jobs, note = cap_jobs(args.jobs, len(args.inputs))
+    if note:
+        log.warning("--jobs %d: %s", args.jobs, note)
+    backend = "sequential" if jobs == 1 else args.backend
+    results: list[dict[str, Any]] = []
+    with staged_output(args.out, command=name, force=args.force, resume=args.resume, fresh=args.fresh) as stage:
         bar = None
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(desc=Path(args.inputs[0]).name, unit="frame", leave=False, file=sys.stderr)
+            bar = tqdm(total=len(args.inputs), desc=name, unit="input", file=sys.stderr)
         try:
-            r = process_input(args.inputs[0], args.scene, args.out, progress=bar.update if bar else None, **kw)
+            with contextlib.ExitStack() as stack:
+                client = None
+                if backend == "dask":
+                    from pileimg.parallel import dask_cluster
+
+                    client = stack.enter_context(dask_cluster(args.dask_scheduler, n_workers=jobs))
+                results = run_batch(args.inputs, args.scene, stage.path, jobs=jobs, backend=backend, client=client,
+                                    on_result=(lambda r: bar.update(1)) if bar else None, **kw)
         finally:
             if bar is not None:
                 bar.close()
-        if not r["ok"]:
-            raise InputError(r["error"])
-        _summary(r)
-        return 0
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(args.inputs), desc=name, unit="input", file=sys.stderr)
-    backend = "sequential" if args.jobs == 1 else args.backend
-    try:
-        with contextlib.ExitStack() as stack:
-            client = None
-            if backend == "dask":
-                from pileimg.parallel import dask_cluster
-
-                client = stack.enter_context(dask_cluster(args.dask_scheduler, n_workers=args.jobs))
-            results = run_batch(args.inputs, args.scene, args.out, jobs=args.jobs, backend=backend, client=client,
-                                on_result=(lambda r: bar.update(1)) if bar else None, **kw)
-    finally:
-        if bar is not None:
-            bar.close()
+        failed = [r for r in results if not r["ok"]]
+        for r in failed:
+            print(f"pileimg {name}: error: {r['error']}", file=sys.stderr)
+        if len(failed) == len(results):
+            raise InputError(f"none of the {len(results)} inputs gave profiles; {args.out} is left as it was")
+        for r, sub in zip(results, unique_out_dirs(args.inputs, stage.path)):
+            if not r["ok"]:  # its earlier outputs (if any) stay; nothing of this failed run
+                stage.keep.add(sub.name)
+                shutil.rmtree(sub, ignore_errors=True)
+            r["out"] = str(stage.shown(r["out"]))
     for r in results:
         if r["ok"]:
             _summary(r)
-        else:
-            print(f"pileimg {name}: error: {r['error']}", file=sys.stderr)
     return 2 if any(not r["ok"] for r in results) else 0
 
 

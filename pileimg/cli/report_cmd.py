@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pileimg.cli import add_common, show_progress
+from pileimg.cli import add_common, add_output_policy, show_progress
 from pileimg.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--bootstrap", type=int, default=200, metavar="B",
                    help="ci95 from B resamples of whole profiles (default 200; 0: the fitter's covariance, too narrow for correlated residuals)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    add_output_policy(p)
     add_common(p)
     p.set_defaults(func=_compare)
 
@@ -63,6 +65,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                        description="Analyse the bundled lead-sphere video, run a small simulation, compare them and write DIR/report.html.")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory (default demo_out)")
     p.add_argument("--seed", type=int, default=2024, help="seed of the demo simulation")
+    add_output_policy(p)
     add_common(p)
     p.set_defaults(func=_demo)
 
@@ -70,6 +73,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                        description="Run the fit, image and simulator benchmarks at a size that takes a few minutes; write CSV tables and PNG plots.")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--only", choices=("fit", "image", "sim"), action="append", help="run only these benchmarks (repeatable)")
+    add_output_policy(p)
     add_common(p)
     p.set_defaults(func=_bench)
 
@@ -79,6 +83,9 @@ def _report(args: argparse.Namespace) -> int:
     from pileimg.io.rundir import load_run_dir
     from pileimg.report import render_report
 
+    from pileimg.io.outdir import check_out_file
+
+    check_out_file(args.out, option="--out")
     runs = [load_run_dir(d) for d in args.run_dirs]
     write_text_atomic(args.out, render_report(runs, title=args.title))
     log.info("wrote %s", args.out)
@@ -88,10 +95,29 @@ def _report(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from pileimg.compare import compare_run_dirs
 
+    from pileimg.io.outdir import staged_output
+    from pileimg.io.rundir import read_run_json
+
     if args.bootstrap < 0:
         raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
-    compare_run_dirs(args.exp_dir, args.sim_dir, out_dir=args.out, model=args.model, exp_grain_size=args.exp_grain_size,
-                     bootstrap=args.bootstrap, seed=args.seed)
+    if args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    if args.exp_grain_size is not None and not (math.isfinite(args.exp_grain_size) and args.exp_grain_size > 0):
+        raise InputError(f"--exp-grain-size must be a finite number of cm > 0, got {args.exp_grain_size}")
+    for d in (args.exp_dir, args.sim_dir):
+        if not d.is_dir():
+            raise InputError(f"{d}: not a run directory")
+    exp_cmd = read_run_json(args.exp_dir).get("command")
+    sim_cmd = read_run_json(args.sim_dir).get("command")
+    if exp_cmd == "simulate":
+        log.warning("EXP_DIR %s holds a simulation (its run.json says 'simulate'); it is compared as the experiment",
+                    args.exp_dir)
+    if sim_cmd in ("profiles", "analyze"):
+        log.warning("SIM_DIR %s holds an experiment (its run.json says %r); it is compared as the simulation",
+                    args.sim_dir, sim_cmd)
+    with staged_output(args.out, command="compare", force=args.force) as stage:
+        compare_run_dirs(args.exp_dir, args.sim_dir, out_dir=stage.path, model=args.model,
+                         exp_grain_size=args.exp_grain_size, bootstrap=args.bootstrap, seed=args.seed)
     return 0
 
 
@@ -115,13 +141,18 @@ def _stage_bar(args: argparse.Namespace, names: list[str], desc: str) -> tuple[A
 
 def _demo(args: argparse.Namespace) -> int:
     from pileimg.demo import DEMO_STAGES, run_demo
+    from pileimg.io.outdir import staged_output
 
-    bar, on_stage = _stage_bar(args, list(DEMO_STAGES), "demo")
-    try:
-        report = run_demo(args.out, seed=args.seed, on_stage=on_stage)
-    finally:
-        if bar is not None:
-            bar.close()
+    if not 0 <= args.seed < 2**64:
+        raise InputError(f"--seed must be in [0, 2**64), got {args.seed}")
+    # in place, not staged: the demo's runs record each other's paths (compare's run.json, the report)
+    with staged_output(args.out, command="demo", force=args.force, staging=False):
+        bar, on_stage = _stage_bar(args, list(DEMO_STAGES), "demo")
+        try:
+            report = run_demo(args.out, seed=args.seed, on_stage=on_stage)
+        finally:
+            if bar is not None:
+                bar.close()
     print(f"report: {report}")
     return 0
 
@@ -129,13 +160,16 @@ def _demo(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from pileimg.bench import BENCHMARKS, run_benchmarks
 
+    from pileimg.io.outdir import staged_output
+
     names = args.only or list(BENCHMARKS)
-    bar, on_stage = _stage_bar(args, names, "bench")
-    try:
-        written = run_benchmarks(args.out, only=names, on_start=on_stage)
-    finally:
-        if bar is not None:
-            bar.close()
+    with staged_output(args.out, command="bench", force=args.force) as stage:
+        bar, on_stage = _stage_bar(args, names, "bench")
+        try:
+            written = run_benchmarks(stage.path, only=names, on_start=on_stage)
+        finally:
+            if bar is not None:
+                bar.close()
     for path in written:
-        print(path)
+        print(stage.shown(path))
     return 0

@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 
-from pileimg.cli import add_common, show_progress
+from pileimg.cli import add_common, add_output_policy, show_progress
+from pileimg.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +50,45 @@ def _snapshot_list(text: str) -> tuple[int, ...]:
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected comma-separated particle counts, got {text!r}") from exc
     return values
+
+
+def _memory_size(text: str) -> int:
+    from pileimg.parallel import parse_bytes
+
+    try:
+        return parse_bytes(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+#: Working memory of one running sample per lattice site (bytes): the neighbour and reflection
+#: tables (30 B) and the fast kernel's active-set lists (about 35 B) plus copies; measured as
+#: 88 B/site from the peak RSS of L = 512 and L = 2048 runs (resource.getrusage), rounded up.
+BYTES_PER_SITE_RUNNING = 110
+#: Base memory of a worker (interpreter, numpy, numba, compiled kernels), bytes.
+BYTES_PER_WORKER = 400 * 1024**2
+
+
+def estimate_memory(L: int, *, samples: int, jobs: int, snapshots: int) -> int:
+    """Bytes a simulate run needs at its peak.
+
+    Parameters
+    ----------
+    L : int
+        Lattice size (sites per side).
+    samples, jobs, snapshots : int
+        Samples, samples running at once, snapshots per sample.
+
+    Returns
+    -------
+    int
+        ``jobs`` running samples plus every finished sample's lattice and snapshots (2 bytes per
+        site each, held twice while written) plus the per-process base.
+    """
+    sites = int(L) * int(L)
+    running = jobs * (sites * BYTES_PER_SITE_RUNNING + BYTES_PER_WORKER)
+    kept = samples * (1 + snapshots) * sites * 2 * 2
+    return running + kept
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -94,8 +134,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="particle counts at which profiles are also recorded (time series for the horizontal-shift check)")
     r.add_argument("--kink-bin", type=float, default=4.0, metavar="W", help="height bin of kinks.csv in lattice units (default 4)")
     r.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS", help="checkpoint each sample every STEPS steps")
-    r.add_argument("--resume", action="store_true", help="continue from the checkpoints in DIR/checkpoints (same parameters and seed)")
+    r.add_argument("--resume", action="store_true", help="continue from the checkpoints in DIR (same parameters and seed)")
+    r.add_argument("--max-memory", type=_memory_size, default=None, metavar="SIZE",
+                   help="refuse runs estimated to need more memory than this (e.g. 8G; default: the memory available)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    add_output_policy(p, resume=True)
     add_common(p)
     p.set_defaults(func=_run)
 
@@ -123,12 +166,31 @@ def params_from_args(args: argparse.Namespace) -> Any:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from pileimg.io.outdir import staged_output
+    from pileimg.parallel import cap_jobs, check_memory
     from sim.rundir import simulate_to_dir
 
     params = params_from_args(args)
+    if args.resume and args.fresh:
+        raise InputError("--resume and --fresh exclude each other")
+    if args.samples < 1:
+        raise InputError(f"samples (--samples) must be >= 1, got {args.samples}")
+    if args.jobs == 0 or args.jobs < -1:
+        raise InputError(f"--jobs must be a positive number or -1 (all cores), got {args.jobs}")
     backend = args.backend
     if backend == "auto":
         backend = "sequential" if args.jobs == 1 or args.samples == 1 else "loky"
+    jobs = args.jobs
+    if backend in ("loky", "sequential"):
+        jobs, note = cap_jobs(args.jobs, args.samples)
+        if note and args.jobs > 1:
+            log.warning("--jobs %d: %s", args.jobs, note)
+        if backend == "loky" and jobs == 1:
+            backend = "sequential"
+    at_once = 1 if backend == "sequential" else jobs if backend == "loky" else 1
+    need = estimate_memory(params.L, samples=args.samples, jobs=at_once, snapshots=len(set(args.snapshots)))
+    check_memory(need, what=f"simulate --size {params.L} with {args.samples} sample(s), {at_once} at once",
+                 limit=args.max_memory)
     bar = on_sample = on_progress = None
     if show_progress(args):
         from tqdm import tqdm
@@ -148,14 +210,16 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         with contextlib.ExitStack() as stack:
+            stage = stack.enter_context(staged_output(args.out, command="simulate", force=args.force,
+                                                      resume=args.resume, fresh=args.fresh))
             client = None
             if backend == "dask":
                 from pileimg.parallel import dask_cluster
 
-                client = stack.enter_context(dask_cluster(args.dask_scheduler, n_workers=args.jobs))
+                client = stack.enter_context(dask_cluster(args.dask_scheduler, n_workers=jobs))
             simulate_to_dir(
-                params, args.out, samples=args.samples, seed=args.seed, kernel=args.kernel, backend=backend,
-                n_jobs=args.jobs, snapshot_at=args.snapshots, kink_bin=args.kink_bin,
+                params, stage.path, samples=args.samples, seed=args.seed, kernel=args.kernel, backend=backend,
+                n_jobs=jobs, snapshot_at=args.snapshots, kink_bin=args.kink_bin,
                 checkpoint_every=args.checkpoint_every, resume=args.resume, client=client,
                 on_sample=on_sample, on_progress=on_progress,
             )

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import tomllib
+import zipfile
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -40,8 +42,11 @@ def load_npz(path: str | os.PathLike[str], *, what: str = "array file") -> dict[
             return {k: z[k] for k in z.files}
     except FileNotFoundError as exc:
         raise InputError(f"{p}: no such file (expected a {what})") from exc
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{p}: not a readable {what} ({exc})".splitlines()[0]) from exc
+    except IsADirectoryError as exc:
+        raise InputError(f"{p}: is a directory (expected a {what})") from exc
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        # a truncated or damaged zip: BadZipFile at open, EOFError / zlib.error inside a member
+        raise InputError(f"{p}: not a readable {what}, truncated or damaged ({type(exc).__name__}: {exc})".splitlines()[0]) from exc
 
 
 def read_text(path: str | os.PathLike[str]) -> str:

@@ -19,7 +19,7 @@ from pileimg.errors import InputError
 from pileimg.io.tables import read_profiles, read_table
 from pileimg.profiles import ProfileTable
 
-__all__ = ["RunOutputs", "load_run_dir"]
+__all__ = ["RunOutputs", "load_run_dir", "read_run_json", "validate_run_json", "validate_fit_json"]
 
 
 @dataclass
@@ -56,8 +56,141 @@ class RunOutputs:
         return "run"
 
 
+# Columns a report needs of each table (a table without them is refused, naming the file).
+_TABLE_COLUMNS: dict[str, tuple[str, ...]] = {
+    "surface.csv": ("frame", "column", "y_px"),
+    "deviation.csv": ("h", "mean", "std"),
+    "kinks.csv": ("h", "rho"),
+    "compare_deviation.csv": ("label", "h", "mean", "std"),
+}
+
+
 def _csv(path: Path) -> pd.DataFrame | None:
-    return read_table(path)[0] if path.is_file() else None
+    if not path.is_file():
+        return None
+    df = read_table(path)[0]
+    need = _TABLE_COLUMNS.get(path.name, ())
+    missing = [c for c in need if c not in df.columns]
+    if missing:
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)} (need {', '.join(need)})")
+    for c in need:
+        if c not in ("label",) and len(df) and not pd.api.types.is_numeric_dtype(df[c]):
+            raise InputError(f"{path}: column {c!r} must be numeric")
+    return df
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _where(path: Path, key: str) -> str:
+    return f"{path}: key {key!r}"
+
+
+def validate_run_json(doc: Any, path: str | os.PathLike[str] = "run.json") -> dict[str, Any]:
+    """Check the shape of a ``run.json`` document (what a report reads of it) and return it.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the key: not an object, ``timings_s`` values that are not numbers,
+        ``stages_run`` that is not a list of ``{"stage", "why"}`` objects, ...
+    """
+    p = Path(path)
+    if not isinstance(doc, dict):
+        raise InputError(f"{p}: expected a JSON object, got {type(doc).__name__}")
+    for key in ("command", "version", "git_sha", "started", "finished", "platform"):
+        if key in doc and doc[key] is not None and not isinstance(doc[key], str):
+            raise InputError(f"{_where(p, key)} must be a string, got {type(doc[key]).__name__}")
+    for key in ("parameters", "timings_s", "versions"):
+        if key in doc and doc[key] is not None and not isinstance(doc[key], dict):
+            raise InputError(f"{_where(p, key)} must be an object, got {type(doc[key]).__name__}")
+    for name, v in (doc.get("timings_s") or {}).items():
+        if not _is_number(v):
+            raise InputError(f"{_where(p, 'timings_s.' + str(name))} must be a number of seconds, got {type(v).__name__}")
+    for key in ("stages_run", "stages_skipped"):
+        rows = doc.get(key)
+        if rows is None:
+            continue
+        if not isinstance(rows, list):
+            raise InputError(f"{_where(p, key)} must be a list of {{\"stage\", \"why\"}} objects, got {type(rows).__name__}")
+        for i, r in enumerate(rows):
+            if not isinstance(r, dict) or not all(isinstance(r.get(k, ""), str) for k in ("stage", "why")):
+                raise InputError(f"{_where(p, f'{key}[{i}]')} must be an object with string 'stage' and 'why'")
+    for key in ("h_m", "deviation_h_m", "seed"):
+        v = doc.get(key)
+        if v is not None and not _is_number(v):
+            raise InputError(f"{_where(p, key)} must be a number, got {type(v).__name__}")
+    return doc
+
+
+def validate_fit_json(doc: Any, path: str | os.PathLike[str] = "fit.json") -> dict[str, Any]:
+    """Check the shape of a fit JSON (``FitResult.summary()``, or ``{"by", "fits"}``) and return it.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the key.
+    """
+    p = Path(path)
+    if not isinstance(doc, dict):
+        raise InputError(f"{p}: expected a JSON object, got {type(doc).__name__}")
+    if "fits" in doc:
+        fits = doc["fits"]
+        if not isinstance(fits, dict):
+            raise InputError(f"{_where(p, 'fits')} must be an object, got {type(fits).__name__}")
+        for k, sub in fits.items():
+            _check_fit(sub, p, f"fits.{k}.")
+        return doc
+    _check_fit(doc, p, "")
+    return doc
+
+
+def _check_fit(doc: Any, p: Path, prefix: str) -> None:
+    if not isinstance(doc, dict):
+        raise InputError(f"{_where(p, prefix.rstrip('.'))} must be an object, got {type(doc).__name__}")
+    for key in ("model", "method"):
+        if key in doc and doc[key] is not None and not isinstance(doc[key], str):
+            raise InputError(f"{_where(p, prefix + key)} must be a string, got {type(doc[key]).__name__}")
+    for key in ("n_points", "redchi", "aic", "bic", "runtime_s"):
+        v = doc.get(key)
+        if v is not None and not _is_number(v):
+            raise InputError(f"{_where(p, prefix + key)} must be a number, got {type(v).__name__}")
+    params = doc.get("params")
+    if params is None:
+        return
+    if not isinstance(params, dict):
+        raise InputError(f"{_where(p, prefix + 'params')} must be an object of parameters, got {type(params).__name__}")
+    for name, par in params.items():
+        key = f"{prefix}params.{name}"
+        if _is_number(par):
+            continue
+        if not isinstance(par, dict):
+            raise InputError(f"{_where(p, key)} must be an object with 'value', got {type(par).__name__}")
+        for field_ in ("value", "stderr"):
+            v = par.get(field_)
+            if v is not None and not _is_number(v):
+                raise InputError(f"{_where(p, key + '.' + field_)} must be a number or null, got {type(v).__name__}")
+        ci = par.get("ci95")
+        if ci is not None and not (isinstance(ci, list) and len(ci) == 2 and all(c is None or _is_number(c) for c in ci)):
+            raise InputError(f"{_where(p, key + '.ci95')} must be [low, high] numbers")
+
+
+def _read_json_file(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from exc
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from exc
+
+
+def read_run_json(directory: str | os.PathLike[str]) -> dict[str, Any]:
+    """The validated ``run.json`` of a run directory (``{}`` when it has none)."""
+    path = Path(directory) / "run.json"
+    if not path.is_file():
+        return {}
+    return validate_run_json(_read_json_file(path), path)
 
 
 def load_run_dir(path: str | os.PathLike[str]) -> RunOutputs:
@@ -72,12 +205,7 @@ def load_run_dir(path: str | os.PathLike[str]) -> RunOutputs:
     if not d.is_dir():
         raise InputError(f"{d}: not a run directory")
     out = RunOutputs(path=d)
-    run_json = d / "run.json"
-    if run_json.is_file():
-        try:
-            out.run = json.loads(run_json.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"{run_json}: not valid JSON ({exc})") from exc
+    out.run = read_run_json(d)
     if (d / "profiles.csv").is_file():
         out.profiles = read_profiles(d / "profiles.csv")
     elif (d / "profiles.parquet").is_file():
@@ -92,10 +220,7 @@ def load_run_dir(path: str | os.PathLike[str]) -> RunOutputs:
     out.compare = _csv(d / "compare.csv")
     out.compare_deviation = _csv(d / "compare_deviation.csv")
     for fit_path in sorted(d.glob("fit*.json")):
-        try:
-            out.fits[fit_path.stem] = json.loads(fit_path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"{fit_path}: not valid JSON ({exc})") from exc
+        out.fits[fit_path.stem] = validate_fit_json(_read_json_file(fit_path), fit_path)
     for bench_path in sorted(d.glob("bench_*.csv")):
         out.bench[bench_path.stem.removeprefix("bench_")] = read_table(bench_path)[0]
     frame_path = d / "frame.png"

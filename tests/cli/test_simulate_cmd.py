@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from pileimg.cli import main
+from pileimg.io.outdir import stage_dir
 from pileimg.io.tables import read_profiles, read_table
 from sim.ensembles import run_ensemble
 from sim.lattice import SimState
@@ -92,7 +93,7 @@ def test_killed_run_resumes_bit_identically(tmp_path: Path) -> None:
     args = ["--size", "40", "--particles", "400", "--inject-every", "4", "--eta", "0.05", "--seed", "9", "--kernel", "dense",
             "--jobs", "1", "--snapshots", "100,300", "--checkpoint-every", "300", "-q"]
     out = tmp_path / "killed"
-    ckpt = out / "checkpoints" / "checkpoint_0.npz"
+    ckpt = stage_dir(out) / "checkpoints" / "checkpoint_0.npz"  # staged until the run succeeds
     cmd = [sys.executable, "-c", "import sys; from pileimg.cli import main; sys.exit(main(sys.argv[1:]))", "simulate", *args, "--out", str(out)]
     env = {**os.environ, "PYTHONWARNINGS": "error"}
     log = tmp_path / "stderr.txt"
@@ -111,6 +112,8 @@ def test_killed_run_resumes_bit_identically(tmp_path: Path) -> None:
     from sim.checkpoint import load_checkpoint
 
     killed_at = load_checkpoint(ckpt).state.step
+    assert main(["simulate", *args, "--out", str(out)]) == 2  # neither --resume nor --fresh: refused, kept
+    assert ckpt.is_file()
     rc = main(["simulate", *args, "--out", str(out), "--resume"])
     assert rc == 0
     rec = json.loads((out / "run.json").read_text())
