@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -82,21 +83,32 @@ def preflight(source: str | os.PathLike[str], scene: Any, options: Any) -> None:
 
 
 def brightness_hint(source: str | os.PathLike[str], scene: Any, options: Any) -> str:
-    """A hint for "no heap found": whether the first frame shows a heap with the brightness swapped."""
-    from pileimg.geometry import detect_base
+    """A hint for "no heap found": whether the first frame shows a heap edge across it with the brightness swapped."""
     from pileimg.io.frames import FrameReader
     from pileimg.surface import extract_surface
 
     try:
-        first = next(iter(FrameReader(source, start=options.start, stop=options.start + 1, gray=True)))
-        img = first.image
-        roi = scene.scene.roi
-        if roi is not None:
-            roi = (roi[0], roi[1], min(roi[2], img.shape[1]), min(roi[3], img.shape[0]))
-        swapped = not scene.heap_is_brighter
-        surf = extract_surface(img, heap_brighter=swapped, method=options.method, roi=roi, grain_px=scene.grain_px)
-        detect_base(surf.columns, surf.y, surf.valid)
-    except (PileimgError, StopIteration, ValueError):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a hint: the fitters' complaints about an empty frame don't matter
+            first = next(iter(FrameReader(source, start=options.start, stop=options.start + 1, gray=True)))
+            img = first.image
+            roi = scene.scene.roi
+            if roi is not None:
+                roi = (roi[0], roi[1], min(roi[2], img.shape[1]), min(roi[3], img.shape[0]))
+
+            def edges(brighter: bool) -> int:
+                try:
+                    surf = extract_surface(img, heap_brighter=brighter, method=options.method, roi=roi,
+                                           grain_px=scene.grain_px)
+                except PileimgError:
+                    return 0
+                return int(surf.valid.sum())
+
+            width = img.shape[1] if roi is None else roi[2] - roi[0]
+            n_now, n_swapped = edges(scene.heap_is_brighter), edges(not scene.heap_is_brighter)
+    except Exception:  # noqa: BLE001 - no hint rather than a new error
+        return ""
+    if not (n_swapped >= max(10, width // 2) and n_swapped > n_now):
         return ""
     now = scene.scene.heap_brightness
     other = "darker" if now == "brighter" else "brighter"

@@ -53,6 +53,8 @@ from pileimg.geometry import TILT_THRESHOLD_DEG, BaseLine, detect_base, find_ape
 from pileimg.io.frames import Frame, FrameReader, write_frames
 from pileimg.io.tables import CsvTableWriter, read_table, write_profiles, write_table
 from pileimg.io.atomic import write_json_atomic
+from pileimg.io.files import input_fingerprint
+from pileimg.io.outdir import check_resumable
 from pileimg.profiles import COLUMNS, ProfileTable
 from pileimg.provenance import RunRecord
 from pileimg.scene import Scene
@@ -410,7 +412,8 @@ def run_profiles(
     progress: Callable[[int], None] | None = None,
     record: RunRecord | None = None,
     write_record: bool = True,
-    checkpoint_every: int = 256,
+    checkpoint_every: int | None = None,
+    checkpoint_seconds: float = 30.0,
     resume: bool = False,
 ) -> ProfilesRun:
     """Extract surface and profiles of every selected frame of *source* into *out_dir*.
@@ -437,8 +440,11 @@ def run_profiles(
         Record to fill (a new one by default).
     write_record : bool
         Write ``run.json`` at the end.
-    checkpoint_every : int
+    checkpoint_every : int, optional
         Frames per checkpoint part (``DIR/.partial``); an interrupted run continues with ``resume``.
+        Default: a part every ``checkpoint_seconds``.
+    checkpoint_seconds : float
+        Wall-clock seconds between checkpoints when ``checkpoint_every`` is not given.
     resume : bool
         Continue an interrupted run from its checkpoint (same input, scene and options).
 
@@ -448,6 +454,8 @@ def run_profiles(
         Unreadable input, bad scene for these frames, no heap in any frame.
     """
     opts = options or ExtractOptions()
+    if checkpoint_every is not None and not checkpoint_every >= 1:
+        raise InputError(f"checkpoint_every (--checkpoint-every) must be >= 1 frame, got {checkpoint_every}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sample = _sample_name(source)
@@ -475,10 +483,12 @@ def run_profiles(
     # checkpoint: results go to numbered part files under DIR/.partial, with a state table after
     # each part; --resume continues after the last part (decoding sequentially up to it, no seeking)
     parts = out / _PARTS_DIR
-    fingerprint = {"input": str(Path(source).resolve()), "options": asdict(opts), "scene": scene.to_dict()}
+    fingerprint = {"input": str(Path(source).resolve()), "options": asdict(opts), "scene": scene.to_dict(),
+                   "input_file": input_fingerprint(source)}
     n_parts, done_key, first_image_written = 0, None, False
     if resume and (parts / "state.csv").is_file():
         _, state = read_table(parts / "state.csv")
+        check_resumable(state.get("fingerprint"), json.loads(json.dumps(fingerprint, default=str)), source, parts)
         if state.get("fingerprint") != json.loads(json.dumps(fingerprint, default=str)):
             raise InputError(f"{parts}: the checkpoint is for another input, scene or options "
                              "(run without --resume to start again)")
@@ -530,6 +540,7 @@ def run_profiles(
         f_buf.clear()
 
     key = (-1, -1)
+    last_flush = [_time.perf_counter()]
     with record.timer.stage("extract"):
         for frame in iter_frames(reader):
             key = (frame.index, -1 if frame.field is None else frame.field)
@@ -569,8 +580,11 @@ def run_profiles(
                 if img is not None:
                     write_frames([np.ascontiguousarray(img)], out, "frame.png")
                     first_image_written = True
-            if len(f_buf) >= checkpoint_every and (frame.field is None or frame.field == 1):
+            due = (len(f_buf) >= checkpoint_every if checkpoint_every is not None
+                   else _time.perf_counter() - last_flush[0] >= checkpoint_seconds)
+            if due and (frame.field is None or frame.field == 1):
                 flush(key)
+                last_flush[0] = _time.perf_counter()
             if progress is not None:
                 progress(1)
         flush(key)

@@ -52,6 +52,15 @@ class ProfileTable:
     data: pd.DataFrame
     meta: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        # validated when built, so that a table without 'x' fails here, naming the column, not in a fit
+        if not isinstance(self.data, pd.DataFrame):
+            raise InputError(f"ProfileTable needs a pandas DataFrame, got {type(self.data).__name__}")
+        if not isinstance(self.meta, Mapping):
+            raise InputError(f"ProfileTable meta must be a dict, got {type(self.meta).__name__}")
+        if not _is_canonical(self.data):
+            object.__setattr__(self, "data", validate_profile_frame(self.data))
+
     @property
     def units(self) -> dict[str, str]:
         """Units of the ``h``, ``x`` and ``time`` columns."""
@@ -84,10 +93,32 @@ class ProfileTable:
         return len(self.data)
 
 
+def _is_canonical(df: pd.DataFrame) -> bool:
+    """Whether *df* already has exactly :data:`COLUMNS` with the dtypes :func:`validate_profile_frame` gives."""
+    if tuple(df.columns) != COLUMNS:
+        return False
+    for c in ("sample", "side"):
+        if not isinstance(df[c].dtype, pd.CategoricalDtype):
+            return False
+    return all(df[c].dtype == np.float64 for c in ("time", "h", "x"))
+
+
+def _key(col: pd.Series, *, normalise: bool = False) -> pd.Categorical:
+    """A key column as a Categorical of strings (1-2 bytes a row, not one object per row)."""
+    codes, uniques = pd.factorize(col, use_na_sentinel=False)
+    labels = [str(u) for u in uniques]
+    if normalise:
+        labels = [t.strip().lower() for t in labels]
+    cats = sorted(set(labels))
+    remap = np.array([cats.index(t) for t in labels], dtype=np.intp)
+    return pd.Categorical.from_codes(remap[codes], categories=pd.Index(cats, dtype=object))
+
+
 def validate_profile_frame(df: pd.DataFrame, *, where: str = "profile table") -> pd.DataFrame:
     """Check and normalise a profile DataFrame.
 
-    Returns a new frame with exactly :data:`COLUMNS` in order and canonical dtypes.
+    Returns a new frame with exactly :data:`COLUMNS` in order and canonical dtypes:
+    ``sample`` and ``side`` categorical (strings), ``time``, ``h`` and ``x`` float64.
 
     Raises
     ------
@@ -97,23 +128,29 @@ def validate_profile_frame(df: pd.DataFrame, *, where: str = "profile table") ->
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:
         raise InputError(f"{where}: missing column(s) {', '.join(missing)} (need {', '.join(COLUMNS)})")
+    if not isinstance(df, pd.DataFrame):
+        raise InputError(f"{where}: expected a table (DataFrame), got {type(df).__name__}")
     out = pd.DataFrame(
         {
-            "sample": df["sample"].astype(str).to_numpy(),
+            "sample": _key(df["sample"]),
             "time": _numeric(df["time"], "time", where),
-            "side": df["side"].astype(str).str.strip().str.lower().to_numpy(),
+            "side": _key(df["side"], normalise=True),
             "h": _numeric(df["h"], "h", where),
             "x": _numeric(df["x"], "x", where),
-        }
+        },
+        copy=False,
     )
-    bad_side = sorted(set(out["side"]) - set(SIDES))
+    bad_side = sorted(set(out["side"].cat.categories) - set(SIDES))
     if bad_side:
         raise InputError(f"{where}: side must be 'left' or 'right', found {bad_side[0]!r}")
     return out
 
 
 def _numeric(col: pd.Series, name: str, where: str) -> np.ndarray:
-    values = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
+    if col.dtype == np.float64:
+        values = col.to_numpy()
+    else:
+        values = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
     bad = ~np.isfinite(values)
     if bad.any():
         raise InputError(f"{where}: column {name!r} has {int(bad.sum())} non-numeric, NaN or infinite value(s)")
@@ -177,7 +214,30 @@ def profile_labels(df: pd.DataFrame) -> np.ndarray:
     -------
     ndarray of str, shape (len(df),)
     """
-    return (df["sample"].astype(str) + "/" + df["time"].map(time_label) + "/" + df["side"].astype(str)).to_numpy()
+    if len(df) == 0:
+        return np.array([], dtype=object)
+    # one label per profile, not per row: factorise the keys, format each distinct one once
+    cs, us = _codes(df["sample"])
+    ct, ut = pd.factorize(df["time"].to_numpy())
+    cd, ud = _codes(df["side"])
+    n_t, n_d = len(ut), len(ud)
+    combined = ct.astype(np.int64, copy=False)  # (sample * n_t + time) * n_d + side, computed in place
+    combined += cs.astype(np.int64) * n_t
+    combined *= n_d
+    combined += cd
+    del ct
+    codes, uniques = pd.factorize(combined)
+    del combined
+    names = np.array([f"{us[u // (n_t * n_d)]}/{time_label(ut[(u // n_d) % n_t])}/{ud[u % n_d]}" for u in uniques],
+                     dtype=object)
+    return names[codes]
+
+
+def _codes(col: pd.Series) -> tuple[np.ndarray, Any]:
+    """Integer codes and distinct values of a key column (a categorical's own codes, without hashing)."""
+    if isinstance(col.dtype, pd.CategoricalDtype):
+        return col.cat.codes.to_numpy(), np.asarray(col.cat.categories, dtype=object)
+    return pd.factorize(col.to_numpy())
 
 
 def time_label(t: float) -> str:

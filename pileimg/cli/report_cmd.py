@@ -109,13 +109,13 @@ def _compare(args: argparse.Namespace) -> int:
             raise InputError(f"{d}: not a run directory")
     exp_cmd = read_run_json(args.exp_dir).get("command")
     sim_cmd = read_run_json(args.sim_dir).get("command")
-    if exp_cmd == "simulate":
-        log.warning("EXP_DIR %s holds a simulation (its run.json says 'simulate'); it is compared as the experiment",
-                    args.exp_dir)
-    if sim_cmd in ("profiles", "analyze"):
-        log.warning("SIM_DIR %s holds an experiment (its run.json says %r); it is compared as the simulation",
-                    args.sim_dir, sim_cmd)
     with staged_output(args.out, command="compare", force=args.force) as stage:
+        if exp_cmd == "simulate":
+            log.warning("EXP_DIR %s holds a simulation (its run.json says 'simulate'); it is compared as the experiment",
+                        args.exp_dir)
+        if sim_cmd in ("profiles", "analyze"):
+            log.warning("SIM_DIR %s holds an experiment (its run.json says %r); it is compared as the simulation",
+                        args.sim_dir, sim_cmd)
         compare_run_dirs(args.exp_dir, args.sim_dir, out_dir=stage.path, model=args.model,
                          exp_grain_size=args.exp_grain_size, bootstrap=args.bootstrap, seed=args.seed)
     return 0

@@ -86,8 +86,7 @@ class _Data:
             garr = np.asarray(groups)
             if garr.shape != h.shape:
                 raise InputError(f"groups must have the shape of h, {h.shape}, got {garr.shape}")
-            labels, gidx = np.unique(garr.astype(str), return_inverse=True)
-            gidx = gidx.astype(np.intp)
+            labels, gidx = _group_index(garr)
         sig = self._sigma(sigma, n0, "sigma")
         sig_h = self._sigma(sigma_h, n0, "sigma_h")
         self.n_dropped = 0
@@ -395,6 +394,18 @@ def _fit_coef(data: _FitInput, *, method: str, fit_h0: bool, wet: bool, B_fixed:
     return nonlinear.fit_nls(data.h, data.x, data.gidx, data.G, sigma_h=sh, sigma_x=data.sigma, start=lin, absolute_sigma=absolute_sigma)
 
 
+
+
+def _group_index(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(groups.astype(str), return_inverse=True)`` by hashing: no fixed-width string copy of every row."""
+    import pandas as pd
+
+    codes, uniques = pd.factorize(groups.ravel(), use_na_sentinel=False)
+    text = np.array([str(u) for u in uniques], dtype=str)
+    labels, remap = np.unique(text, return_inverse=True)
+    codes = codes.astype(np.intp, copy=False)
+    np.take(remap.astype(np.intp), codes, out=codes)  # in place: no second array of n codes
+    return labels, codes
 
 
 @overload

@@ -15,7 +15,44 @@ import numpy as np
 from pileimg.errors import ConfigError, InputError
 from pileimg.io.atomic import atomic_path
 
-__all__ = ["save_npz", "load_npz", "read_text", "read_toml"]
+__all__ = ["save_npz", "load_npz", "read_text", "read_toml", "input_fingerprint"]
+
+_HEAD_BYTES = 1 << 20  # content hashed from the start of a file (a changed video differs there)
+
+
+def _file_print(p: Path) -> dict[str, Any]:
+    import hashlib
+
+    st = p.stat()
+    h = hashlib.sha256()
+    with p.open("rb") as fh:
+        h.update(fh.read(_HEAD_BYTES))
+    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "head_sha256": h.hexdigest()}
+
+
+def input_fingerprint(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Size, modification time and a hash of the first MiB of an input (of each file of a directory, by name).
+
+    A checkpoint stores it so that ``--resume`` refuses an input that changed under the same name.
+
+    Returns
+    -------
+    dict
+        ``{"size", "mtime_ns", "head_sha256"}``; for a directory ``{"files": {name: ...}}``
+        (only sizes and times for all but the first file, which is also hashed).
+    """
+    p = Path(path)
+    try:
+        if p.is_dir():
+            files = sorted(f for f in p.iterdir() if f.is_file() and not f.name.startswith("."))
+            out: dict[str, Any] = {}
+            for k, f in enumerate(files):
+                st = f.stat()
+                out[f.name] = _file_print(f) if k == 0 else {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
+            return {"files": out}
+        return _file_print(p)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror})") from exc
 
 
 def save_npz(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> Path:
@@ -38,7 +75,7 @@ def load_npz(path: str | os.PathLike[str], *, what: str = "array file") -> dict[
     """
     p = Path(path)
     try:
-        with np.load(p, allow_pickle=False) as z:
+        with open(p, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # our handle: closed even when np.load fails
             return {k: z[k] for k in z.files}
     except FileNotFoundError as exc:
         raise InputError(f"{p}: no such file (expected a {what})") from exc

@@ -47,6 +47,7 @@ import numpy as np
 
 from pileimg.errors import InputError
 from pileimg.io.atomic import write_bytes_atomic
+from pileimg.io.native_log import NativeStderr
 
 __all__ = [
     "Frame",
@@ -239,7 +240,9 @@ class FrameReader:
             ext = self.path.suffix.lower()
             if ext in VIDEO_EXTENSIONS:
                 self.kind = "video"
-                cap = cv2.VideoCapture(str(self.path))
+                with NativeStderr(logger, str(self.path)) as native:
+                    cap = cv2.VideoCapture(str(self.path))
+                native.close()
                 try:  # fail early on a file that cannot be opened; learn the announced count
                     if not cap.isOpened():
                         raise InputError(f"{self.path}: cannot open video (unreadable, unsupported codec, or "
@@ -361,7 +364,9 @@ class FrameReader:
 
     # --- video -------------------------------------------------------------------------------
     def _iter_video(self) -> Iterator[tuple[int, np.ndarray, str]]:
-        cap = cv2.VideoCapture(str(self.path))
+        native = NativeStderr(logger, str(self.path))  # FFmpeg's own messages go through logging
+        with native:
+            cap = cv2.VideoCapture(str(self.path))
         try:
             if not cap.isOpened():
                 raise InputError(f"{self.path}: cannot open video (unreadable, unsupported codec, or truncated "
@@ -377,11 +382,12 @@ class FrameReader:
             drop_pending = False
             while not self._past_stop(i + 1):
                 wanted = self._selected(i + 1)
-                if wanted:
-                    ok, img = cap.read()
-                    ok = ok and img is not None and img.size > 0
-                else:
-                    ok, img = cap.grab(), None  # decoded (inter-frame codecs need it) but not converted
+                with native:
+                    if wanted:
+                        ok, img = cap.read()
+                        ok = ok and img is not None and img.size > 0
+                    else:
+                        ok, img = cap.grab(), None  # decoded (inter-frame codecs need it) but not converted
                 if not ok:
                     if self.expected_count is not None and i + 1 < self.expected_count:
                         damage = f"decoding stopped after {i + 1} of the {self.expected_count} frames it announces"
@@ -419,6 +425,7 @@ class FrameReader:
                 yield pending[0], pending[1], f"{self.path} frame {pending[0]}"
         finally:
             cap.release()
+            native.close()
 
 
 def _announced_count(cap: cv2.VideoCapture, path: Path) -> tuple[int | None, int | None]:

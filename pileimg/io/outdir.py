@@ -39,6 +39,7 @@ __all__ = [
     "staged_output",
     "clean_stale_temps",
     "stage_dir",
+    "check_resumable",
 ]
 
 log = logging.getLogger(__name__)
@@ -66,6 +67,26 @@ COMMAND_OUTPUTS: dict[str, tuple[str, ...]] = {
 _CHECKPOINT_GLOBS = (".partial/state.csv", "*/.partial/state.csv", "checkpoints/*.npz")
 # Checkpoints of a finished run kept among the outputs, which --resume starts from.
 _RESUMABLE_OUTPUTS = ("checkpoints",)
+
+
+def check_resumable(saved: Any, current: dict[str, Any], source: Any, where: Any) -> None:
+    """Refuse to resume from a checkpoint whose input file changed (size, time or content of its head).
+
+    *saved* and *current* are fingerprints holding ``input_file``
+    (:func:`pileimg.io.files.input_fingerprint`); the other keys are compared by the caller.
+
+    Raises
+    ------
+    InputError
+        The input changed, or the checkpoint predates fingerprints of the input's content.
+    """
+    if not isinstance(saved, dict):
+        raise InputError(f"{where}: not a checkpoint of this program (no fingerprint); run with --fresh to start again")
+    if saved.get("input_file") != current.get("input_file"):
+        what = "a checkpoint without a record of the input's content" if "input_file" not in saved else \
+            "the checkpoint of an earlier version of it: it changed since (size, time or content)"
+        raise InputError(f"{source}: {where} holds {what}; resuming would mix old and new frames, "
+                         "run with --fresh (or without --resume) to start again")
 
 
 def stage_dir(directory: str | os.PathLike[str]) -> Path:
@@ -357,7 +378,7 @@ def staged_output(
     Yields a :class:`Stage`; the run writes into ``stage.path``. On success the staged outputs
     replace the old ones (the run's own stale outputs are removed, unrelated files kept); on an
     error the old outputs are untouched and the stage is removed, except for the checkpoint of
-    a run that was interrupted (not refused: a :class:`~pileimg.errors.PileimgError` discards it).
+    a run that was interrupted, or that a resumed run was refused or failed with.
 
     Parameters
     ----------
@@ -431,6 +452,8 @@ def staged_output(
         try:
             yield stage
         except PileimgError:
+            # refused or failed: a fresh stage goes; a resumed one keeps its checkpoint (a refusal must not lose it)
+            keep_stage = resume and _has_checkpoint(stage.path)
             raise
         except BaseException:
             keep_stage = _has_checkpoint(stage.path)  # interrupted: --resume continues from here

@@ -6,18 +6,26 @@ Parquet files carry it in the schema metadata under the key ``pileimg``.
 
 from __future__ import annotations
 
-import io
 import json
+import logging
 import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from pileimg.errors import InputError
 from pileimg.io.atomic import atomic_path, write_text_atomic
-from pileimg.profiles import ProfileTable, validate_profile_frame
+from pileimg.profiles import COLUMNS, ProfileTable, validate_profile_frame
 
-__all__ = ["read_profiles", "write_profiles", "read_table", "write_table", "CsvTableWriter"]
+__all__ = ["read_profiles", "write_profiles", "read_table", "write_table", "CsvTableWriter", "count_duplicate_rows"]
+
+log = logging.getLogger(__name__)
+
+_PROFILE_DTYPES: dict[str, Any] = {"sample": "category", "side": "category", "time": np.float64, "h": np.float64,
+                                   "x": np.float64}
 
 _META_PREFIX = "# pileimg-meta: "
 _PARQUET_KEY = b"pileimg"
@@ -32,41 +40,77 @@ def _format_of(path: Path) -> str:
     raise InputError(f"{path}: unknown table format {suffix or '(no suffix)'!r}; use .csv or .parquet")
 
 
-def read_table(path: str | os.PathLike[str]) -> tuple[pd.DataFrame, dict]:
+def _not_a_file(p: Path) -> InputError:
+    if p.is_dir():
+        return InputError(f"{p}: is a directory, not a table file (.csv or .parquet)")
+    return InputError(f"{p}: no such file")
+
+
+def _csv_head(p: Path) -> tuple[dict, int, list[str]]:
+    """Metadata, lines before the header, and column names of a CSV table (reading two lines)."""
+    with p.open("r", encoding="utf-8", newline="") as fh:
+        first = fh.readline()
+        meta: dict = {}
+        skip = 0
+        if first.startswith(_META_PREFIX):
+            meta = json.loads(first[len(_META_PREFIX):])
+            if not isinstance(meta, dict):
+                raise json.JSONDecodeError("metadata is not an object", first, 0)
+            skip = 1
+            first = fh.readline()
+    return meta, skip, [c.strip() for c in first.rstrip("\r\n").split(",")] if first.strip() else []
+
+
+def read_table(path: str | os.PathLike[str], *, columns: Sequence[str] | None = None,
+               dtypes: Mapping[str, Any] | None = None) -> tuple[pd.DataFrame, dict]:
     """Read any tidy table (CSV or Parquet) and its pileimg metadata.
+
+    Parameters
+    ----------
+    path : path
+    columns : sequence of str, optional
+        Read only these columns (those present; the others are simply absent).
+    dtypes : mapping, optional
+        dtype per column for the CSV parser (e.g. ``float64``, ``"category"``); a column that does
+        not parse as asked is read as pandas would guess it, for the caller to report.
 
     Raises
     ------
     InputError
-        The file is missing, unreadable, or not a table.
+        The file is missing, a directory, unreadable, or not a table.
     """
     p = Path(path)
     if not p.is_file():
-        raise InputError(f"{p}: no such file")
+        raise _not_a_file(p)
     fmt = _format_of(p)
     try:
         if fmt == "csv":
-            text = p.read_text(encoding="utf-8")
-            meta: dict = {}
-            first, _, rest = text.partition("\n")
-            if first.startswith(_META_PREFIX):
-                meta = json.loads(first[len(_META_PREFIX):])
-                text = rest
-            df = pd.read_csv(io.StringIO(text))
+            meta, skip, header = _csv_head(p)
+            use = [c for c in header if columns is None or c in columns] if header else None
+            kw: dict[str, Any] = {"skiprows": skip, "usecols": use}
+            want = {c: t for c, t in (dtypes or {}).items() if use is None or c in use}
+            try:
+                df = pd.read_csv(p, dtype=want or None, **kw)
+            except (ValueError, TypeError):
+                if not want:
+                    raise
+                df = pd.read_csv(p, **kw)  # let the caller name the bad column
         else:
             import pyarrow.parquet as pq
 
-            tbl = pq.read_table(p)
+            schema = pq.read_schema(p)
+            cols = None if columns is None else [c for c in schema.names if c in columns]
+            tbl = pq.read_table(p, columns=cols)
             raw = (tbl.schema.metadata or {}).get(_PARQUET_KEY)
             meta = json.loads(raw) if raw else {}
             df = tbl.to_pandas()
     except InputError:
         raise
-    except (UnicodeDecodeError, json.JSONDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError, OSError) as exc:
+    except (UnicodeDecodeError, json.JSONDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError, OSError, ValueError) as exc:
         raise InputError(f"{p}: not a readable {fmt.upper()} table ({type(exc).__name__}: {exc})".splitlines()[0]) from exc
     except Exception as exc:  # pyarrow raises its own hierarchy
         raise InputError(f"{p}: not a readable {fmt.upper()} table ({type(exc).__name__})") from exc
-    return df, meta
+    return df, meta if isinstance(meta, dict) else {}
 
 
 def write_table(df: pd.DataFrame, path: str | os.PathLike[str], *, meta: dict | None = None) -> Path:
@@ -88,9 +132,59 @@ def write_table(df: pd.DataFrame, path: str | os.PathLike[str], *, meta: dict | 
 
 
 def read_profiles(path: str | os.PathLike[str]) -> ProfileTable:
-    """Read a profile table (see :mod:`pileimg.profiles`) from CSV or Parquet."""
-    df, meta = read_table(path)
-    return ProfileTable(validate_profile_frame(df, where=str(path)), meta)
+    """Read a profile table (see :mod:`pileimg.profiles`) from CSV or Parquet.
+
+    Only the profile columns are read, as float64 arrays and categorical keys (about 26 bytes a
+    row). Logs a warning for a table without pileimg metadata (its units are unknown) and for
+    duplicated rows (they would count twice in a fit and shrink its uncertainties).
+    """
+    p = Path(path)
+    df, meta = read_table(p, columns=COLUMNS, dtypes=_PROFILE_DTYPES)
+    table = ProfileTable(validate_profile_frame(df, where=str(p)), meta)
+    del df
+    if not meta.get("units"):
+        log.warning("%s: no pileimg metadata (units unknown): h and x are used as they are, in unknown units", p)
+    n_dup = count_duplicate_rows(table.data)
+    if n_dup:
+        log.warning("%s: %d duplicated row(s) (same sample, time, side, h and x): each counts again in a fit and "
+                    "shrinks its stderr (by sqrt(2) for a table read twice); remove them if they are copies", p, n_dup)
+    return table
+
+
+def count_duplicate_rows(df: pd.DataFrame) -> int:
+    """Rows of *df* that repeat an earlier row exactly.
+
+    A polynomial hash of each row's column values is sorted in place (8 bytes a row); only when
+    two hashes agree are the candidate rows compared exactly.
+    """
+    n = len(df)
+    if n < 2:
+        return 0
+
+    def row_hash() -> np.ndarray:
+        acc = np.zeros(n, dtype=np.uint64)
+        for c in df.columns:
+            col = df[c]
+            if isinstance(col.dtype, pd.CategoricalDtype):
+                v = col.cat.codes.to_numpy().astype(np.uint64)
+            elif col.dtype == np.float64:
+                v = (col.to_numpy() + 0.0).view(np.uint64)  # + 0.0: -0.0 and 0.0 hash alike
+            else:
+                v = pd.util.hash_array(col.to_numpy())
+            acc *= np.uint64(0x9E3779B97F4A7C15)
+            acc ^= v
+            del v
+        return acc
+
+    s = row_hash()
+    s.sort()
+    same = s[1:] == s[:-1]
+    if not same.any():
+        return 0
+    repeated = np.unique(s[1:][same])
+    del s, same
+    candidates = np.isin(row_hash(), repeated)
+    return int(df.loc[candidates].duplicated().sum())
 
 
 def write_profiles(table: ProfileTable, path: str | os.PathLike[str]) -> Path:
