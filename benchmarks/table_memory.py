@@ -1,7 +1,9 @@
 """Memory and time of reading and fitting a large profile table (``pileimg fit`` on 10^7 rows).
 
-Each measurement runs in its own subprocess; its peak RSS is ``resource.getrusage(RUSAGE_CHILDREN)``
-after it exits, so one measurement cannot inherit another's heap. Side by side in one run:
+Each measurement runs in its own subprocess, which reports its peak RSS as it exits: the
+kernel's high-water mark ``VmHWM`` (of this process image only) next to
+``resource.getrusage(RUSAGE_SELF).ru_maxrss`` (which Linux carries over from the parent
+through fork and exec, so the table is generated in a subprocess too). Side by side in one run:
 
 * ``read_csv_text``: the whole file read as text, then parsed by pandas (object columns for
   ``sample`` and ``side``), the way tables were read before;
@@ -73,19 +75,31 @@ def make_table(path: Path, rows: int, *, n_profiles: int = 100, seed: int = 0) -
 # the child reports its own peak RSS as it exits (RUSAGE_CHILDREN would give the largest child so far)
 _REPORT = """
 import atexit, resource, sys
-atexit.register(lambda: sys.stderr.write(f"\\n__peak_rss_kib__ {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}\\n"))
+def _peak():
+    hwm = [int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:")]
+    sys.stderr.write(f"\\n__peak_rss_kib__ {hwm[0] if hwm else -1} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}\\n")
+atexit.register(_peak)
+"""
+
+_MAKE = """
+import sys
+sys.path.insert(0, sys.argv[3])
+from table_memory import make_table
+from pathlib import Path
+make_table(Path(sys.argv[1]), int(sys.argv[2]))
 """
 
 
-def measure(code: str, *args: str) -> tuple[float, float, int]:
-    """(wall s, peak RSS MiB, exit code) of ``python -c code args`` in a fresh process."""
+def measure(code: str, *args: str) -> tuple[float, float, float, int]:
+    """(wall s, VmHWM MiB, ru_maxrss MiB, exit code) of ``python -c code args`` in a fresh process."""
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", _REPORT + code, *args], capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    peak = [int(line.split()[1]) for line in proc.stderr.splitlines() if line.startswith("__peak_rss_kib__")]
+    peak = [line.split()[1:] for line in proc.stderr.splitlines() if line.startswith("__peak_rss_kib__")]
     if proc.returncode != 0:
         print(proc.stderr[-2000:], file=sys.stderr)
-    return wall, (peak[-1] / 1024.0 if peak else float("nan")), proc.returncode
+    hwm, maxrss = (int(peak[-1][0]) / 1024.0, int(peak[-1][1]) / 1024.0) if peak else (float("nan"), float("nan"))
+    return wall, hwm, maxrss, proc.returncode
 
 
 def run(quick: bool = False, rows: int | None = None) -> dict[str, pd.DataFrame]:
@@ -93,16 +107,17 @@ def run(quick: bool = False, rows: int | None = None) -> dict[str, pd.DataFrame]
     out = []
     with tempfile.TemporaryDirectory() as d:
         table = Path(d) / "profiles.csv"
-        make_table(table, rows)
+        subprocess.run([sys.executable, "-c", _MAKE, str(table), str(rows), str(Path(__file__).resolve().parent)],
+                       check=True)
         size_mb = table.stat().st_size / 2**20
         for name, code, args in (
             ("read_profiles", _READ_PROFILES, (str(table),)),
             ("read_csv_text", _READ_TEXT, (str(table),)),
             ("fit", _FIT, (str(table), str(Path(d) / "fit.json"))),
         ):
-            wall, rss, rc = measure(code, *args)
+            wall, hwm, maxrss, rc = measure(code, *args)
             out.append({"method": name, "rows": rows, "file_mb": round(size_mb, 1), "time_s": round(wall, 2),
-                        "peak_rss_mb": round(rss, 1), "exit": rc})
+                        "peak_rss_mb": round(hwm, 1), "getrusage_maxrss_mb": round(maxrss, 1), "exit": rc})
     return {"table_memory": pd.DataFrame(out)}
 
 

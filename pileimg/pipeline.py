@@ -780,13 +780,15 @@ def run_analyze(
     bin_width: float | None = None,
     progress: Callable[[int], None] | None = None,
     resume: bool = False,
+    checkpoint_every: int | None = None,
 ) -> dict[str, Any]:
     """:func:`run_profiles` plus alignment, fit and averaging: adds ``alignment.csv``,
     ``profiles_aligned.csv``, ``fit.json`` (``FitResult.summary()``) and ``deviation.csv``.
     """
     record = RunRecord(command="analyze", parameters={"model": model, "bin_width": bin_width})
     pr = run_profiles(source, scene, out_dir, options=options, command="analyze", keep_table=True,
-                      progress=progress, record=record, write_record=False, resume=resume)
+                      progress=progress, record=record, write_record=False, resume=resume,
+                      checkpoint_every=checkpoint_every)
     out = Path(out_dir)
     if pr.table is None:
         if pr.no_base is not None:

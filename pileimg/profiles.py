@@ -29,7 +29,7 @@ import pandas as pd
 
 from pileimg.errors import InputError
 
-__all__ = ["COLUMNS", "SIDES", "ProfileTable", "make_profile_table", "profile_labels", "time_label", "validate_profile_frame"]
+__all__ = ["COLUMNS", "SIDES", "ProfileTable", "make_profile_table", "profile_groups", "profile_labels", "time_label", "validate_profile_frame"]
 
 COLUMNS: tuple[str, ...] = ("sample", "time", "side", "h", "x")
 SIDES: tuple[str, ...] = ("left", "right")
@@ -105,6 +105,12 @@ def _is_canonical(df: pd.DataFrame) -> bool:
 
 def _key(col: pd.Series, *, normalise: bool = False) -> pd.Categorical:
     """A key column as a Categorical of strings (1-2 bytes a row, not one object per row)."""
+    if isinstance(col.dtype, pd.CategoricalDtype):
+        cats = list(col.cat.categories)
+        if (all(isinstance(t, str) and (not normalise or t == t.strip().lower()) for t in cats)
+                and cats == sorted(cats) and not col.isna().any()):
+            # already canonical values: keep the codes (1-2 bytes a row), just make the categories plain objects
+            return pd.Categorical.from_codes(col.cat.codes.to_numpy(), categories=pd.Index(cats, dtype=object))
     codes, uniques = pd.factorize(col, use_na_sentinel=False)
     labels = [str(u) for u in uniques]
     if normalise:
@@ -205,6 +211,14 @@ def make_profile_table(
 def profile_labels(df: pd.DataFrame) -> np.ndarray:
     """The label ``"sample/time/side"`` of each row's profile (as :func:`pileimg.fit.fit_profiles` names them).
 
+    An object array of str, shape ``(len(df),)``, of :func:`profile_groups` (which takes the same *df*).
+    """
+    return np.asarray(profile_groups(df), dtype=object)
+
+
+def profile_groups(df: pd.DataFrame) -> pd.Categorical:
+    """:func:`profile_labels` as a Categorical: the labels once, a small integer code per row.
+
     Parameters
     ----------
     df : DataFrame
@@ -212,25 +226,33 @@ def profile_labels(df: pd.DataFrame) -> np.ndarray:
 
     Returns
     -------
-    ndarray of str, shape (len(df),)
+    pandas.Categorical, shape (len(df),)
     """
     if len(df) == 0:
-        return np.array([], dtype=object)
+        return pd.Categorical([], categories=pd.Index([], dtype=object))
     # one label per profile, not per row: factorise the keys, format each distinct one once
     cs, us = _codes(df["sample"])
     ct, ut = pd.factorize(df["time"].to_numpy())
     cd, ud = _codes(df["side"])
     n_t, n_d = len(ut), len(ud)
-    combined = ct.astype(np.int64, copy=False)  # (sample * n_t + time) * n_d + side, computed in place
+    # one integer per row, (sample * n_t + time) * n_d + side, computed in place (8 bytes a row)
+    combined = ct.astype(np.int64, copy=False)
+    del ct
     combined += cs.astype(np.int64) * n_t
     combined *= n_d
     combined += cd
-    del ct
-    codes, uniques = pd.factorize(combined)
-    del combined
-    names = np.array([f"{us[u // (n_t * n_d)]}/{time_label(ut[(u // n_d) % n_t])}/{ud[u % n_d]}" for u in uniques],
-                     dtype=object)
-    return names[codes]
+    m = len(us) * n_t * n_d
+    if m <= max(1 << 16, 2 * len(df)):
+        present = np.flatnonzero(np.bincount(combined, minlength=m))
+        code_of = np.zeros(m, dtype=np.int64)
+        code_of[present] = np.arange(present.size)
+        np.take(code_of, combined, out=combined)
+        codes, uniques = combined, present
+    else:
+        codes, uniques = pd.factorize(combined)
+        del combined
+    names = [f"{us[u // (n_t * n_d)]}/{time_label(ut[(u // n_d) % n_t])}/{ud[u % n_d]}" for u in (int(v) for v in uniques)]
+    return pd.Categorical.from_codes(codes, categories=pd.Index(names, dtype=object), validate=False)
 
 
 def _codes(col: pd.Series) -> tuple[np.ndarray, Any]:

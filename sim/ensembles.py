@@ -317,7 +317,9 @@ def run_ensemble(
 
         samples = collect(run_sample(params, index=k, seed=sd, on_progress=progress(k), **kw) for k, sd in enumerate(seeds))  # type: ignore[arg-type]
     elif backend == "loky":
-        with joblib.Parallel(n_jobs=n_jobs, backend="loky", return_as="generator") as par:
+        from pileimg.parallel import loky_backend  # workers that exit with a killed parent
+
+        with joblib.Parallel(n_jobs=n_jobs, backend=loky_backend(), return_as="generator") as par:
             samples = collect(par(tasks))
     else:
         dask_client = _dask_client(client)

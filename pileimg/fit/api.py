@@ -9,6 +9,7 @@ import warnings
 from typing import Any, Protocol, TypedDict, cast, overload
 
 import numpy as np
+import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from pileimg.errors import InputError
@@ -16,7 +17,7 @@ from pileimg.fit.derived import derive_params
 from pileimg.fit.linear import CoefFit, linear_fit
 from pileimg.fit.result import FitResult, FitWarning, UncertaintyWarning
 from pileimg.models import turning_points_coef
-from pileimg.profiles import ProfileTable, profile_labels, time_label
+from pileimg.profiles import ProfileTable, profile_groups, profile_labels, time_label
 
 __all__ = ["fit_tail", "fit_profiles", "METHODS", "MODELS"]
 
@@ -83,7 +84,7 @@ class _Data:
             labels = np.array(["0"])
             gidx = np.zeros(n0, dtype=np.intp)
         else:
-            garr = np.asarray(groups)
+            garr = groups if isinstance(groups, pd.Categorical) else np.asarray(groups)
             if garr.shape != h.shape:
                 raise InputError(f"groups must have the shape of h, {h.shape}, got {garr.shape}")
             labels, gidx = _group_index(garr)
@@ -396,11 +397,12 @@ def _fit_coef(data: _FitInput, *, method: str, fit_h0: bool, wet: bool, B_fixed:
 
 
 
-def _group_index(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _group_index(groups: np.ndarray | pd.Categorical) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(groups.astype(str), return_inverse=True)`` by hashing: no fixed-width string copy of every row."""
-    import pandas as pd
-
-    codes, uniques = pd.factorize(groups.ravel(), use_na_sentinel=False)
+    if isinstance(groups, pd.Categorical):  # codes already (profile_groups): no hashing at all
+        codes, uniques = groups.codes, groups.categories
+    else:
+        codes, uniques = pd.factorize(groups.ravel(), use_na_sentinel=False)
     text = np.array([str(u) for u in uniques], dtype=str)
     labels, remap = np.unique(text, return_inverse=True)
     codes = codes.astype(np.intp, copy=False)
@@ -445,4 +447,4 @@ def fit_profiles(
             label = time_label(cast(float, value)) if by == "time" else str(value)
             out[label] = fit_profiles(ProfileTable(sub.reset_index(drop=True), table.meta), model=model, **kw)
         return out
-    return fit_tail(df["h"].to_numpy(float), df["x"].to_numpy(float), model=model, groups=profile_labels(df), **kw)
+    return fit_tail(df["h"].to_numpy(float), df["x"].to_numpy(float), model=model, groups=profile_groups(df), **kw)

@@ -220,12 +220,21 @@ def within_fast(
         myv = np.array([my])
     else:
         assert gidx is not None  # the caller passes None only for one profile
-        ww = np.ones(n) if w is None else w
-        Wg = np.bincount(gidx, weights=ww, minlength=G)
-        mX = np.stack([np.bincount(gidx, weights=ww * row, minlength=G) for row in Xt], axis=1) / Wg[:, None]
-        myv = np.bincount(gidx, weights=ww * y, minlength=G) / Wg
-        Zt = Xt - mX.T[:, gidx]
-        yc = y - myv[gidx]
+        # row by row and in place: a few (n,) temporaries instead of (k, n) ones (10^7 points fit in 1 GB)
+        if w is None:
+            Wg = np.bincount(gidx, minlength=G).astype(float)
+            mX = np.stack([np.bincount(gidx, weights=row, minlength=G) for row in Xt], axis=1) / Wg[:, None]
+            myv = np.bincount(gidx, weights=y, minlength=G) / Wg
+        else:
+            Wg = np.bincount(gidx, weights=w, minlength=G)
+            mX = np.stack([np.bincount(gidx, weights=w * row, minlength=G) for row in Xt], axis=1) / Wg[:, None]
+            myv = np.bincount(gidx, weights=w * y, minlength=G) / Wg
+        Zt = np.empty_like(Xt)
+        for i in range(k):
+            np.take(mX[:, i], gidx, out=Zt[i])
+            np.subtract(Xt[i], Zt[i], out=Zt[i])
+        yc = myv[gidx]
+        np.subtract(y, yc, out=yc)
     if w is None:
         Zw, yw = Zt, yc
     else:
@@ -251,8 +260,12 @@ def within_fast(
     # The normal equations lose accuracy (cond**2, and small terms drown in large ones):
     # two refinement steps on the exact residual recover it.
     for _ in range(2):
-        beta = beta + ginv @ (Zw @ (yw - beta @ Zw))
-    resid = yc - beta @ Zt
+        r = beta @ Zw
+        np.subtract(yw, r, out=r)  # in place: one (n,) temporary
+        beta = beta + ginv @ (Zw @ r)
+        del r
+    resid = beta @ Zt
+    np.subtract(yc, resid, out=resid)
     A = myv - mX @ beta
     return beta, A, resid, ginv, mX, Wg
 

@@ -61,6 +61,58 @@ def _csv_head(p: Path) -> tuple[dict, int, list[str]]:
     return meta, skip, [c.strip() for c in first.rstrip("\r\n").split(",")] if first.strip() else []
 
 
+def _count_lines(p: Path) -> int:
+    n, last = 0, b"\n"
+    with p.open("rb") as fh:
+        while block := fh.read(1 << 24):
+            n += block.count(b"\n")
+            last = block[-1:]
+    return n + (last != b"\n")
+
+
+def _read_csv_typed(p: Path, skip: int, columns: list[str], dtypes: Mapping[str, Any]) -> pd.DataFrame | None:
+    """Float and categorical columns read in chunks into arrays allocated once (the parser's copies are
+    one chunk, not the whole file), or None when a value does not parse as its type (the caller then
+    reads it untyped, so that validation names the column)."""
+    if any(dtypes.get(c) not in ("category", np.float64) for c in columns):
+        return None
+    n = max(0, _count_lines(p) - skip - 1)
+    floats = {c: np.empty(n, dtype=np.float64) for c in columns if dtypes[c] is np.float64}
+    codes = {c: np.empty(n, dtype=np.int32) for c in columns if dtypes[c] == "category"}
+    cats: dict[str, dict[Any, int]] = {c: {} for c in codes}
+    pos = 0
+    try:
+        for chunk in pd.read_csv(p, skiprows=skip, usecols=columns, dtype=dict(dtypes), chunksize=1 << 20):
+            m = len(chunk)
+            if pos + m > n:
+                return None  # more rows than lines: quoted newlines; let pandas read it whole
+            for c, arr in floats.items():
+                arr[pos:pos + m] = chunk[c].to_numpy()
+            for c, arr in codes.items():
+                col = chunk[c]
+                ids = np.array([cats[c].setdefault(v, len(cats[c])) for v in col.cat.categories], dtype=np.int32)
+                cc = col.cat.codes.to_numpy()
+                if (cc < 0).any():
+                    return None  # an empty key: the untyped read reports it as it is
+                arr[pos:pos + m] = ids[cc]
+            pos += m
+    except (ValueError, TypeError):
+        return None
+    data: dict[str, Any] = {}
+    for c in columns:
+        if c in floats:
+            data[c] = floats[c][:pos] if pos == n else floats[c][:pos].copy()
+        else:
+            names = list(cats[c])
+            order = sorted(range(len(names)), key=lambda k: str(names[k]))
+            new_id = np.empty(len(names), dtype=np.int32)
+            new_id[order] = np.arange(len(names), dtype=np.int32)
+            cc = codes[c][:pos]
+            np.take(new_id, cc, out=cc)  # sorted categories, as validation wants them, in place
+            data[c] = pd.Categorical.from_codes(cc, categories=pd.Index([names[k] for k in order], dtype=object))
+    return pd.DataFrame(data, copy=False)
+
+
 def read_table(path: str | os.PathLike[str], *, columns: Sequence[str] | None = None,
                dtypes: Mapping[str, Any] | None = None) -> tuple[pd.DataFrame, dict]:
     """Read any tidy table (CSV or Parquet) and its pileimg metadata.
@@ -89,12 +141,16 @@ def read_table(path: str | os.PathLike[str], *, columns: Sequence[str] | None = 
             use = [c for c in header if columns is None or c in columns] if header else None
             kw: dict[str, Any] = {"skiprows": skip, "usecols": use}
             want = {c: t for c, t in (dtypes or {}).items() if use is None or c in use}
-            try:
-                df = pd.read_csv(p, dtype=want or None, **kw)
-            except (ValueError, TypeError):
-                if not want:
-                    raise
-                df = pd.read_csv(p, **kw)  # let the caller name the bad column
+            df = None
+            if want and use:
+                df = _read_csv_typed(p, skip, use, want)
+            if df is None:
+                try:
+                    df = pd.read_csv(p, dtype=want or None, **kw)
+                except (ValueError, TypeError):
+                    if not want:
+                        raise
+                    df = pd.read_csv(p, **kw)  # let the caller name the bad column
         else:
             import pyarrow.parquet as pq
 

@@ -144,7 +144,8 @@ def test_bad_input_one_line_exit_2(kind, tmp_path, capsys):
     rc = main(["fit", str(path), "--json", str(tmp_path / "o.json")])
     err = capsys.readouterr().err
     assert rc == 2
-    lines = err.strip().splitlines()
+    # warnings (a plain CSV has no metadata: "pileimg: ... units unknown") may precede the one error line
+    lines = [ln for ln in err.strip().splitlines() if not (ln.startswith("pileimg: ") and "no pileimg metadata" in ln)]
     assert len(lines) == 1 and lines[0].startswith("pileimg fit: error: ")
     assert BAD[kind] in lines[0]
     assert "Traceback" not in err
@@ -164,5 +165,6 @@ def test_subprocess_exit_code_and_no_traceback(tmp_path):
         capture_output=True, text=True, timeout=120,
     )
     assert proc.returncode == 2
-    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    errors = [ln for ln in proc.stderr.splitlines() if "no pileimg metadata" not in ln]  # a plain CSV: a warning too
+    assert len(errors) == 1 and "Traceback" not in proc.stderr
     assert proc.stdout == ""
