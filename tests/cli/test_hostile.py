@@ -24,7 +24,6 @@ from pileimg.cli import main
 from pileimg.errors import InputError
 from pileimg.io.atomic import write_json_atomic
 from pileimg.io.frames import write_frames, write_video
-from pileimg.io.outdir import DirLock, stage_dir
 from pileimg.io.tables import read_profiles, read_table, write_profiles
 from pileimg.profiles import ProfileTable, make_profile_table
 from pileimg.synthetic import HeapScene, render_sequence
@@ -72,6 +71,12 @@ def sim_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("sim") / "sim"
     assert main(["simulate", *SIM, "--samples", "2", "--out", str(out)]) == 0
     return out
+
+
+def stage_dir(out: Path) -> Path:
+    from pileimg.io.outdir import stage_dir as where  # imported here: the module is new (this file runs on old code too)
+
+    return where(out)
 
 
 def _err_line(capsys: pytest.CaptureFixture[str]) -> str:
@@ -195,19 +200,21 @@ def test_truncated_checkpoint_is_exit_2_naming_it(tmp_path: Path, capsys: pytest
 
 # --- 4. --jobs capped ------------------------------------------------------------------------------------------
 
-def test_jobs_capped_at_tasks_and_cores(lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_jobs_capped_at_tasks_and_cores(lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
     from pileimg.parallel import cap_jobs
 
     assert cap_jobs(1000, 2, cores=2)[0] == 2 and "capped to 2" in cap_jobs(1000, 2, cores=2)[1]
     assert cap_jobs(1000, 50, cores=4) == (4, "capped to 4 worker(s) (4 core(s))")
     assert cap_jobs(3, 50, cores=4) == (3, "")
     assert cap_jobs(-1, 2, cores=8)[0] == 2
+    monkeypatch.setattr("pileimg.parallel.available_cores", lambda: 1)  # one core: no worker processes at all
     out = tmp_path / "many"
     rc = main(["profiles", str(lab / "seq"), str(lab / "seq2"), "--scene", str(lab / "scene.toml"), "--out", str(out),
                "--jobs", "1000"])
     assert rc == 0
-    assert "capped to" in capsys.readouterr().err
-    assert json.loads((out / "run.json").read_text())["parameters"]["jobs"] <= 2
+    assert "capped to 1 worker(s) (1 core(s))" in capsys.readouterr().err
+    assert json.loads((out / "run.json").read_text())["parameters"]["jobs"] == 1
 
 
 def test_simulate_jobs_capped(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
@@ -389,24 +396,41 @@ def test_second_run_into_a_locked_directory(tmp_path: Path, capsys: pytest.Captu
     assert main(["simulate", *SIM, "--out", str(out)]) == 0
 
 
-def test_concurrent_runs_never_mix(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def long_inputs(lab: Path) -> tuple[Path, Path]:
+    hs = HeapScene(width=240, height=180, h_m_cm=2.5, base_y_px=150.0, noise_sigma=2.0, blur_sigma_px=1.0)
+    imgs = [img for img, _ in render_sequence(hs, [0.1 * k for k in range(40)], seed=2)]
+    write_frames(imgs, lab / "longA", "f_{index:02d}.png")
+    write_frames(imgs[::-1], lab / "longB", "f_{index:02d}.png")
+    return lab / "longA", lab / "longB"
+
+
+@pytest.mark.parametrize("command", ["simulate", "profiles"])
+def test_concurrent_runs_never_mix(command: str, lab: Path, long_inputs: tuple[Path, Path], tmp_path: Path) -> None:
     out = tmp_path / "both"
-    cmd = [sys.executable, "-c", "import sys; from pileimg.cli import main; sys.exit(main(sys.argv[1:]))", "simulate",
-           "--size", "32", "--particles", "150", "--inject-every", "4", "--jobs", "1", "-q", "--out", str(out)]
-    procs = [subprocess.Popen([*cmd, "--seed", str(k), "--samples", str(k + 1)], stderr=subprocess.PIPE, text=True)
-             for k in (1, 2)]
+    head = [sys.executable, "-c", "import sys; from pileimg.cli import main; sys.exit(main(sys.argv[1:]))"]
+    if command == "simulate":
+        argvs = [["simulate", "--size", "32", "--particles", "150", "--inject-every", "4", "--jobs", "1", "--seed", str(k),
+                  "--samples", str(k + 1)] for k in (1, 2)]
+    else:
+        argvs = [["profiles", str(src), "--scene", str(lab / "scene.toml"), "--checkpoint-every", "2"] for src in long_inputs]
+    procs = [subprocess.Popen([*head, *a, "-q", "--out", str(out)], stderr=subprocess.PIPE, text=True) for a in argvs]
     results = [(p.wait(timeout=120), p.stderr.read() if p.stderr else "") for p in procs]
     for p in procs:
         if p.stderr:
             p.stderr.close()
-    codes = sorted(rc for rc, _ in results)
-    assert codes in ([0, 0], [0, 2]), results
+    assert sorted(rc for rc, _ in results) in ([0, 0], [0, 2]), results
     for rc, err in results:
-        if rc == 2:
-            assert "is in use by pid" in err and err.count("\n") == 1
+        if rc == 2:  # never a misleading ".partial/...: no such file"
+            assert "is in use by pid" in err and err.count("\n") == 1, err
     run = json.loads((out / "run.json").read_text())
-    lattices = sorted(p.name for p in out.glob("lattice_*.npz"))
-    assert len(lattices) == run["parameters"]["samples"]  # the files of one run, not a mix
+    if command == "simulate":
+        assert len(list(out.glob("lattice_*.npz"))) == run["parameters"]["samples"]  # one run's files, not a mix
+    else:
+        sample = run["parameters"]["sample"]
+        assert read_table(out / "profiles.csv")[1]["sample"] == sample
+        assert read_table(out / "surface.csv")[1]["sample"] == sample
+        assert len(read_table(out / "frames.csv")[0]) == 40
 
 
 # --- argparse and validation before the work ---------------------------------------------------------------------
