@@ -399,8 +399,9 @@ def _fit_coef(data: _FitInput, *, method: str, fit_h0: bool, wet: bool, B_fixed:
 
 def _group_index(groups: np.ndarray | pd.Categorical) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(groups.astype(str), return_inverse=True)`` by hashing: no fixed-width string copy of every row."""
+    uniques: Any
     if isinstance(groups, pd.Categorical):  # codes already (profile_groups): no hashing at all
-        codes, uniques = groups.codes, groups.categories
+        codes, uniques = np.asarray(groups.codes), groups.categories
     else:
         codes, uniques = pd.factorize(groups.ravel(), use_na_sentinel=False)
     text = np.array([str(u) for u in uniques], dtype=str)

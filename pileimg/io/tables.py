@@ -88,13 +88,13 @@ def _read_csv_typed(p: Path, skip: int, columns: list[str], dtypes: Mapping[str,
                 return None  # more rows than lines: quoted newlines; let pandas read it whole
             for c, arr in floats.items():
                 arr[pos:pos + m] = chunk[c].to_numpy()
-            for c, arr in codes.items():
+            for c, carr in codes.items():
                 col = chunk[c]
                 ids = np.array([cats[c].setdefault(v, len(cats[c])) for v in col.cat.categories], dtype=np.int32)
                 cc = col.cat.codes.to_numpy()
                 if (cc < 0).any():
                     return None  # an empty key: the untyped read reports it as it is
-                arr[pos:pos + m] = ids[cc]
+                carr[pos:pos + m] = ids[cc]
             pos += m
     except (ValueError, TypeError):
         return None
