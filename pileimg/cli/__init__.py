@@ -14,12 +14,13 @@ import importlib
 import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NoReturn
 
 from pileimg import __version__
 from pileimg.errors import PileimgError
 
-__all__ = ["main", "build_parser", "OneLineParser", "add_common", "add_output_policy", "show_progress"]
+__all__ = ["main", "build_parser", "OneLineParser", "add_common", "add_output_policy", "out_path", "show_progress"]
 
 log = logging.getLogger("pileimg")
 
@@ -35,6 +36,13 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         first = message.splitlines()[0] if message else "bad arguments"
         self.exit(EXIT_INPUT, f"{self.prog}: error: {first} (see '{self.prog} --help')\n")
+
+
+def out_path(text: str) -> Path:
+    """argparse type of an output path: an empty one is refused (``Path("")`` would be the current directory)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path; give a file or directory name")
+    return Path(text)
 
 
 # Options whose values may start with '-' (``--frames -5:``), which argparse takes for options.

@@ -20,7 +20,7 @@ import math
 import sys
 import warnings
 
-from pileimg.cli import add_common
+from pileimg.cli import add_common, out_path
 from pileimg.errors import InputError
 from pileimg.io.atomic import write_json_atomic
 from pileimg.io.tables import read_profiles
@@ -79,7 +79,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--by", choices=("sample", "time", "side"), default=None, help="fit each value of this column separately")
     p.add_argument("--bootstrap", type=int, default=0, metavar="B", help="bootstrap resamples for the uncertainties (default: 0)")
     p.add_argument("--seed", type=int, default=None, help="seed of the bootstrap")
-    p.add_argument("--json", dest="json_out", metavar="OUT.json", default=None,
+    p.add_argument("--json", dest="json_out", type=out_path, metavar="OUT.json", default=None,
                    help="write the result here (default: print it on stdout)")
     add_common(p)
     p.set_defaults(func=run_fit)

@@ -73,7 +73,7 @@ def parse_frames(text: str | None) -> tuple[int, int | None, int]:
 
 def register(subparsers: Any) -> None:
     """Add the ``profiles`` and ``analyze`` sub-commands."""
-    from pileimg.cli import add_common, add_output_policy
+    from pileimg.cli import add_common, add_output_policy, out_path
     from pileimg.surface import DEFAULT_METHOD, SUBPIXEL_METHODS
 
     for name, helptext, epilog in (
@@ -87,7 +87,7 @@ def register(subparsers: Any) -> None:
         p.add_argument("inputs", nargs="+", metavar="INPUT",
                        help="video (avi, mp4, mkv, mpg, dv, ...), image, image directory or multi-page TIFF")
         p.add_argument("--scene", required=True, metavar="TOML", help="scene file ([scene] px_per_cm, heap_brightness, ...)")
-        p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+        p.add_argument("--out", type=out_path, required=True, metavar="DIR", help="output directory (created)")
         p.add_argument("--frames", metavar="START:STOP:STEP", default=None,
                        help="frame selection by index, like a Python slice (default: all)")
         p.add_argument("--method", choices=SUBPIXEL_METHODS, default=DEFAULT_METHOD,

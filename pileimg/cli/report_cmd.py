@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pileimg.cli import add_common, add_output_policy, show_progress
+from pileimg.cli import add_common, add_output_policy, out_path, show_progress
 from pileimg.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -42,7 +42,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("report", help="build an HTML report from earlier run directories", epilog=_REPORT_EXAMPLES, formatter_class=fmt,
                        description="Build one self-contained HTML report (figures embedded) from the outputs of earlier runs, without recomputing.")
     p.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR", help="output directories of profiles/analyze/simulate/compare/bench")
-    p.add_argument("--out", type=Path, required=True, help="the HTML file to write")
+    p.add_argument("--out", type=out_path, required=True, help="the HTML file to write")
     p.add_argument("--title", default="pileimg report", help="page title")
     add_common(p)
     p.set_defaults(func=_report)
@@ -51,7 +51,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                        description="Run the same fitter on an experiment and a simulation; write a side-by-side table (γ, θ, l_e, r, c') with CIs and an overlay of δ(h), heights normalised by grain size.")
     p.add_argument("exp_dir", type=Path, metavar="EXP_DIR", help="output directory of 'pileimg analyze' (or 'profiles')")
     p.add_argument("sim_dir", type=Path, metavar="SIM_DIR", help="output directory of 'pileimg simulate'")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=out_path, required=True, help="output directory")
     p.add_argument("--model", choices=("dry", "wet", "both"), default="both", help="tail model(s) to fit (default both)")
     p.add_argument("--exp-grain-size", type=float, default=None, metavar="L_CM", help="experiment grain size in cm (default: from the run's scene)")
     p.add_argument("--bootstrap", type=int, default=200, metavar="B",
@@ -63,7 +63,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
     p = sub.add_parser("demo", help="run the whole flow on the bundled data_samples", epilog=_DEMO_EXAMPLES, formatter_class=fmt,
                        description="Analyse the bundled lead-sphere video, run a small simulation, compare them and write DIR/report.html.")
-    p.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory (default demo_out)")
+    p.add_argument("--out", type=out_path, default=Path("demo_out"), help="output directory (default demo_out)")
     p.add_argument("--seed", type=int, default=2024, help="seed of the demo simulation")
     add_output_policy(p)
     add_common(p)
@@ -71,7 +71,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
     p = sub.add_parser("bench", help="error-against-run-time tables of every method", epilog=_BENCH_EXAMPLES, formatter_class=fmt,
                        description="Run the fit, image and simulator benchmarks at a size that takes a few minutes; write CSV tables and PNG plots.")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=out_path, required=True, help="output directory")
     p.add_argument("--only", choices=("fit", "image", "sim"), action="append", help="run only these benchmarks (repeatable)")
     add_output_policy(p)
     add_common(p)

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 
-from pileimg.cli import add_common, add_output_policy, show_progress
+from pileimg.cli import add_common, add_output_policy, out_path, show_progress
 from pileimg.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -137,7 +137,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--resume", action="store_true", help="continue from the checkpoints in DIR (same parameters and seed)")
     r.add_argument("--max-memory", type=_memory_size, default=None, metavar="SIZE",
                    help="refuse runs estimated to need more memory than this (e.g. 8G; default: the memory available)")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--out", type=out_path, required=True, metavar="DIR", help="output directory")
     add_output_policy(p, resume=True)
     add_common(p)
     p.set_defaults(func=_run)

@@ -438,7 +438,8 @@ def test_concurrent_runs_never_mix(command: str, lab: Path, long_inputs: tuple[P
 @pytest.mark.parametrize(
     "argv",
     [[], ["simulat"], ["fit", "x.csv", "--gamma", "0"], ["fit", "x.csv", "--model", "drry"], ["profiles"],
-     ["simulate", "--size", "abc", "--out", "x"], ["report"], ["simulate", "--out", "x", "--max-memory", "lots"]],
+     ["simulate", "--size", "abc", "--out", "x"], ["report"], ["simulate", "--out", "x", "--max-memory", "lots"],
+     ["simulate", "--out", ""], ["fit", "x.csv", "--json", " "], ["report", "x", "--out", ""]],
 )
 def test_usage_errors_are_one_line(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
