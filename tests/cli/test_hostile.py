@@ -405,6 +405,32 @@ def long_inputs(lab: Path) -> tuple[Path, Path]:
     return lab / "longA", lab / "longB"
 
 
+def test_killed_profiles_run_resumes_to_the_same_outputs(lab: Path, long_inputs: tuple[Path, Path], tmp_path: Path) -> None:
+    src = long_inputs[0]
+    out = tmp_path / "killed"
+    argv = ["profiles", str(src), "--scene", str(lab / "scene.toml"), "--checkpoint-every", "1", "-q", "--out", str(out)]
+    (out / "old").mkdir(parents=True)
+    (out / "old" / "keep.txt").write_text("unrelated")
+    cmd = [sys.executable, "-c", "import sys; from pileimg.cli import main; sys.exit(main(sys.argv[1:]))", *argv]
+    state = stage_dir(out) / ".partial" / "state.csv"
+    with subprocess.Popen(cmd, stderr=subprocess.PIPE) as proc:
+        deadline = time.monotonic() + 60
+        while not state.exists():
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            assert time.monotonic() < deadline
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert not (out / "run.json").exists() and not (out / "profiles.csv").exists()  # nothing that looks like a result
+    assert main([*argv, "--resume"]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert any(r["stage"] == "resume" for r in run["stages_run"])
+    assert main(["profiles", str(src), "--scene", str(lab / "scene.toml"), "-q", "--out", str(tmp_path / "whole")]) == 0
+    for name in ("surface.csv", "profiles.csv", "frames.csv"):
+        pd.testing.assert_frame_equal(read_table(out / name)[0], read_table(tmp_path / "whole" / name)[0])
+    assert (out / "old" / "keep.txt").read_text() == "unrelated"
+
+
 @pytest.mark.parametrize("command", ["simulate", "profiles"])
 def test_concurrent_runs_never_mix(command: str, lab: Path, long_inputs: tuple[Path, Path], tmp_path: Path) -> None:
     out = tmp_path / "both"
