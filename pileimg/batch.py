@@ -130,7 +130,6 @@ def process_input(
     log_level: int | None = None,
     checkpoint_every: int | None = None,
     check_first: bool = True,
-    worker: bool = False,
 ) -> dict[str, Any]:
     """Run ``profiles`` or ``analyze`` on one input; errors come back as data (``ok=False``).
 
@@ -157,8 +156,6 @@ def process_input(
         Frames per checkpoint (default: about every 30 s).
     check_first : bool
         Check scene and options against the first frame before the work (:func:`preflight`).
-    worker : bool
-        Running in a worker process: exit when the parent dies (:func:`pileimg.parallel.die_with_parent`).
 
     Returns
     -------
@@ -168,10 +165,6 @@ def process_input(
     from pileimg.pipeline import ExtractOptions, run_analyze, run_profiles
     from pileimg.scene import load_scene
 
-    if worker:
-        from pileimg.parallel import die_with_parent
-
-        die_with_parent()
     if log_level is not None:
         logging.getLogger("pileimg").setLevel(log_level)
     source, out = str(source), str(out_dir)
@@ -291,12 +284,11 @@ def run_batch(
         if jobs == 1 or backend == "sequential":
             collect(process_input(s, scene_path, o, **kw) for s, o in zip(inputs, outs))
         else:
-            tasks = [joblib.delayed(process_input)(s, scene_path, o, worker=backend == "loky", **kw)
-                     for s, o in zip(inputs, outs)]
+            tasks = [joblib.delayed(process_input)(s, scene_path, o, **kw) for s, o in zip(inputs, outs)]
             if backend == "dask":
                 with joblib.parallel_config(backend="dask", client=client):
                     collect(joblib.Parallel(n_jobs=jobs, return_as="generator")(tasks))
-            else:
+            else:  # workers that exit with a killed parent
                 collect(joblib.Parallel(n_jobs=jobs, backend=loky_backend(), return_as="generator")(tasks))
     record.ran("batch", f"{len(outs)} inputs, {jobs} job(s), {backend} backend")
     # sub-directory names, not paths: the directory may be staged and moved (pileimg.io.outdir)

@@ -409,11 +409,7 @@ def staged_output(
     target = Path(path)
     created = not target.exists()
     check_out_dir(target, option=option)
-    lock = DirLock(target)
-    try:
-        lock.acquire()
-    except InputError:
-        raise
+    lock = DirLock(target).acquire()
     stage = Stage(path=target / _META / _STAGE if staging else target, target=target, command=command)
     info_path = target / _META / _STAGE_INFO
     keep_stage = False

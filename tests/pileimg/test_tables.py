@@ -101,3 +101,23 @@ def test_profile_labels_are_exact_for_large_step_counts():
 
     table = make_profile_table(np.ones(3), np.ones(3), time=np.array([1234567.0, 1234568.0, 0.25]), sample="s")
     assert list(profile_labels(table.data)) == ["s/1234567/right", "s/1234568/right", "s/0.25/right"]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["a", "b"]), st.sampled_from([0.0, 1.5]), st.sampled_from(["left", "right"]),
+                          st.sampled_from([0.5, 1.0, -0.0, 0.0]), st.sampled_from([2.0, 3.0])), min_size=0, max_size=30))
+def test_duplicate_count_equals_pandas(rows):
+    """The hashed count of repeated rows is the exact count (collisions are checked)."""
+    from pileimg.io.tables import count_duplicate_rows
+
+    df = validate_profile_frame(pd.DataFrame(rows, columns=list(COLUMNS)))
+    assert count_duplicate_rows(df) == int(df.duplicated().sum())
+
+
+def test_typed_csv_read_falls_back_to_name_the_bad_column(tmp_path):
+    p = tmp_path / "bad.csv"
+    p.write_text("# pileimg-meta: {}\nsample,time,side,h,x,extra\na,0,left,1.0,2.0,z\na,0,left,oops,2.0,z\n")
+    with pytest.raises(InputError, match="column 'h' has 1 non-numeric"):
+        read_profiles(p)
+    df, _ = read_table(p, columns=["h", "x"])
+    assert list(df.columns) == ["h", "x"]  # only the columns asked for

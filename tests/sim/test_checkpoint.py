@@ -143,3 +143,15 @@ def test_any_chunking_equals_simulate_and_conserves(p: float, g: float, eta: flo
     assert [(a.n_injected, a.step) for a in out.snapshots] == [(b.n_injected, b.step) for b in ref.snapshots]
     st_ = out.state
     assert st_.n_particles() == st_.counter("injected") - st_.counter("removed")
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.9, 0.0])
+def test_truncated_checkpoint_names_the_file_and_a_way_out(tmp_path, keep: float) -> None:
+    params = SimParams(L=16, particles=20, inject_every=4)
+    path = tmp_path / "ck.npz"
+    save_checkpoint(path, Checkpoint(SimState.new(16), params, 1, "fast", ()))
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+    with pytest.raises(InputError, match=r"ck\.npz.*without --resume"):
+        load_checkpoint(path)
+
