@@ -29,7 +29,7 @@ import pandas as pd
 
 from pileimg.errors import InputError
 
-__all__ = ["COLUMNS", "SIDES", "ProfileTable", "make_profile_table", "profile_labels", "time_label", "validate_profile_frame"]
+__all__ = ["COLUMNS", "SIDES", "ProfileTable", "make_profile_table", "profile_groups", "profile_labels", "time_label", "validate_profile_frame"]
 
 COLUMNS: tuple[str, ...] = ("sample", "time", "side", "h", "x")
 SIDES: tuple[str, ...] = ("left", "right")
@@ -51,6 +51,15 @@ class ProfileTable:
 
     data: pd.DataFrame
     meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # validated when built, so that a table without 'x' fails here, naming the column, not in a fit
+        if not isinstance(self.data, pd.DataFrame):
+            raise InputError(f"ProfileTable needs a pandas DataFrame, got {type(self.data).__name__}")
+        if not isinstance(self.meta, Mapping):
+            raise InputError(f"ProfileTable meta must be a dict, got {type(self.meta).__name__}")
+        if not _is_canonical(self.data):
+            object.__setattr__(self, "data", validate_profile_frame(self.data))
 
     @property
     def units(self) -> dict[str, str]:
@@ -84,10 +93,38 @@ class ProfileTable:
         return len(self.data)
 
 
+def _is_canonical(df: pd.DataFrame) -> bool:
+    """Whether *df* already has exactly :data:`COLUMNS` with the dtypes :func:`validate_profile_frame` gives."""
+    if tuple(df.columns) != COLUMNS:
+        return False
+    for c in ("sample", "side"):
+        if not isinstance(df[c].dtype, pd.CategoricalDtype):
+            return False
+    return all(df[c].dtype == np.float64 for c in ("time", "h", "x"))
+
+
+def _key(col: pd.Series, *, normalise: bool = False) -> pd.Categorical:
+    """A key column as a Categorical of strings (1-2 bytes a row, not one object per row)."""
+    if isinstance(col.dtype, pd.CategoricalDtype):
+        cats = list(col.cat.categories)
+        if (all(isinstance(t, str) and (not normalise or t == t.strip().lower()) for t in cats)
+                and cats == sorted(cats) and not col.isna().any()):
+            # already canonical values: keep the codes (1-2 bytes a row), just make the categories plain objects
+            return pd.Categorical.from_codes(col.cat.codes.to_numpy(), categories=pd.Index(cats, dtype=object))
+    codes, uniques = pd.factorize(col, use_na_sentinel=False)
+    labels = [str(u) for u in uniques]
+    if normalise:
+        labels = [t.strip().lower() for t in labels]
+    cats = sorted(set(labels))
+    remap = np.array([cats.index(t) for t in labels], dtype=np.intp)
+    return pd.Categorical.from_codes(remap[codes], categories=pd.Index(cats, dtype=object))
+
+
 def validate_profile_frame(df: pd.DataFrame, *, where: str = "profile table") -> pd.DataFrame:
     """Check and normalise a profile DataFrame.
 
-    Returns a new frame with exactly :data:`COLUMNS` in order and canonical dtypes.
+    Returns a new frame with exactly :data:`COLUMNS` in order and canonical dtypes:
+    ``sample`` and ``side`` categorical (strings), ``time``, ``h`` and ``x`` float64.
 
     Raises
     ------
@@ -97,23 +134,29 @@ def validate_profile_frame(df: pd.DataFrame, *, where: str = "profile table") ->
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:
         raise InputError(f"{where}: missing column(s) {', '.join(missing)} (need {', '.join(COLUMNS)})")
+    if not isinstance(df, pd.DataFrame):
+        raise InputError(f"{where}: expected a table (DataFrame), got {type(df).__name__}")
     out = pd.DataFrame(
         {
-            "sample": df["sample"].astype(str).to_numpy(),
+            "sample": _key(df["sample"]),
             "time": _numeric(df["time"], "time", where),
-            "side": df["side"].astype(str).str.strip().str.lower().to_numpy(),
+            "side": _key(df["side"], normalise=True),
             "h": _numeric(df["h"], "h", where),
             "x": _numeric(df["x"], "x", where),
-        }
+        },
+        copy=False,
     )
-    bad_side = sorted(set(out["side"]) - set(SIDES))
+    bad_side = sorted(set(out["side"].cat.categories) - set(SIDES))
     if bad_side:
         raise InputError(f"{where}: side must be 'left' or 'right', found {bad_side[0]!r}")
     return out
 
 
 def _numeric(col: pd.Series, name: str, where: str) -> np.ndarray:
-    values = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
+    if col.dtype == np.float64:
+        values = col.to_numpy()
+    else:
+        values = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
     bad = ~np.isfinite(values)
     if bad.any():
         raise InputError(f"{where}: column {name!r} has {int(bad.sum())} non-numeric, NaN or infinite value(s)")
@@ -168,6 +211,14 @@ def make_profile_table(
 def profile_labels(df: pd.DataFrame) -> np.ndarray:
     """The label ``"sample/time/side"`` of each row's profile (as :func:`pileimg.fit.fit_profiles` names them).
 
+    An object array of str, shape ``(len(df),)``, of :func:`profile_groups` (which takes the same *df*).
+    """
+    return np.asarray(profile_groups(df), dtype=object)
+
+
+def profile_groups(df: pd.DataFrame) -> pd.Categorical:
+    """:func:`profile_labels` as a Categorical: the labels once, a small integer code per row.
+
     Parameters
     ----------
     df : DataFrame
@@ -175,9 +226,40 @@ def profile_labels(df: pd.DataFrame) -> np.ndarray:
 
     Returns
     -------
-    ndarray of str, shape (len(df),)
+    pandas.Categorical, shape (len(df),)
     """
-    return (df["sample"].astype(str) + "/" + df["time"].map(time_label) + "/" + df["side"].astype(str)).to_numpy()
+    if len(df) == 0:
+        return pd.Categorical([], categories=pd.Index([], dtype=object))
+    # one label per profile, not per row: factorise the keys, format each distinct one once
+    cs, us = _codes(df["sample"])
+    ct, ut = pd.factorize(df["time"].to_numpy())
+    cd, ud = _codes(df["side"])
+    n_t, n_d = len(ut), len(ud)
+    # one integer per row, (sample * n_t + time) * n_d + side, computed in place (8 bytes a row)
+    combined = ct.astype(np.int64, copy=False)
+    del ct
+    combined += cs.astype(np.int64) * n_t
+    combined *= n_d
+    combined += cd
+    m = len(us) * n_t * n_d
+    if m <= max(1 << 16, 2 * len(df)):
+        present = np.flatnonzero(np.bincount(combined, minlength=m))
+        code_of = np.zeros(m, dtype=np.int64)
+        code_of[present] = np.arange(present.size)
+        np.take(code_of, combined, out=combined)
+        codes, uniques = combined, present
+    else:
+        codes, uniques = pd.factorize(combined)
+        del combined
+    names = [f"{us[u // (n_t * n_d)]}/{time_label(ut[(u // n_d) % n_t])}/{ud[u % n_d]}" for u in (int(v) for v in uniques)]
+    return pd.Categorical.from_codes(codes, categories=pd.Index(names, dtype=object), validate=False)
+
+
+def _codes(col: pd.Series) -> tuple[np.ndarray, Any]:
+    """Integer codes and distinct values of a key column (a categorical's own codes, without hashing)."""
+    if isinstance(col.dtype, pd.CategoricalDtype):
+        return col.cat.codes.to_numpy(), np.asarray(col.cat.categories, dtype=object)
+    return pd.factorize(col.to_numpy())
 
 
 def time_label(t: float) -> str:

@@ -22,7 +22,7 @@ import sys
 import warnings
 from typing import Any
 
-from pileimg.cli import add_common
+from pileimg.cli import add_common, out_path
 from pileimg.errors import InputError
 from pileimg.io.atomic import write_json_atomic
 from pileimg.io.tables import read_profiles
@@ -82,7 +82,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--by", choices=("sample", "time", "side"), default=None, help="fit each value of this column separately")
     p.add_argument("--bootstrap", type=int, default=0, metavar="B", help="bootstrap resamples for the uncertainties (default: 0)")
     p.add_argument("--seed", type=int, default=None, help="seed of the bootstrap")
-    p.add_argument("--json", dest="json_out", metavar="OUT.json", default=None,
+    p.add_argument("--json", dest="json_out", type=out_path, metavar="OUT.json", default=None,
                    help="write the result here (default: print it on stdout)")
     add_common(p)
     p.set_defaults(func=run_fit)
@@ -92,8 +92,14 @@ def run_fit(args: argparse.Namespace) -> int:
     """Run ``pileimg fit``; returns the exit code (errors are raised as PileimgError)."""
     from pileimg.fit import fit_profiles
 
+    from pileimg.io.outdir import check_out_file
+
     if args.bootstrap < 0:
         raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    if args.seed is not None and args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    if args.json_out:
+        check_out_file(args.json_out, option="--json")  # before the work, not after it
     params = {
         "profiles": str(args.profiles), "model": args.model, "gamma": args.gamma, "eta": args.eta,
         "grain_size": args.grain_size, "hmin": args.hmin, "method": args.method, "fit_h0": args.fit_h0,
