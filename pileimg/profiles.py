@@ -78,7 +78,7 @@ class ProfileTable:
     @property
     def n_profiles(self) -> int:
         """Number of distinct ``(sample, time, side)`` profiles."""
-        return int(self.data.groupby(list(_KEYS), observed=True).ngroups)
+        return int(len(profile_groups(self.data).categories))  # not a 3-key groupby: 8 bytes a row, not 30
 
     def select(self, **criteria: Any) -> "ProfileTable":
         """Rows whose columns equal the given values, e.g. ``select(side="right")``."""
@@ -238,7 +238,10 @@ def profile_groups(df: pd.DataFrame) -> pd.Categorical:
     # one integer per row, (sample * n_t + time) * n_d + side, computed in place (8 bytes a row)
     combined = ct.astype(np.int64, copy=False)
     del ct
-    combined += cs.astype(np.int64) * n_t
+    scaled = cs.astype(np.int64)
+    scaled *= n_t
+    combined += scaled
+    del scaled
     combined *= n_d
     combined += cd
     m = len(us) * n_t * n_d

@@ -101,8 +101,12 @@ class _Data:
                 sig = sig[keep] if isinstance(sig, np.ndarray) else sig
                 sig_h = sig_h[keep] if isinstance(sig_h, np.ndarray) else sig_h
         if labels.size > 1:
-            # Profiles emptied by hmin are dropped; renumber the rest.
-            present, gidx = np.unique(gidx, return_inverse=True)
+            # Profiles emptied by hmin are dropped; renumber the rest (counting, not sorting, n codes).
+            present = np.flatnonzero(np.bincount(gidx, minlength=labels.size))
+            if present.size < labels.size:
+                new_id = np.zeros(labels.size, dtype=np.intp)
+                new_id[present] = np.arange(present.size)
+                gidx = new_id[gidx]
             labels = labels[present]
         self.labels = [str(v) for v in labels]
         self.gidx = gidx.astype(np.intp, copy=False)

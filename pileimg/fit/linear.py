@@ -171,6 +171,8 @@ def within_fast(
     gidx: NDArray[np.intp] | None,
     G: int,
     w: NDArray[np.float64] | None,
+    *,
+    overwrite: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
     """Fast twin of :func:`within_solve` / :func:`within_cov`: semi-normal equations with refinement.
 
@@ -190,6 +192,8 @@ def within_fast(
     G : int
     w : ndarray, shape (n,), or None
         Weights; ``None`` means all equal to 1 (the caller scales the covariance).
+    overwrite : bool
+        Centre ``Xt`` in place (saves a ``(k, n)`` array; ``Xt`` is changed even when ``None`` is returned).
 
     Returns
     -------
@@ -214,7 +218,11 @@ def within_fast(
             Wg = np.array([W])
             mX = (Xt @ w) / W
             my = float(w @ y) / W
-        Zt = Xt - mX[:, None]
+        if overwrite:
+            Xt -= mX[:, None]
+            Zt = Xt
+        else:
+            Zt = Xt - mX[:, None]
         yc = y - my
         mX = mX[None, :]
         myv = np.array([my])
@@ -229,10 +237,12 @@ def within_fast(
             Wg = np.bincount(gidx, weights=w, minlength=G)
             mX = np.stack([np.bincount(gidx, weights=w * row, minlength=G) for row in Xt], axis=1) / Wg[:, None]
             myv = np.bincount(gidx, weights=w * y, minlength=G) / Wg
-        Zt = np.empty_like(Xt)
+        Zt = Xt if overwrite else np.empty_like(Xt)  # overwrite: centre Xt itself (the caller rebuilds it if needed)
+        row = np.empty(n)
         for i in range(k):
-            np.take(mX[:, i], gidx, out=Zt[i])
-            np.subtract(Xt[i], Zt[i], out=Zt[i])
+            np.take(mX[:, i], gidx, out=row)
+            np.subtract(Xt[i], row, out=Zt[i])
+        del row
         yc = myv[gidx]
         np.subtract(y, yc, out=yc)
     if w is None:
@@ -340,16 +350,21 @@ def linear_fit(
     if not wet:
         fixed["C"] = 0.0
     y = x - B_fixed * s if B_fixed is not None else x
-    Xt = np.empty((len(names), s.size))
-    for i, nm in enumerate(names):
-        if nm == "B":
-            Xt[i] = s
-        elif nm == "C":
-            np.multiply(s, s, out=Xt[i])
-        else:
-            np.log(s, out=Xt[i])
+
+    def design() -> NDArray[np.float64]:
+        Xt = np.empty((len(names), s.size))
+        for i, nm in enumerate(names):
+            if nm == "B":
+                Xt[i] = s
+            elif nm == "C":
+                np.multiply(s, s, out=Xt[i])
+            else:
+                np.log(s, out=Xt[i])
+        return Xt
+
     weighted = w_const is None
-    fast = within_fast(Xt, y, gidx if G > 1 else None, G, w if weighted else None)
+    # overwrite: the design is centred in place (10^7 points keep one (k, n) array, not two)
+    fast = within_fast(design(), y, gidx if G > 1 else None, G, w if weighted else None, overwrite=True)
     dof = s.size - G - len(names)
     notes: list[str] = []
     if fast is not None:
@@ -370,7 +385,7 @@ def linear_fit(
     else:
         if w is None:
             w = np.full(s.size, w_const)
-        X = Xt.T
+        X = design().T
         beta, A, resid = within_solve(X, y, gidx, G, w)
         chi2 = float(np.sum(w * resid * resid))
         s2 = noise_scale(chi2, dof, absolute_sigma, s.size, G + len(names), notes)
