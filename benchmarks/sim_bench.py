@@ -12,6 +12,11 @@ Tables returned by :func:`run` (``pileimg bench`` writes them as CSV):
     starts from the fast run's state half-way through (a grown heap), and **scaled per step**
     to the whole run (its cost per step does not depend on the heap); the fast kernel is
     timed on the same prefix too, and both prefixes must end in identical lattices.
+``jit``
+    Compile time of the kernels: a fresh process with an empty numba cache
+    (``NUMBA_CACHE_DIR`` set to a new folder) runs a tiny sample (cold: compiles and writes
+    the cache), then a second fresh process runs it again (warm: loads the cache). Import
+    time of ``sim.engine`` is reported apart.
 ``memory``
     Measured in a fresh process: peak traced allocations (tracemalloc) of one paper-size
     sample, the state's array bytes, the growth of the process's peak RSS during the sample
@@ -50,15 +55,17 @@ def _cpu_run(params: SimParams, seed: int, kernel: str = "fast") -> tuple[float,
     return time.process_time() - c0, time.perf_counter() - w0, out.state
 
 
-def paper_sample(quick: bool) -> pd.DataFrame:
-    """Fast kernel on a whole paper-size sample; dense on a prefix, scaled per step."""
+def paper_sample(quick: bool, repeats: int = 3) -> pd.DataFrame:
+    """Fast kernel on a whole paper-size sample (fastest of ``repeats``); dense on a prefix, scaled per step."""
     from sim.engine import advance
 
     n = 20_000 if quick else 80_000
     params = SimParams(L=512, particles=n, inject_every=8)
     seed = sample_seeds(2024, 1)[0]
     _cpu_run(SimParams(L=32, particles=50, inject_every=8), seed)  # JIT load outside the timing
-    cpu, wall, final = _cpu_run(params, seed)
+    runs = [_cpu_run(params, seed) for _ in range(repeats)]  # shared machine: report the fastest
+    cpu, wall, final = min(runs, key=lambda r: r[0])
+    cpus = sorted(r[0] for r in runs)
     total_steps = final.step
     # a grown heap half-way through, then the same prefix with both kernels
     mid = SimState.new(params.L)
@@ -74,7 +81,8 @@ def paper_sample(quick: bool) -> pd.DataFrame:
     identical = bool(np.array_equal(st_d.cells, st_f.cells) and np.array_equal(st_d.flags, st_f.flags))
     dense_total = dense_cpu / dense_steps * total_steps
     rows = [
-        {"method": "fast", "L": 512, "N": n, "steps": total_steps, "time_s": cpu, "wall_s": wall,
+        {"method": f"fast (fastest of {repeats}; all: {', '.join(f'{c:.2f}' for c in cpus)} s)", "L": 512, "N": n,
+         "steps": total_steps, "time_s": cpu, "wall_s": wall,
          "us_per_step": cpu / total_steps * 1e6, "timed_steps": total_steps, "extrapolated": False,
          "speedup_vs_fast": 1.0, "prefix_identical": identical},
         {"method": "dense", "L": 512, "N": n, "steps": total_steps, "time_s": dense_total, "wall_s": float("nan"),
@@ -118,6 +126,34 @@ st = out.state
 print(json.dumps({"cpu": cpu, "peak": peak, "rss0_kib": rss0, "rss1_kib": rss1, "reset": reset,
                   "state": st.cells.nbytes + st.flags.nbytes + st.counters.nbytes}))
 """
+
+
+_JIT_CHILD = """
+import json, time
+t0 = time.perf_counter()
+from sim.engine import simulate
+from sim.params import SimParams
+t1 = time.perf_counter()
+simulate(SimParams(L=32, particles=50, inject_every=8), seed=1)
+t2 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "first_simulate_s": t2 - t1}))
+"""
+
+
+def jit(quick: bool) -> pd.DataFrame:
+    """Cold (empty cache) and warm compile time of the kernels, each in a fresh process."""
+    import json
+    import os
+    import subprocess
+    import tempfile
+
+    rows = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("cold (empty cache)", "warm (cache written by the cold run)"):
+            out = subprocess.run([sys.executable, "-c", _JIT_CHILD], env=env, capture_output=True, text=True, check=True)
+            rows.append({"run": label, **json.loads(out.stdout.strip().splitlines()[-1])})
+    return pd.DataFrame(rows)
 
 
 def memory(quick: bool) -> pd.DataFrame:
@@ -220,25 +256,27 @@ def l_e_ci(quick: bool) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def run(quick: bool = False) -> dict[str, pd.DataFrame]:
-    """All simulator benchmark tables (see the module docstring)."""
-    return {
-        "paper_sample": paper_sample(quick),
-        "memory": memory(quick),
-        "scaling": scaling(quick),
-        "l_e_ci": l_e_ci(quick),
-    }
+TABLES = {"paper_sample": paper_sample, "jit": jit, "memory": memory, "scaling": scaling, "l_e_ci": l_e_ci}
+
+
+def run(quick: bool = False, only: tuple[str, ...] = ()) -> dict[str, pd.DataFrame]:
+    """The simulator benchmark tables (see the module docstring); ``only`` picks some by name."""
+    unknown = sorted(set(only) - set(TABLES))
+    if unknown:
+        raise SystemExit(f"unknown table(s): {', '.join(unknown)} (choose from {', '.join(TABLES)})")
+    return {name: fn(quick) for name, fn in TABLES.items() if not only or name in only}
 
 
 def main(argv: list[str] | None = None) -> int:
     """Print every table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
+    ap.add_argument("--only", default="", help="comma-separated table names (default: all)")
     args = ap.parse_args(argv)
     pd.set_option("display.width", 200)
     pd.set_option("display.max_columns", 20)
     t0 = time.perf_counter()
-    tables = run(quick=args.quick)
+    tables = run(quick=args.quick, only=tuple(t for t in args.only.split(",") if t))
     for name, df in tables.items():
         print(f"\n== {name} ==")
         print(df.to_string(index=False, float_format=lambda v: f"{v:.4g}"))

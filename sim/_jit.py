@@ -1,8 +1,16 @@
 """All numba JIT options (for ``numba.jit``) of the simulator, in one place.
 
-``cache=True`` keeps compiled kernels on disk between runs; ``nogil=True`` lets threads run
-samples side by side. Kernels are deterministic single-threaded loops (no ``parallel``), so
-results never depend on the numba thread count.
+``cache=True`` keeps compiled kernels on disk between runs (next to the sources, or under
+``NUMBA_CACHE_DIR``); ``nogil=True`` lets threads run samples side by side. Kernels are
+deterministic single-threaded loops (no ``parallel``), so results never depend on the numba
+thread count.
+
+``_nrt=False`` compiles without numba's reference-counted runtime. The fast kernel is a loop
+over phase helpers that receive tuples of arrays; with the runtime on, every call increfs
+and decrefs each array of those tuples (atomic operations), which more than doubled the run
+time of a paper-size sample (measured: 4.1 s against 1.5 s). No kernel allocates an array
+(the caller passes all scratch arrays), so the runtime is not needed; a kernel that did
+allocate would fail to compile, loudly.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ class _JitOptions(TypedDict):
     nopython: bool
     cache: bool
     nogil: bool
+    _nrt: bool
 
 
-JIT: _JitOptions = dict(nopython=True, cache=True, nogil=True)
+JIT: _JitOptions = dict(nopython=True, cache=True, nogil=True, _nrt=False)

@@ -44,7 +44,6 @@ class Prepared:
     params: SimParams
     L: int
     nbr: np.ndarray  # int32 (6, L*L), -1 outside
-    nbr_site_major: np.ndarray  # int32 (L*L, 6), the same (the fast kernel's cache-friendly layout)
     inbox: np.ndarray  # bool (6, L*L)
     safe_nbr: np.ndarray  # int32 (6, L*L), outside -> 0 (masked by inbox)
     refl: np.ndarray  # int8 (6, L*L)
@@ -54,24 +53,27 @@ class Prepared:
     redist_rule: int
     wet_rule: int
     g_up: float
+    eta_event: float  # wet_kappa * eta, the wet rule's event probability
 
 
 @functools.lru_cache(maxsize=8)
 def _geometry(L: int, side_walls: str) -> tuple[np.ndarray, ...]:
+    from sim.kernels import geometry_codes
+
     nbr = lat.neighbour_table(L)
     refl = lat.reflection_table(L, side_walls)
     inbox = nbr >= 0
     safe = np.where(inbox, nbr, 0).astype(np.int32)
-    nbr_sm = np.ascontiguousarray(nbr.T)
-    for a in (nbr, refl, inbox, safe, nbr_sm):
+    geo, offs = geometry_codes(nbr, L)
+    for a in (nbr, refl, inbox, safe, geo, offs):
         a.setflags(write=False)
-    return nbr, refl, inbox, safe, nbr_sm
+    return nbr, refl, inbox, safe, geo, offs
 
 
 @functools.lru_cache(maxsize=8)
 def prepare(params: SimParams) -> Prepared:
     """Neighbour and reflection tables, the compiled collision table and resolved options."""
-    nbr, refl, inbox, safe, nbr_sm = _geometry(params.L, params.side_walls)
+    nbr, refl, inbox, safe, _geo, _offs = _geometry(params.L, params.side_walls)
     j, i = lat.source_site(params.L)
     sites = np.arange(params.L * params.L, dtype=np.int64)
     sites.setflags(write=False)
@@ -79,7 +81,6 @@ def prepare(params: SimParams) -> Prepared:
         params=params,
         L=params.L,
         nbr=nbr,
-        nbr_site_major=nbr_sm,
         inbox=inbox,
         safe_nbr=safe,
         refl=refl,
@@ -89,7 +90,37 @@ def prepare(params: SimParams) -> Prepared:
         redist_rule=REDISTRIBUTION_RULES[params.redistribution],
         wet_rule=WET_BLOCKING_RULES[params.wet_blocking],
         g_up=params.g_up_value,
+        eta_event=params.eta_event,
     )
+
+
+@functools.lru_cache(maxsize=8)
+def _kernel_inputs(params: SimParams) -> tuple:
+    """The fast kernel's parameter and table tuples (``sim.kernels.KernelParams``, ``KernelTables``)."""
+    from sim import kernels
+
+    prep = prepare(params)
+    _nbr, refl, _inbox, _safe, geo, offs = _geometry(params.L, params.side_walls)
+    prm = kernels.KernelParams(
+        L=prep.L,
+        source=prep.source,
+        n_particles=params.particles,
+        inject_every=params.inject_every,
+        p=float(params.p),
+        g=float(params.g),
+        eta=float(params.eta),
+        eta_event=float(prep.eta_event),
+        s_steer=float(params.s),
+        g_up=float(prep.g_up),
+        redist_rule=prep.redist_rule,
+        wet_rule=prep.wet_rule,
+        supported_join=bool(params.supported_rest_joins_heap),
+        max_hops=params.max_hops,
+    )
+    t = prep.table
+    tab = kernels.KernelTables(geo=geo, offs=offs, refl=refl, n_out=t.n_out, out_cell=t.out_cell,
+                               out_extra=t.out_extra, cum=t.cum)
+    return prm, tab
 
 
 def _check_state(state: SimState, params: SimParams) -> None:
@@ -119,7 +150,7 @@ def _run_fast(
 
     params = prep.params
     scalars = np.array([state.step, state.next_injection, kernels.STATUS_OK], dtype=np.int64)
-    t = prep.table
+    prm, tab = _kernel_inputs(params)
     done = kernels.fast_advance(
         state.cells.reshape(-1),
         state.flags.reshape(-1),
@@ -127,25 +158,8 @@ def _run_fast(
         scalars,
         int(n_steps),
         np.uint64(seed),
-        prep.nbr_site_major,
-        prep.refl,
-        prep.L,
-        prep.source,
-        params.particles,
-        params.inject_every,
-        float(params.p),
-        float(params.g),
-        float(params.eta),
-        float(params.s),
-        float(prep.g_up),
-        t.n_out,
-        t.out_cell,
-        t.out_extra,
-        t.cum,
-        prep.redist_rule,
-        prep.wet_rule,
-        bool(params.supported_rest_joins_heap),
-        params.max_hops,
+        prm,
+        tab,
         bool(stop_when_done),
         int(stop_at_injected),
     )

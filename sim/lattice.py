@@ -23,6 +23,23 @@ import numpy as np
 
 from pileimg.errors import InputError
 from pileimg.io.files import load_npz, save_npz
+from sim._bits import (  # one definition, shared with the kernels
+    BLOCKED,
+    BOTTOM,
+    C_BLOCKED,
+    C_FREESTOP,
+    C_GRAVITY,
+    C_HEAPCOLL,
+    C_HOPS,
+    C_INJECTED,
+    C_PLATESTOP,
+    C_REMOVED,
+    C_WAITS,
+    COUNTERS,
+    HEAP,
+    MOVING_MASK,
+    REST,
+)
 
 __all__ = [
     "REST",
@@ -41,25 +58,6 @@ __all__ = [
     "popcount7",
 ]
 
-REST = 64
-MOVING_MASK = 63
-HEAP = 1
-BLOCKED = 2
-BOTTOM = 4
-
-#: Names of ``SimState.counters``, in order.
-COUNTERS = (
-    "injected",
-    "removed",
-    "injection_waits",
-    "hops",
-    "heap_collisions",
-    "free_stops",
-    "plate_stops",
-    "blocked",
-    "gravity_releases",
-)
-C_INJECTED, C_REMOVED, C_WAITS, C_HOPS, C_HEAPCOLL, C_FREESTOP, C_PLATESTOP, C_BLOCKED, C_GRAVITY = range(9)
 
 #: Removed by an open side wall (code in ``reflection_table``).
 REMOVE = -1

@@ -71,7 +71,12 @@ class SimParams:
         Name of the redistribution target rule in ``sim.rules.REDISTRIBUTION_RULES``.
     wet_blocking : str
         Name of the wet-sand blocking rule in ``sim.rules.WET_BLOCKING_RULES`` (acts only when
-        eta > 0): ``"landing"`` (default, MODEL.md step 10) or ``"contact"``.
+        eta > 0): ``"landing"`` (default, MODEL.md step 10), ``"contact"``, ``"collision"``
+        or ``"contact-mark"``. Every rule keeps the blocking on landing with probability eta;
+        the others add one event with probability ``wet_kappa * eta`` (see ``sim.rules``).
+    wet_kappa : float
+        The one dimensionless constant of the wet rule: its event probability is
+        ``wet_kappa * eta`` (<= 1). Default 1; ``"landing"`` has no event and ignores it.
     supported_rest_joins_heap : bool
         Reconstructed rule 11: a non-heap rest particle whose two lower neighbours are rest
         particles (or walls), or that lies on the plate, joins the heap.
@@ -93,6 +98,7 @@ class SimParams:
     collision_table: str = "reconstructed"
     redistribution: str = "uniform-free"
     wet_blocking: str = "landing"
+    wet_kappa: float = 1.0
     supported_rest_joins_heap: bool = True
     max_hops: int = 10**6
     max_steps: int | None = None
@@ -128,6 +134,12 @@ class SimParams:
             raise InputError(
                 f"wet_blocking must be one of {tuple(WET_BLOCKING_RULES)}, got {self.wet_blocking!r}"
             )
+        if isinstance(self.wet_kappa, bool) or not isinstance(self.wet_kappa, numbers.Real) or not (
+            math.isfinite(float(self.wet_kappa)) and float(self.wet_kappa) >= 0.0
+        ):
+            raise InputError(f"wet_kappa must be a finite number >= 0, got {self.wet_kappa!r}")
+        if self.eta_event > 1.0:
+            raise InputError(f"wet_kappa * eta must be <= 1 (a probability), got {self.eta_event}")
         if not isinstance(self.supported_rest_joins_heap, bool):
             raise InputError(f"supported_rest_joins_heap must be true or false, got {self.supported_rest_joins_heap!r}")
         _check_int("max_hops", self.max_hops, 1, (1 << 31) - 1)
@@ -138,6 +150,13 @@ class SimParams:
     def g_up_value(self) -> float:
         """The steering probability of upward movers (g when ``g_up`` is None)."""
         return float(self.g if self.g_up is None else self.g_up)
+
+    @property
+    def eta_event(self) -> float:
+        """The wet rule's event probability ``wet_kappa * eta`` (0 for ``"landing"``)."""
+        if self.wet_blocking == "landing":
+            return 0.0
+        return float(self.wet_kappa) * float(self.eta)
 
     @property
     def max_steps_value(self) -> int:

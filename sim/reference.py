@@ -27,10 +27,13 @@ where the spec fixes one (redistribution, in increasing site index).
    compiled collision table (``sim.rules``); with u(P_COLLIDE) the outcome is the first whose
    cumulative probability exceeds u. Particles that stop beyond the one rest bit become extra
    rest particles of kind "free".
-   5b. [10, option ``wet_blocking="contact"``, eta > 0] A site without a rest particle that
-   holds moving particles and has a heap particle as a lower neighbour (decided on the lattice
-   as it is now): if u(``sim.rules.P_STICK``) < eta its mover with the lowest k stops there
-   and joins the heap, blocked (counter ``blocked``).
+   4b. [10, option ``wet_blocking="collision"``] Each site where sub-step 4 stopped movers:
+   its heap particle, if not blocked, becomes blocked if u(``P_EVENT``) < kappa * eta.
+   5b. [10, options ``wet_blocking="contact"``, ``"contact-mark"``] A site without a rest
+   particle that holds moving particles and has a heap particle as a lower neighbour (decided
+   on the lattice as it is now) draws u(``P_STICK``) < kappa * eta. "contact": its mover with
+   the lowest k stops there and joins the heap, blocked. "contact-mark": its lower heap
+   neighbours (k = 4, 5) become blocked. Counter ``blocked`` counts newly blocked particles.
 6. [7] Bottom plate. A particle in row 0 moving along k = 4 or 5 (in this order) is stopped
    with probability p (u(P_PLATE + k - 4) < p): it becomes the site's rest particle, a heap
    particle sustained by the bottom, or, if the site already has one, an extra of kind "plate".
@@ -68,7 +71,7 @@ import numpy as np
 from pileimg.errors import InputError
 from sim import lattice as lat
 from sim import rng
-from sim.rules import P_STICK
+from sim._bits import P_EVENT, P_STICK
 
 if TYPE_CHECKING:
     from sim.engine import Prepared
@@ -79,6 +82,8 @@ _KIND_HEAPCOLL, _KIND_FREE, _KIND_PLATE = 0, 1, 2
 # redistribution rule codes (sim.rules.REDISTRIBUTION_RULES): preferred directions, and the blind walk
 _PREFERRED = {1: (0, 3, 4, 5), 2: (0, 1, 2, 3)}
 _BLIND_WALK = 3
+# wet rule codes (sim.rules.WET_BLOCKING_RULES)
+_W_CONTACT, _W_COLLISION, _W_CONTACT_MARK = 1, 2, 3
 # lowest set bit of a 6-bit mover mask (the mover that sticks under wet_blocking="contact")
 _LOWBIT = np.array([m & -m for m in range(64)], dtype=np.uint8)
 
@@ -204,6 +209,13 @@ def dense_step(state: lat.SimState, prep: Prepared, seed: int) -> None:
     n_heapcoll[hit] = lat.popcount7[moving[hit]]
     c[hit] = lat.REST
     cnt[lat.C_HEAPCOLL] += int(n_heapcoll.sum())
+    if prep.wet_rule == _W_COLLISION and prep.eta_event > 0.0:  # the heap particle that is hit gets blocked
+        cand = hit & ((f & lat.BLOCKED) == 0)
+        u = np.ones(c.shape)
+        u[cand] = rng.uniform_array(seed, t, sites[cand], P_EVENT)
+        mark = cand & (u < prep.eta_event)
+        f[mark] |= np.uint8(lat.BLOCKED)
+        cnt[lat.C_BLOCKED] += int(mark.sum())
 
     # 5. free collisions at sites without a heap particle
     table = prep.table
@@ -219,17 +231,27 @@ def dense_step(state: lat.SimState, prep: Prepared, seed: int) -> None:
         c[cand] = new
         n_free[cand] = extra
 
-    # 5b. wet "contact" rule: a mover on a free site above a heap particle sticks, blocked
-    if prep.wet_rule == 1 and params.eta > 0.0:
+    # 5b. wet "contact" rules: a mover on a free site above a heap particle sticks, blocked,
+    # or ("contact-mark") blocks the heap particles below it
+    if prep.wet_rule in (_W_CONTACT, _W_CONTACT_MARK) and prep.eta_event > 0.0:
         rest = (c & lat.REST) != 0
         heap = rest & ((f & lat.HEAP) != 0)
         cand = ((c & lat.MOVING_MASK) != 0) & ~rest & (_lower(prep, heap, 4) | _lower(prep, heap, 5))
         u = np.ones(c.shape)
         u[cand] = rng.uniform_array(seed, t, sites[cand], P_STICK)
-        stick = cand & (u < params.eta)
-        c[stick] = (c[stick] & ~_LOWBIT[c[stick] & lat.MOVING_MASK]) | np.uint8(lat.REST)
-        f[stick] = lat.HEAP | lat.BLOCKED
-        cnt[lat.C_BLOCKED] += int(stick.sum())
+        stick = cand & (u < prep.eta_event)
+        if prep.wet_rule == _W_CONTACT:
+            c[stick] = (c[stick] & ~_LOWBIT[c[stick] & lat.MOVING_MASK]) | np.uint8(lat.REST)
+            f[stick] = lat.HEAP | lat.BLOCKED
+            cnt[lat.C_BLOCKED] += int(stick.sum())
+        else:
+            mark = np.zeros(c.shape, bool)
+            for k in (4, 5):
+                below = prep.nbr[k, stick]
+                mark[below[below >= 0]] = True
+            mark &= heap & ((f & lat.BLOCKED) == 0)
+            f[mark] |= np.uint8(lat.BLOCKED)
+            cnt[lat.C_BLOCKED] += int(mark.sum())
 
     # 6. bottom plate: stop with probability p (reflection happens in propagation)
     n_plate = np.zeros(c.shape, np.int64)

@@ -20,6 +20,7 @@ import numbers
 import numpy as np
 
 from pileimg.errors import InputError
+from sim._bits import P_BLOCK, P_COLLIDE, P_GRAVITY, P_PLATE, P_REDIST, P_STEER  # purposes: one definition
 
 __all__ = [
     "uniform",
@@ -46,13 +47,6 @@ M1 = 0xBF58476D1CE4E5B9
 M2 = 0x94D049BB133111EB
 INV53 = 2.0**-53
 
-# purposes: small codes; the redistribution and blocking numbers carry (extra index, hop) above bit 8
-P_GRAVITY = 1
-P_STEER = 2  # + k, k = 0..5
-P_COLLIDE = 8
-P_PLATE = 9  # + (k - 4), k = 4, 5
-P_REDIST = 16
-P_BLOCK = 17
 
 
 def redistribution_purpose(extra: int, hop: int) -> int:

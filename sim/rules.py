@@ -37,21 +37,33 @@ The redistribution target rules (MODEL.md step 6) are named in ``REDISTRIBUTION_
     neighbours with probability 1/6 and walks into the heap with probability 1/2, from where
     it comes out at an empty site next to the surface.
 
-The wet-sand blocking rules (MODEL.md step 10) are named in ``WET_BLOCKING_RULES``:
+The wet-sand blocking rules (MODEL.md step 10) are named in ``WET_BLOCKING_RULES``. Every
+rule keeps MODEL.md's blocking on landing (probability eta); the others add one *event* at
+which a particle is blocked with probability ``kappa * eta`` (``SimParams.wet_kappa``, one
+dimensionless constant per rule, the same for every eta). Motivation: the paper's argument
+for eq. (5), rho0 = c' eta h, needs rho0 ∝ eta Phi, i.e. blocking that acts on the passing
+flux Phi. Under ``"landing"`` only particles that hit the heap can be blocked, and a particle
+sliding down a 60° facet touches the heap only at kinks (about Phi rho ∝ const such events
+per unit height), so rho0 cannot grow with h.
 
 ``"landing"`` (default)
     a particle that joins the heap after a heap collision is blocked with probability eta
-    when it lands (MODEL.md step 10 as written).
+    when it lands (MODEL.md step 10 as written). No event, kappa unused.
 ``"contact"``
-    as ``"landing"``, and in addition a moving particle on a site without a rest particle
-    that has a heap particle as a lower neighbour (a particle sliding along the heap surface)
-    sticks there with probability eta per step: it stops and joins the heap, blocked.
-    Motivation: the paper's argument for eq. (5), rho0 = c' eta h, assumes rho0 ∝ eta Phi,
-    i.e. that every particle of the flux Phi passing height h may be blocked there. Under
-    ``"landing"`` only particles that hit the heap can be blocked, and a particle sliding down
-    a 60° facet touches the heap only at kinks (about Phi rho ∝ const such events per unit
-    height), so rho0 cannot grow with h. ``"contact"`` counts the sliding contact with the
-    surface as the paper's "collision with the heap".
+    in addition, a moving particle on a site without a rest particle that has a heap
+    particle as a lower neighbour (a particle sliding along the heap surface) sticks there
+    with probability kappa * eta per step: it stops and joins the heap, blocked. The event is
+    a step of sliding contact, so the number of events grows with the path length (∝ Phi).
+``"collision"``
+    in addition, at each heap collision (a mover enters a site holding a heap particle) the
+    heap particle that is hit becomes blocked with probability kappa * eta. The event is the
+    collision itself, as for ``"landing"``, but it blocks the surface particle that was hit
+    instead of the arriving one.
+``"contact-mark"``
+    in addition, the slider of ``"contact"`` does not stop: with probability kappa * eta per
+    step the heap particles under it (its lower neighbours) become blocked. The event is the
+    same step of sliding contact; it blocks surface particles in proportion to the flux that
+    passes over them, without adding particles at the surface.
 
 ``benchmarks/sim_variants.py`` measures the capture probability at an isolated kink and the
 tail of paper-size heaps for each rule (``docs/simulator.md``, "Variants closer to the paper").
@@ -62,6 +74,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from sim._bits import P_STICK, REST
 
 __all__ = [
     "COLLISION_TABLES",
@@ -74,7 +88,7 @@ __all__ = [
 ]
 
 MAX_OUTCOMES = 3
-_REST = 64
+_REST = REST
 
 # fmt: off
 _PAIR_AND_TRIPLE = (
@@ -103,11 +117,7 @@ COLLISION_TABLES: dict[str, tuple] = {
 REDISTRIBUTION_RULES: dict[str, int] = {"uniform-free": 0, "free-not-up": 1, "free-not-down": 2, "blind-walk": 3}
 
 #: Wet-sand blocking rules by name -> the code the kernels use.
-WET_BLOCKING_RULES: dict[str, int] = {"landing": 0, "contact": 1}
-
-#: Random-number purpose of the "contact" sticking draw (one per site and step); its low byte
-#: differs from every purpose of ``sim.rng`` (those are < 16, or 16/17 plus multiples of 256).
-P_STICK = 18
+WET_BLOCKING_RULES: dict[str, int] = {"landing": 0, "contact": 1, "collision": 2, "contact-mark": 3}
 
 
 @dataclass(frozen=True)

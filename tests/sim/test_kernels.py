@@ -45,6 +45,7 @@ def _params(draw, L):
         collision_table=draw(st.sampled_from(sorted(COLLISION_TABLES))),
         redistribution=draw(st.sampled_from(sorted(REDISTRIBUTION_RULES))),
         wet_blocking=draw(st.sampled_from(sorted(WET_BLOCKING_RULES))),
+        wet_kappa=draw(st.one_of(st.just(1.0), st.floats(0.0, 1.0))),
         supported_rest_joins_heap=draw(st.booleans()),
     )
 
@@ -432,9 +433,52 @@ def test_contact_blocking_sticks_a_particle_sliding_on_the_heap(kernel):
         assert s.cells[1, 7] == (0 if stuck else 1 << 0)
 
 
+@pytest.mark.parametrize("rule", ["collision", "contact-mark"])
+def test_fast_equals_dense_with_event_blocking(rule):
+    params = SimParams(L=32, particles=300, inject_every=2, eta=0.1, wet_kappa=2.5, p=0.3,
+                       wet_blocking=rule)
+    end = _run_both(params, seed=2**41 + WET_BLOCKING_RULES[rule], n_steps=800, every=20)
+    assert end.counter("blocked") > 0
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_collision_rule_blocks_the_heap_particle_that_is_hit(kernel):
+    base = [(0, i, lat.REST, lat.HEAP | lat.BOTTOM) for i in range(16)]
+    for kappa, marked in ((1.0, True), (0.0, False)):
+        # a particle moving -x sits on the heap site (0, 8): it stops; the hit particle is blocked
+        s = _place(16, *base, (0, 8, lat.REST | (1 << 3), lat.HEAP | lat.BOTTOM))
+        params = _params_no_inject(eta=1.0, wet_kappa=kappa, wet_blocking="collision", g=1e-9)
+        advance(s, params, 1, seed=4, kernel=kernel)
+        assert bool(s.flags[0, 8] & lat.BLOCKED) == marked
+        assert s.counter("blocked") == int(marked) + 1  # + the extra, blocked on landing (eta = 1)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_contact_mark_blocks_the_heap_particles_under_a_slider(kernel):
+    base = [(0, i, lat.REST, lat.HEAP | lat.BOTTOM) for i in range(16)]
+    # (1, 6) moves +x above the heap row: its lower neighbours (0, 6), (0, 7) get blocked
+    items = (*base, (1, 6, 1 << 0, 0), (5, 6, 1 << 0, 0))
+    for kappa, marked in ((1.0, True), (0.0, False)):
+        s = _place(16, *items)
+        params = _params_no_inject(eta=1.0, wet_kappa=kappa, wet_blocking="contact-mark", s=0.0, g_up=0.0)
+        advance(s, params, 1, seed=3, kernel=kernel)
+        blocked = {int(i) for i in np.flatnonzero(s.flags[0] & lat.BLOCKED)}
+        assert blocked == ({6, 7} if marked else set())
+        assert s.counter("blocked") == len(blocked) and s.cells[1, 7] == 1 << 0  # the slider moves on
+
+
+def test_wet_kappa_times_eta_must_be_a_probability():
+    with pytest.raises(InputError, match="wet_kappa"):
+        SimParams(L=16, particles=1, eta=0.5, wet_kappa=3.0, wet_blocking="contact")
+    with pytest.raises(InputError, match="wet_kappa"):
+        SimParams(L=16, particles=1, wet_kappa=-1.0)
+    assert SimParams(L=16, particles=1, eta=0.5, wet_kappa=3.0).eta_event == 0.0  # "landing" has no event
+
+
 def test_stick_purpose_differs_from_every_sim_rng_purpose():
-    from sim import kernels, rng
+    from sim import _bits, kernels, rng
 
     low_bytes = {rng.P_GRAVITY, rng.P_COLLIDE, rng.P_PLATE, rng.P_PLATE + 1, rng.P_REDIST, rng.P_BLOCK}
     low_bytes |= {rng.P_STEER + k for k in range(6)}
     assert P_STICK not in low_bytes and P_STICK < 256 and kernels._P_STICK == P_STICK
+    assert _bits.P_EVENT not in low_bytes | {P_STICK} and _bits.P_EVENT < 256

@@ -52,15 +52,23 @@ def test_purposes_of_redistribution_do_not_collide():
     assert len(codes) == 16 * 200 + 16 + 4 + 6
 
 
-def test_kernel_constants_match_the_plain_modules():
+def test_kernel_constants_come_from_one_module():
+    from sim import _bits, reference, rules
+
     assert (kernels._REST, kernels._HEAP, kernels._BLOCKED, kernels._BOTTOM) == (
         lattice.REST, lattice.HEAP, lattice.BLOCKED, lattice.BOTTOM,
-    )
+    ) == (_bits.REST, _bits.HEAP, _bits.BLOCKED, _bits.BOTTOM)
     assert (kernels._P_GRAVITY, kernels._P_STEER, kernels._P_COLLIDE, kernels._P_PLATE, kernels._P_REDIST,
             kernels._P_BLOCK) == (rng.P_GRAVITY, rng.P_STEER, rng.P_COLLIDE, rng.P_PLATE, rng.P_REDIST, rng.P_BLOCK)
     assert (kernels._C_INJECTED, kernels._C_REMOVED, kernels._C_WAITS, kernels._C_HOPS, kernels._C_HEAPCOLL,
             kernels._C_FREESTOP, kernels._C_PLATESTOP, kernels._C_BLOCKED, kernels._C_GRAVITY) == tuple(
         lattice.COUNTERS.index(n) for n in lattice.COUNTERS)
+    assert rules.P_STICK is _bits.P_STICK and reference.P_EVENT is _bits.P_EVENT
+    # the bit layout module imports nothing (numba freezes these values into the kernels)
+    from pathlib import Path
+
+    src = Path(_bits.__file__).read_text()
+    assert [ln for ln in src.splitlines() if ln.startswith(("import ", "from "))] == ["from __future__ import annotations"]
 
 
 @pytest.mark.parametrize("bad", [-1, 2**64, 1.5, "7", True, None])
