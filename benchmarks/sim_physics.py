@@ -160,6 +160,16 @@ def analyse(name: str, ens: EnsembleResult) -> tuple[dict, pd.DataFrame, pd.Data
     return row, kinks, shift
 
 
+def write_csv_tables(tables: dict[str, pd.DataFrame], out: Path, prefix: str, command: str) -> None:
+    """Write each non-empty table as ``out/<prefix>_<name>.csv`` (object columns as text)."""
+    from pileimg.io.tables import write_table
+
+    for name, df in tables.items():
+        if len(df):
+            write_table(df.astype({c: str for c in df.columns if df[c].dtype == object}), out / f"{prefix}_{name}.csv",
+                        meta={"command": command})
+
+
 def run(quick: bool = False, n_jobs: int = 2) -> dict[str, pd.DataFrame]:
     """All physics tables (see the module docstring)."""
     L, N = (256, 20_000) if quick else (512, 80_000)

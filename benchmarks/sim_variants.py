@@ -54,20 +54,24 @@ from sim.rules import REDISTRIBUTION_RULES
 KINK_L, KINK_X0, KINK_M = 64, 40, 16
 
 
-def kink_state(L: int = KINK_L, x0: int = KINK_X0, m: int = KINK_M) -> tuple[lat.SimState, int]:
+def kink_state(L: int = KINK_L, x0: int = KINK_X0, m: int | tuple[int, ...] = KINK_M) -> tuple[lat.SimState, int]:
     """A 60° right facet (row j filled up to column x0 - ceil(j/2)) with rows j < m one site longer.
 
-    Returns the state and the kink site K (the outermost site of row m - 1).
+    *m* may be a tuple: rows j < m_i get one more site for each m_i (stacked layers, one kink
+    at the top of each). Returns the state and the kink site K of the highest layer (the
+    outermost site of row max(m) - 1).
     """
+    tops = (m,) if isinstance(m, int) else tuple(m)
     s = lat.SimState.new(L)
     for j in range(L):
-        imax = x0 - (j + 1) // 2 + (1 if j < m else 0)
+        imax = x0 - (j + 1) // 2 + sum(1 for t in tops if j < t)
         if imax < 0:
             break
         s.cells[j, : imax + 1] = lat.REST
         s.flags[j, : imax + 1] = lat.HEAP | (lat.BOTTOM if j == 0 else 0)
     s.next_injection = 10**9
-    k_site = (m - 1) * L + int(np.flatnonzero(s.cells[m - 1] & lat.REST).max())
+    top = max(tops)
+    k_site = (top - 1) * L + int(np.flatnonzero(s.cells[top - 1] & lat.REST).max())
     return s, k_site
 
 

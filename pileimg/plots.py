@@ -26,6 +26,8 @@ __all__ = [
     "plot_kink_density",
     "plot_work_precision",
     "plot_overlay_deviation",
+    "plot_deviation_models",
+    "plot_blocked_density",
     "figure_png",
 ]
 
@@ -254,3 +256,59 @@ def plot_overlay_deviation(
     ax.legend(fontsize="small")
     return ax
 
+
+def plot_deviation_models(
+    deviation: pd.DataFrame,
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    *,
+    unit: str = "lattice units",
+    label: str = "simulated",
+    ax: Axes | None = None,
+) -> Axes:
+    """δ(h) with error bars and several model curves (e.g. eq. (6) at the paper's and the fitted constants).
+
+    Parameters
+    ----------
+    deviation : DataFrame
+        Columns ``h, mean, std``, in *unit*.
+    curves : mapping of label to (h, delta)
+        Each curve as two arrays of shape (n,), in *unit*.
+    """
+    ax = plot_deviation(deviation, unit=unit, label=label, ax=ax)
+    for name, (h, delta) in curves.items():
+        ax.plot(np.asarray(delta, float), np.asarray(h, float), "-", lw=1.2, label=name)
+    ax.legend(fontsize="x-small")
+    return ax
+
+
+def plot_blocked_density(
+    h: np.ndarray,
+    rho0: np.ndarray,
+    *,
+    rho: np.ndarray | None = None,
+    level: float | None = None,
+    label: str = "ρ0(h)",
+    ax: Axes | None = None,
+) -> Axes:
+    """Blocked surface density ρ0(h) (and kink density ρ(h)) on linear axes, as in the paper's Fig. 4.
+
+    Parameters
+    ----------
+    h, rho0 : ndarray, shape (n,)
+        Heights (lattice units) and blocked outermost particles per unit height.
+    rho : ndarray, shape (n,), optional
+        Kink density per unit height, drawn too.
+    level : float, optional
+        A reference level (the paper's saturation ρ0 ≈ 0.28), drawn as a dashed line.
+    """
+    ax = ax or new_axes()
+    h = np.asarray(h, float)
+    ax.plot(h, np.asarray(rho0, float), "o-", ms=3, lw=0.8, label=label)
+    if rho is not None:
+        ax.plot(h, np.asarray(rho, float), ".", ms=3, color="0.5", label="ρ(h) kinks")
+    if level is not None and not any(line.get_label() == f"paper: {level:g}" for line in ax.get_lines()):
+        ax.axhline(level, color="tab:red", ls="--", lw=0.8, label=f"paper: {level:g}")
+    ax.set_xlabel("h (lattice units)")
+    ax.set_ylabel("density per unit height")
+    ax.legend(fontsize="small")
+    return ax

@@ -22,7 +22,7 @@ import pandas as pd
 from pileimg import plots
 from pileimg.io.rundir import RunOutputs
 
-__all__ = ["render_report", "fit_deviation_curve", "params_table"]
+__all__ = ["render_report", "fit_deviation_curve", "params_table", "simulation_curves"]
 
 log = logging.getLogger(__name__)
 
@@ -234,6 +234,8 @@ def _run_section(r: RunOutputs, index: int) -> str:
     if r.kinks is not None and len(r.kinks) and "rho" in r.kinks:
         rho0 = r.kinks["rho0"].to_numpy() if "rho0" in r.kinks else None
         figs.append(_img(plots.plot_kink_density(r.kinks["h"].to_numpy(), r.kinks["rho"].to_numpy(), rho0=rho0), "Kink density ρ(h) against 1/(r h)"))
+    if r.run.get("command") == "simulate":
+        figs.extend(_simulation_paper_figures(r))
     if r.compare_deviation is not None and len(r.compare_deviation):
         curves = {str(k): g for k, g in r.compare_deviation.groupby("label", sort=False)}
         figs.append(_img(plots.plot_overlay_deviation(curves), "δ(h) of experiment and simulation, normalised by grain size"))
@@ -296,3 +298,58 @@ def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: s
         '<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
         f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>{''.join(body)}</body></html>\n"
     )
+
+
+def simulation_curves(r: RunOutputs) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], float | None]:
+    """δ(h) of eq. (3) (and eq. (6) for η > 0) at the paper's constants and at the run's fitted ones.
+
+    Parameters
+    ----------
+    r : RunOutputs
+        A ``pileimg simulate`` run directory (``deviation.csv``, ``fit.json``, ``fit_wet.json``).
+
+    Returns
+    -------
+    curves : dict of label to (h, delta)
+        Arrays of shape (200,), lattice units; a model whose fit is absent is left out.
+    h_m : float or None
+        The apex height the curves are drawn with (median of the fitted h_m); None without data.
+    """
+    eta = float((r.run.get("parameters") or {}).get("eta") or 0.0)
+    sqrt3 = math.sqrt(3.0)
+    dry_fit = r.fits.get("fit")
+    h_m = _deviation_h_m(r, dry_fit)
+    if r.deviation is None or not len(r.deviation) or h_m is None or not math.isfinite(h_m):
+        return {}, None
+    hh = np.linspace(max(float(r.deviation["h"].min()), 1e-9 * h_m), float(r.deviation["h"].max()), 200)
+    models: dict[str, Mapping[str, Any] | None] = {
+        "eq. (3), paper: γ = √3, l_e = 3": {"model": "dry", "params": {"gamma": sqrt3, "l_e": 3.0}},
+        "eq. (3), fitted": dry_fit,
+    }
+    if eta > 0:
+        models["eq. (6), paper: c′ = 0.39, r = 0.35"] = {
+            "model": "wet", "params": {"gamma": sqrt3, "l_e": 1 / 0.35, "c": sqrt3 / 2 * 0.39 * eta}}
+        models["eq. (6), fitted"] = r.fits.get("fit_wet")
+    curves = {}
+    for name, fit in models.items():
+        delta = fit_deviation_curve(fit, hh, h_m=h_m) if fit is not None else None
+        if delta is not None:
+            curves[name] = (hh, delta)
+    return curves, h_m
+
+
+def _simulation_paper_figures(r: RunOutputs) -> list[str]:
+    """A simulated ensemble like the paper's Figs. 3 and 4: δ(h) with the model curves, ρ(h) and ρ0(h)."""
+    figs: list[str] = []
+    eta = float((r.run.get("parameters") or {}).get("eta") or 0.0)
+    curves, h_m = simulation_curves(r)
+    if curves and r.deviation is not None:
+        ax = plots.plot_deviation_models(r.deviation, curves, label=f"simulated ensemble, η = {eta:g}")
+        figs.append(_img(ax, f"δ(h) of the ensemble (h_m of each profile from the eq.-(3) fit; curves drawn with the median "
+                              f"h_m = {h_m:.4g}) against the paper's constants and the fitted ones (paper's Figs. 3 and 4)"))
+    if r.kinks is not None and len(r.kinks) and {"h", "rho", "rho0"} <= set(r.kinks.columns):
+        ax = plots.plot_blocked_density(r.kinks["h"].to_numpy(), r.kinks["rho0"].to_numpy(), rho=r.kinks["rho"].to_numpy(),
+                                        level=0.28 if eta > 0 else None)
+        figs.append(_img(ax, "Blocked surface density ρ0(h) and kink density ρ(h), linear axes "
+                             "(paper's Fig. 4: ρ0 ∝ h below h ≈ 100, then ≈ 0.28)"))
+    return figs

@@ -75,6 +75,7 @@ def prepare(params: SimParams) -> Prepared:
     """Neighbour and reflection tables, the compiled collision table and resolved options."""
     nbr, refl, inbox, safe, _geo, _offs = _geometry(params.L, params.side_walls)
     j, i = lat.source_site(params.L)
+    j -= params.source_drop
     sites = np.arange(params.L * params.L, dtype=np.int64)
     sites.setflags(write=False)
     return Prepared(

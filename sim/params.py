@@ -77,6 +77,10 @@ class SimParams:
     wet_kappa : float
         The one dimensionless constant of the wet rule: its event probability is
         ``wet_kappa * eta`` (<= 1). Default 1; ``"landing"`` has no event and ignores it.
+    source_drop : int
+        Rows between the top row and the injection site (even, so that the source column's
+        x, the origin of the profiles, is unchanged; 0 <= source_drop < L // 2). Default 0:
+        the paper's "at the top centre".
     supported_rest_joins_heap : bool
         Reconstructed rule 11: a non-heap rest particle whose two lower neighbours are rest
         particles (or walls), or that lies on the plate, joins the heap.
@@ -99,6 +103,7 @@ class SimParams:
     redistribution: str = "uniform-free"
     wet_blocking: str = "landing"
     wet_kappa: float = 1.0
+    source_drop: int = 0
     supported_rest_joins_heap: bool = True
     max_hops: int = 10**6
     max_steps: int | None = None
@@ -140,6 +145,9 @@ class SimParams:
             raise InputError(f"wet_kappa must be a finite number >= 0, got {self.wet_kappa!r}")
         if self.eta_event > 1.0:
             raise InputError(f"wet_kappa * eta must be <= 1 (a probability), got {self.eta_event}")
+        _check_int("source_drop", self.source_drop, 0, self.L // 2 - 1)
+        if self.source_drop % 2:
+            raise InputError(f"source_drop must be even (keeps the source column's x), got {self.source_drop}")
         if not isinstance(self.supported_rest_joins_heap, bool):
             raise InputError(f"supported_rest_joins_heap must be true or false, got {self.supported_rest_joins_heap!r}")
         _check_int("max_hops", self.max_hops, 1, (1 << 31) - 1)

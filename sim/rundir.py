@@ -85,6 +85,20 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
     record.ran("fit", f"eq. (3) with gamma = sqrt(3) on {len(fit.groups)} final profiles, ci95 by {fit.method}"
                f"{' (' + '; '.join(str(w.message) for w in caught) + ')' if caught else ''}")
     record.ran("average", f"delta(h) with each profile's fitted h_m, bins of {bin_width:g} lattice units")
+    if ens.params.eta <= 0:
+        record.skipped("fit_wet", "eta = 0: dry sand, eq. (6) not fitted")
+        return
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            wet = fit_profiles(final, model="wet", gamma=math.sqrt(3.0), eta=ens.params.eta, units="lattice", **boot)
+    except InputError as exc:
+        record.skipped("fit_wet", f"eq. (6) fit of the final profiles impossible: {exc}")
+        return
+    assert not isinstance(wet, dict)
+    write_json_atomic(out / "fit_wet.json", wet.summary())
+    record.ran("fit_wet", f"eq. (6) with gamma = sqrt(3), eta = {ens.params.eta:g} on {len(wet.groups)} final profiles, ci95 by {wet.method}"
+               f"{' (' + '; '.join(str(w.message) for w in caught) + ')' if caught else ''}")
 
 
 def simulate_to_dir(

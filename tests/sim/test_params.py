@@ -71,3 +71,12 @@ def test_json_round_trip():
 def test_unknown_key_is_a_config_error_naming_it():
     with pytest.raises(ConfigError, match="gravity"):
         SimParams.from_dict({"L": 32, "particles": 10, "gravity": 0.5})
+
+
+def test_source_drop_must_be_even_and_inside_the_upper_half():
+    from sim.engine import prepare
+
+    assert prepare(SimParams(L=32, particles=10, source_drop=4)).source == (31 - 4) * 32 + 16
+    for bad in (3, -2, 16):
+        with pytest.raises(InputError, match="source_drop"):
+            SimParams(L=32, particles=10, source_drop=bad)

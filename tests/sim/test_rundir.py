@@ -1,0 +1,41 @@
+"""A simulated run directory carries what the report needs to draw the paper's Figs. 3 and 4."""
+
+from __future__ import annotations
+
+import math
+from html import escape as html_escape
+
+import numpy as np
+
+from pileimg.io.rundir import load_run_dir
+from pileimg.report import render_report, simulation_curves
+from sim.params import SimParams
+from sim.rundir import simulate_to_dir
+
+
+def test_wet_run_reports_delta_against_paper_and_fitted_models_and_rho0(tmp_path):
+    out = tmp_path / "run"
+    simulate_to_dir(SimParams(L=48, particles=700, eta=0.02), out, samples=4, seed=11, n_jobs=1, kink_bin=2.0)
+    assert (out / "fit.json").is_file() and (out / "fit_wet.json").is_file()
+    run = load_run_dir(out)
+    curves, h_m = simulation_curves(run)
+    assert set(curves) == {"eq. (3), paper: γ = √3, l_e = 3", "eq. (3), fitted",
+                           "eq. (6), paper: c′ = 0.39, r = 0.35", "eq. (6), fitted"}
+    h, delta = curves["eq. (3), paper: γ = √3, l_e = 3"]
+    np.testing.assert_allclose(delta, 3.0 * np.log(h_m / h))
+    h, delta = curves["eq. (6), paper: c′ = 0.39, r = 0.35"]
+    c = math.sqrt(3) / 2 * 0.39 * 0.02
+    np.testing.assert_allclose(delta, np.log(h_m / h) / 0.35 - (h_m - h) / math.sqrt(3) * c * (h + h_m))
+    html = render_report([run])
+    assert html_escape("against the paper's constants and the fitted ones") in html
+    assert "Blocked surface density ρ0(h) and kink density ρ(h)" in html
+
+
+def test_dry_run_has_no_wet_fit_and_says_why(tmp_path):
+    out = tmp_path / "run"
+    simulate_to_dir(SimParams(L=48, particles=700), out, samples=2, seed=11, n_jobs=1, kink_bin=2.0)
+    assert not (out / "fit_wet.json").exists()
+    run = load_run_dir(out)
+    assert any(s["stage"] == "fit_wet" for s in run.run["stages_skipped"])
+    curves, _ = simulation_curves(run)
+    assert set(curves) == {"eq. (3), paper: γ = √3, l_e = 3", "eq. (3), fitted"}
