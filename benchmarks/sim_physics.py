@@ -170,12 +170,41 @@ def write_csv_tables(tables: dict[str, pd.DataFrame], out: Path, prefix: str, co
                         meta={"command": command})
 
 
-def run(quick: bool = False, n_jobs: int = 2) -> dict[str, pd.DataFrame]:
-    """All physics tables (see the module docstring)."""
+def paper_table(summary: pd.DataFrame) -> pd.DataFrame:
+    """The paper's numbers beside this reconstruction's (rows of ``summary`` named as in ``_configs``)."""
+    by = summary.set_index("method")
+
+    def pm(name: str, col: str, ci: str) -> str:
+        if name not in by.index or col not in by or not np.isfinite(by.at[name, col]):
+            return "–"
+        half = by.at[name, ci] / 2 if ci in by and np.isfinite(by.at[name, ci]) else float("nan")
+        return f"{by.at[name, col]:.3g} ± {half:.2g}"
+
+    def val(name: str, col: str, fmt: str = "{:.3g}") -> str:
+        return fmt.format(by.at[name, col]) if name in by.index and col in by and np.isfinite(by.at[name, col]) else "–"
+
+    dry, w2, w5 = "dry (defaults)", "wet eta=0.002", "wet eta=0.005"
+    rows = [
+        ("repose angle, free dry fit", "60°", val(dry, "theta_free_deg", "{:.2f}°")),
+        ("l_e, eq. (3) with γ = √3", "3 (r = 1/3)", pm(dry, "l_e", "l_e_ci95_samples")),
+        ("kink density ρ = A/h", "A = 1/r = 3", val(dry, "kink_A")),
+        ("profiles at N/4, N/2, 3N/4 vs final", "superpose by a shift", "RMS residual ≤ " + val(dry, "shift_rms_residual_max", "{:.2f}")),
+        ("c′, eq. (6), η = 0.002", "0.39", pm(w2, "wet_c_prime", "wet_c_prime_ci95_samples")),
+        ("r, eq. (6), η = 0.002", "0.35", pm(w2, "wet_r", "wet_r_ci95_samples")),
+        ("c′, eq. (6), η = 0.005", "0.39", pm(w5, "wet_c_prime", "wet_c_prime_ci95_samples")),
+        ("r, eq. (6), η = 0.005", "0.35", pm(w5, "wet_r", "wet_r_ci95_samples")),
+        ("ρ0 slope for h < 100, η = 0.005", "∝ h (0.28 at h ≈ 100)", val(w5, "rho0_slope_h_lt_100", "{:.2g}")),
+        ("ρ0 level for h > 150, η = 0.005", "≈ 0.28", val(w5, "rho0_mean_h_gt_150")),
+    ]
+    return pd.DataFrame(rows, columns=["quantity", "paper", "here (± = half the between-sample 95 % interval)"])
+
+
+def run(quick: bool = False, n_jobs: int = 2, main_only: bool = False) -> dict[str, pd.DataFrame]:
+    """All physics tables (see the module docstring); ``main_only``: the dry and the two wet sets only."""
     L, N = (256, 20_000) if quick else (512, 80_000)
     snaps = (N // 4, N // 2, 3 * N // 4)
     rows, kinks, shifts = [], [], []
-    for k, (name, kw, m) in enumerate(_configs(quick)):
+    for k, (name, kw, m) in enumerate(_configs(quick)[: 3 if main_only else None]):
         params = SimParams(L=L, particles=N, inject_every=8, **kw)
         ens = run_ensemble(params, n_samples=m, seed=1000 + k, backend="loky" if n_jobs != 1 else "sequential",
                            n_jobs=n_jobs, snapshot_at=snaps)
@@ -183,7 +212,7 @@ def run(quick: bool = False, n_jobs: int = 2) -> dict[str, pd.DataFrame]:
         rows.append(row)
         kinks.append(kk)
         shifts.append(sh)
-    return {"summary": pd.DataFrame(rows), "kinks": pd.concat(kinks, ignore_index=True),
+    return {"summary": pd.DataFrame(rows), "paper": paper_table(pd.DataFrame(rows)), "kinks": pd.concat(kinks, ignore_index=True),
             "shift": pd.concat([s for s in shifts if len(s)], ignore_index=True)}
 
 
@@ -193,12 +222,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="L = 256, 20 000 particles, fewer samples")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--out", type=Path, default=None, help="write the tables as CSV here")
+    ap.add_argument("--main-only", action="store_true", help="only the dry and the two wet sets (the paper table)")
     args = ap.parse_args(argv)
     pd.set_option("display.width", 250)
     pd.set_option("display.max_columns", 60)
     pd.set_option("display.max_colwidth", 60)
     t0 = time.perf_counter()
-    tables = run(quick=args.quick, n_jobs=args.jobs)
+    tables = run(quick=args.quick, n_jobs=args.jobs, main_only=args.main_only)
+    print("== the paper against this reconstruction ==")
+    print(tables["paper"].to_string(index=False))
+    print()
     s = tables["summary"]
     cols = ["method", "M", "time_s", "h_top", "apex_offset_cols", "l_e", "l_e_ci95_fit", "l_e_ci95_samples", "r",
             "theta_free_deg", "kink_A", "kink_r", "shift_rms_residual_max", "mean_injection_waits", "mean_plate_stops", "all_completed"]
@@ -220,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         from pileimg.io.tables import write_table
         from pileimg.provenance import RunRecord
 
-        record = RunRecord("benchmarks/sim_physics.py", {"quick": args.quick, "jobs": args.jobs,
+        record = RunRecord("benchmarks/sim_physics.py", {"quick": args.quick, "jobs": args.jobs, "main_only": args.main_only,
                            "configs": [{"name": n, **kw, "samples": m} for n, kw, m in _configs(args.quick)]}, seed=None)
         record.timer.timings["total"] = time.perf_counter() - t0
         for name, df in tables.items():

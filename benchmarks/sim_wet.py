@@ -38,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from sim_physics import SQRT3, _quiet_fit, _student_ci, analyse, write_csv_tables  # noqa: E402
 
+from pileimg.errors import InputError  # noqa: E402
 from sim.ensembles import EnsembleResult, run_ensemble  # noqa: E402
 from sim.measure import ROW_HEIGHT  # noqa: E402
 from sim.params import SimParams  # noqa: E402
@@ -45,6 +46,8 @@ from sim.params import SimParams  # noqa: E402
 # rho0_slope: "rho0 ∝ h below h ≈ 100, then ≈ 0.28" read as rho0 = 0.28 h / 100 below h = 100
 PAPER = {"c_prime": 0.39, "r": 0.35, "rho0_level": 0.28, "rho0_slope": 0.0028}
 START_KAPPA = {"collision": 10.0, "contact": 0.3, "contact-mark": 1.0}
+# root seeds by rule, so that a rule's numbers do not depend on which other rules run
+RULE_INDEX = {"landing": 0, "collision": 1, "contact": 2, "contact-mark": 3}
 
 
 def _ensemble(params: SimParams, m: int, seed: int, n_jobs: int, snaps: tuple[int, ...] = ()) -> EnsembleResult:
@@ -174,9 +177,9 @@ def _delta_curves(ens: EnsembleResult, fit_c: float, fit_r: float) -> tuple[pd.D
     from pileimg.profiles import profile_labels
 
     final = ens.final_profiles()
-    wet, _ = _quiet_fit(final, model="wet", gamma=SQRT3, eta=ens.params.eta)
+    dry, _ = _quiet_fit(final, model="dry", gamma=SQRT3)  # h_m per profile as in `pileimg simulate` (sim/rundir.py)
     df = final.data
-    h_m = np.array([wet.h_m.get(label, math.nan) for label in profile_labels(df)])
+    h_m = np.array([dry.h_m.get(label, math.nan) for label in profile_labels(df)])
     ok = np.isfinite(h_m)
     dev = deviation_profile(df["h"].to_numpy(float)[ok], df["x"].to_numpy(float)[ok], gamma=SQRT3, h_m=h_m[ok], bin_width=8.0)
     hm = float(np.median(h_m[ok]))
@@ -204,8 +207,12 @@ def draw(out: Path, rule: str, ens_of: dict, rows: list[dict]) -> list[Path]:
     for row in rows:
         ens = ens_of[row["eta"]]
         if np.isfinite(row.get("wet_c_prime", math.nan)):
-            dev, curves, _hm = _delta_curves(ens, row["wet_c_prime"], row["wet_r"])
-            plots.plot_deviation_models(dev, curves, label=f"simulated, η = {row['eta']}", ax=fig_axes["delta"])
+            try:
+                dev, curves, _hm = _delta_curves(ens, row["wet_c_prime"], row["wet_r"])
+            except InputError as exc:
+                print(f"  no delta(h) figure for eta = {row['eta']}: {exc}", flush=True)
+            else:
+                plots.plot_deviation_models(dev, curves, label=f"simulated, η = {row['eta']}", ax=fig_axes["delta"])
         kk = ens.kinks(bin_width=8.0)
         plots.plot_blocked_density(kk["h"].to_numpy(), kk["rho0"].to_numpy(), label=f"η = {row['eta']}",
                                    level=PAPER["rho0_level"], ax=fig_axes["rho0"])
@@ -226,7 +233,8 @@ def run(quick: bool = False, n_jobs: int = 2, rules: tuple[str, ...] = ("collisi
     m = 2 if quick else samples
     kappas = dict(kappas or {})
     cal_rows, rows, kinks = [], [], []
-    for i, rule in enumerate(rules):
+    for rule in rules:
+        i = RULE_INDEX[rule]
         if rule == "landing":
             kappa = 1.0
         elif rule in kappas:

@@ -15,18 +15,10 @@ allocate would fail to compile, loudly.
 
 from __future__ import annotations
 
-from typing import TypedDict
+from typing import Any
 
 __all__ = ["JIT"]
 
-
-class _JitOptions(TypedDict):
-    """The keyword arguments passed to ``numba.jit`` (typed, so ``jit(**JIT)`` type-checks)."""
-
-    nopython: bool
-    cache: bool
-    nogil: bool
-    _nrt: bool
-
-
-JIT: _JitOptions = dict(nopython=True, cache=True, nogil=True, _nrt=False)
+#: Keyword arguments of ``numba.jit`` for every kernel. A plain dict: numba's type stubs do
+#: not list ``_nrt``, so a TypedDict of these keys would not match any ``jit`` overload.
+JIT: dict[str, Any] = dict(nopython=True, cache=True, nogil=True, _nrt=False)

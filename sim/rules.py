@@ -65,6 +65,10 @@ per unit height), so rho0 cannot grow with h.
     same step of sliding contact; it blocks surface particles in proportion to the flux that
     passes over them, without adding particles at the surface.
 
+``benchmarks/sim_wet.py`` fixes kappa of each event rule on c' = 0.39 at eta = 0.002 and
+tests the predictions at paper size (``docs/simulator.md``, "Wet blocking rules acting on
+events": none reproduces the paper, so ``"landing"`` stays the default).
+
 ``benchmarks/sim_variants.py`` measures the capture probability at an isolated kink and the
 tail of paper-size heaps for each rule (``docs/simulator.md``, "Variants closer to the paper").
 """
