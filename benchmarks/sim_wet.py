@@ -3,7 +3,7 @@
 ``python benchmarks/sim_wet.py [--quick] [--jobs J] [--out DIR] [--rules a,b] [--kappa rule=value,...]``
 
 For every event rule of ``sim.rules.WET_BLOCKING_RULES`` (``"collision"``, ``"contact"``,
-``"contact-mark"``; ``"landing"`` has no constant and is measured as it is):
+``"contact-mark"``, ``"hop"``; ``"landing"`` has no constant and is measured as it is):
 
 1. **Calibration.** The rule's one constant kappa (event probability kappa * eta) is fixed on
    one paper number, c' = 0.39 of eq. (6) at eta = 0.002, by bracketing and bisection in
@@ -45,9 +45,9 @@ from sim.params import SimParams  # noqa: E402
 
 # rho0_slope: "rho0 ∝ h below h ≈ 100, then ≈ 0.28" read as rho0 = 0.28 h / 100 below h = 100
 PAPER = {"c_prime": 0.39, "r": 0.35, "rho0_level": 0.28, "rho0_slope": 0.0028}
-START_KAPPA = {"collision": 10.0, "contact": 0.3, "contact-mark": 1.0}
+START_KAPPA = {"collision": 10.0, "contact": 0.3, "contact-mark": 1.0, "hop": 16.0}
 # root seeds by rule, so that a rule's numbers do not depend on which other rules run
-RULE_INDEX = {"landing": 0, "collision": 1, "contact": 2, "contact-mark": 3}
+RULE_INDEX = {"landing": 0, "collision": 1, "contact": 2, "contact-mark": 3, "hop": 4}
 
 
 def _ensemble(params: SimParams, m: int, seed: int, n_jobs: int, snaps: tuple[int, ...] = ()) -> EnsembleResult:
@@ -226,7 +226,7 @@ def draw(out: Path, rule: str, ens_of: dict, rows: list[dict]) -> list[Path]:
     return written
 
 
-def run(quick: bool = False, n_jobs: int = 2, rules: tuple[str, ...] = ("collision", "contact", "contact-mark"),
+def run(quick: bool = False, n_jobs: int = 2, rules: tuple[str, ...] = ("collision", "contact", "contact-mark", "hop"),
         kappas: dict[str, float] | None = None, cal_samples: int = 4, samples: int = 16, out: Path | None = None) -> dict[str, pd.DataFrame]:
     """Calibrate and predict every rule (see the module docstring)."""
     L, N = (256, 20_000) if quick else (512, 80_000)
@@ -265,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="L = 256, 20 000 particles, 2 samples")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--out", type=Path, default=None, help="write the tables (CSV) and figures (PNG) here")
-    ap.add_argument("--rules", default="landing,collision,contact,contact-mark", help="comma-separated rule names")
+    ap.add_argument("--rules", default="landing,collision,contact,contact-mark,hop", help="comma-separated rule names")
     ap.add_argument("--kappa", default="", help="skip the calibration: rule=kappa,... ")
     ap.add_argument("--cal-samples", type=int, default=4, help="samples per calibration point (default 4)")
     ap.add_argument("--samples", type=int, default=16, help="samples per prediction (default 16)")

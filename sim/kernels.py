@@ -72,7 +72,7 @@ __all__ = [
 # kinds of extra rest particles
 _K_HEAPCOLL, _K_FREE, _K_PLATE = 0, 1, 2
 # wet rule codes (sim.rules.WET_BLOCKING_RULES)
-_W_CONTACT, _W_COLLISION, _W_CONTACT_MARK = 1, 2, 3
+_W_CONTACT, _W_COLLISION, _W_CONTACT_MARK, _W_HOP = 1, 2, 3, 4
 # index of the lowest set bit of a 6-bit mask
 _LOWK = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], dtype=np.int64)
 # slots of Work.ns (list sizes)
@@ -634,6 +634,12 @@ def _walk(c, f, counters, key, origin, e, kind, w, prm, tab):
                     if _uniform_keyed(key, origin, _P_BLOCK + (e << 8)) < prm.eta:
                         fl |= _BLOCKED
                         counters[_C_BLOCKED] += 1
+                if kind == _K_HEAPCOLL and prm.wet_rule == _W_HOP and prm.eta_event > 0.0 and (fl & _BLOCKED) == 0:
+                    for h in range(hop):  # wet "hop": each hop of the walk may block it
+                        if _uniform_keyed(key, origin, _P_EVENT + ((1 + e + 16 * h) << 8)) < prm.eta_event:
+                            fl |= _BLOCKED
+                            counters[_C_BLOCKED] += 1
+                            break
             c[q] = c[q] | _REST
             f[q] = fl
             _touch(q, c, f, w, tab)

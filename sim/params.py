@@ -71,8 +71,8 @@ class SimParams:
         Name of the redistribution target rule in ``sim.rules.REDISTRIBUTION_RULES``.
     wet_blocking : str
         Name of the wet-sand blocking rule in ``sim.rules.WET_BLOCKING_RULES`` (acts only when
-        eta > 0): ``"landing"`` (default, MODEL.md step 10), ``"contact"``, ``"collision"``
-        or ``"contact-mark"``. Every rule keeps the blocking on landing with probability eta;
+        eta > 0): ``"landing"`` (default, MODEL.md step 10), ``"contact"``, ``"collision"``,
+        ``"contact-mark"`` or ``"hop"``. Every rule keeps the blocking on landing with probability eta;
         the others add one event with probability ``wet_kappa * eta`` (see ``sim.rules``).
     wet_kappa : float
         The one dimensionless constant of the wet rule: its event probability is

@@ -49,6 +49,10 @@ where the spec fixes one (redistribution, in increasing site index).
    that site holds no rest particle, else repeats from there. The lattice is updated as each
    particle lands. A heap-collision or plate extra lands as a heap particle (sustained if it
    lands in row 0); a heap-collision extra is blocked if u(origin, ``block_purpose(e)``) < eta.
+   Option ``wet_blocking="hop"``: a heap-collision extra not blocked so is blocked if
+   u(origin, P_EVENT + ((1 + e + 16 h) << 8)) < kappa * eta for one of its hops h = 0 .. hops - 1.
+   Option ``wet_blocking="hop"``: a heap-collision extra not blocked so is blocked if
+   u(origin, P_EVENT + ((1 + e + 16 h) << 8)) < kappa * eta for one of its hops h = 0 .. hops - 1.
    A free extra lands as a non-heap rest particle. More than ``max_hops`` hops -> error.
 8. [11] Supported free rest particles (option ``supported_rest_joins_heap``). A non-heap rest
    particle whose two lower neighbours each hold a rest particle or lie outside the box (plate
@@ -83,7 +87,7 @@ _KIND_HEAPCOLL, _KIND_FREE, _KIND_PLATE = 0, 1, 2
 _PREFERRED = {1: (0, 3, 4, 5), 2: (0, 1, 2, 3)}
 _BLIND_WALK = 3
 # wet rule codes (sim.rules.WET_BLOCKING_RULES)
-_W_CONTACT, _W_COLLISION, _W_CONTACT_MARK = 1, 2, 3
+_W_CONTACT, _W_COLLISION, _W_CONTACT_MARK, _W_HOP = 1, 2, 3, 4
 # lowest set bit of a 6-bit mover mask (the mover that sticks under wet_blocking="contact")
 _LOWBIT = np.array([m & -m for m in range(64)], dtype=np.uint8)
 
@@ -147,6 +151,9 @@ def release_extra(
                 flags = lat.HEAP | (lat.BOTTOM if q < prep.L else 0)
                 if kind == _KIND_HEAPCOLL and params.eta > 0.0:
                     if rng.uniform(seed, t, origin, rng.block_purpose(e)) < params.eta:
+                        flags |= lat.BLOCKED
+                if kind == _KIND_HEAPCOLL and prep.wet_rule == _W_HOP and prep.eta_event > 0.0 and not flags & lat.BLOCKED:
+                    if any(rng.uniform(seed, t, origin, P_EVENT + ((1 + e + 16 * h) << 8)) < prep.eta_event for h in range(hop)):
                         flags |= lat.BLOCKED
             c[q] |= lat.REST
             f[q] = flags

@@ -65,6 +65,12 @@ per unit height), so rho0 cannot grow with h.
     same step of sliding contact; it blocks surface particles in proportion to the flux that
     passes over them, without adding particles at the surface.
 
+``"hop"``
+    in addition, each hop of the redistribution walk of a particle that hit the heap blocks
+    it (when it lands) with probability kappa * eta. The event is the hop; with the default
+    redistribution a hit particle makes about one hop, so this is blocking on landing with
+    the probability scaled by kappa.
+
 ``benchmarks/sim_wet.py`` fixes kappa of each event rule on c' = 0.39 at eta = 0.002 and
 tests the predictions at paper size (``docs/simulator.md``, "Wet blocking rules acting on
 events": none reproduces the paper, so ``"landing"`` stays the default).
@@ -121,7 +127,7 @@ COLLISION_TABLES: dict[str, tuple] = {
 REDISTRIBUTION_RULES: dict[str, int] = {"uniform-free": 0, "free-not-up": 1, "free-not-down": 2, "blind-walk": 3}
 
 #: Wet-sand blocking rules by name -> the code the kernels use.
-WET_BLOCKING_RULES: dict[str, int] = {"landing": 0, "contact": 1, "collision": 2, "contact-mark": 3}
+WET_BLOCKING_RULES: dict[str, int] = {"landing": 0, "contact": 1, "collision": 2, "contact-mark": 3, "hop": 4}
 
 
 @dataclass(frozen=True)

@@ -433,7 +433,7 @@ def test_contact_blocking_sticks_a_particle_sliding_on_the_heap(kernel):
         assert s.cells[1, 7] == (0 if stuck else 1 << 0)
 
 
-@pytest.mark.parametrize("rule", ["collision", "contact-mark"])
+@pytest.mark.parametrize("rule", ["collision", "contact-mark", "hop"])
 def test_fast_equals_dense_with_event_blocking(rule):
     params = SimParams(L=32, particles=300, inject_every=2, eta=0.1, wet_kappa=2.5, p=0.3,
                        wet_blocking=rule)
@@ -465,6 +465,18 @@ def test_contact_mark_blocks_the_heap_particles_under_a_slider(kernel):
         blocked = {int(i) for i in np.flatnonzero(s.flags[0] & lat.BLOCKED)}
         assert blocked == ({6, 7} if marked else set())
         assert s.counter("blocked") == len(blocked) and s.cells[1, 7] == 1 << 0  # the slider moves on
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_hop_rule_blocks_the_walking_particle(kernel):
+    base = [(0, i, lat.REST, lat.HEAP | lat.BOTTOM) for i in range(16)]
+    for kappa, blocked in ((1.0, True), (0.0, False)):
+        s = _place(16, *base, (0, 8, lat.REST | (1 << 3), lat.HEAP | lat.BOTTOM))
+        params = _params_no_inject(eta=1e-12, wet_kappa=kappa * 1e12, wet_blocking="hop", g=1e-9)
+        advance(s, params, 1, seed=4, kernel=kernel)
+        (i,) = np.nonzero(s.cells[1])
+        assert bool(s.flags[1, i[0]] & lat.BLOCKED) == blocked and not s.flags[0, 8] & lat.BLOCKED
+        assert s.counter("blocked") == int(blocked)
 
 
 def test_wet_kappa_times_eta_must_be_a_probability():
