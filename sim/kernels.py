@@ -57,7 +57,7 @@ from sim._bits import (
     STATUS_MAX_HOPS,
     STATUS_OK,
 )
-from sim._jit import JIT
+from sim._jit import JIT, JIT_INNER
 
 __all__ = [
     "rng_uniform",
@@ -172,20 +172,20 @@ def geometry_codes(nbr: np.ndarray, L: int) -> tuple[np.ndarray, np.ndarray]:
     return geo, offs
 
 
-@jit("uint64(uint64)", **JIT)
+@jit("uint64(uint64)", **JIT_INNER)
 def _mix64(z):
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     return z ^ (z >> np.uint64(31))
 
 
-@jit("uint64(uint64, int64)", **JIT)
+@jit("uint64(uint64, int64)", **JIT_INNER)
 def _step_key(seed, step):
     h = _mix64(np.uint64(seed) ^ np.uint64(0x9E3779B97F4A7C15))
     return _mix64(h ^ (np.uint64(step) + np.uint64(0xD1B54A32D192ED03)))
 
 
-@jit("float64(uint64, int64, int64)", **JIT)
+@jit("float64(uint64, int64, int64)", **JIT_INNER)
 def _uniform_keyed(key, site, purpose):
     h = _mix64(key ^ (np.uint64(site) + np.uint64(0x8CB92BA72F3D8DD7)))
     h = _mix64(h ^ (np.uint64(purpose) + np.uint64(0xF1357AEA2E62A9C5)))
@@ -198,7 +198,7 @@ def rng_uniform(seed, step, site, purpose):
     return _uniform_keyed(_step_key(seed, step), site, purpose)
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _nb(s, k, tab):
     """Neighbour of site s along k, -1 outside the box."""
     code = tab.geo[s]
@@ -207,7 +207,7 @@ def _nb(s, k, tab):
     return s + tab.offs[((code >> 6) & 1) * 6 + k]
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _lower(s, tab):
     """The two lower neighbours (k = 4, 5) of site s, -1 outside the box."""
     code = tab.geo[s]
@@ -217,12 +217,12 @@ def _lower(s, tab):
     return q4, q5
 
 
-@jit("boolean(int64, uint8[::1], uint8[::1])", **JIT)
+@jit("boolean(int64, uint8[::1], uint8[::1])", **JIT_INNER)
 def _is_heap(q, c, f):
     return q >= 0 and (c[q] & _REST) != 0 and (f[q] & _HEAP) != 0
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _is_gravity_candidate(s, c, f, tab):
     """Could gravity move the rest particle at s (ignoring the exclusion on its own bits)?"""
     if (c[s] & _REST) == 0:
@@ -238,7 +238,7 @@ def _is_gravity_candidate(s, c, f, tab):
     return True
 
 
-@jit("int64(int32[::1], int64, uint8[::1], int64)", **JIT)
+@jit("int64(int32[::1], int64, uint8[::1], int64)", **JIT_INNER)
 def _add(lst, n, marker, s):
     if marker[s] == 0:
         marker[s] = 1
@@ -247,7 +247,7 @@ def _add(lst, n, marker, s):
     return n
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _touch(q, c, f, w, tab):
     """Re-evaluate the G and F lists after the rest bit or flags of q changed."""
     ns = w.ns
@@ -261,7 +261,7 @@ def _touch(q, c, f, w, tab):
         ns[_NF] = _add(w.flist, ns[_NF], w.in_f, q)
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _add_mover(c, s, w):
     """Put s in M unless it is there already (every site with a moving particle is in M)."""
     if (c[s] & 63) == 0:
@@ -269,7 +269,7 @@ def _add_mover(c, s, w):
         w.ns[_NM] += 1
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _add_extra(w, s):
     w.ns[_NX] = _add(w.xlist, w.ns[_NX], w.in_x, np.int64(s))
 
@@ -301,7 +301,7 @@ def _new_work(n: int) -> Work:
     )
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _build_lists(c, f, w, tab):
     """Fill M, G and F from the state (one O(L^2) scan)."""
     ns = w.ns
@@ -315,7 +315,7 @@ def _build_lists(c, f, w, tab):
             ns[_NF] = _add(w.flist, ns[_NF], w.in_f, s)
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _is_done(c, f, w, tab):
     """Nothing moves and no rest particle could be set into motion (all injected is checked by the caller)."""
     for idx in range(w.ns[_NM]):
@@ -327,7 +327,7 @@ def _is_done(c, f, w, tab):
     return True
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _inject(c, f, counters, scalars, t, w, prm, tab):
     """1. Injection at the source, or a wait if it is occupied."""
     if counters[_C_INJECTED] < prm.n_particles and t >= scalars[1]:
@@ -341,7 +341,7 @@ def _inject(c, f, counters, scalars, t, w, prm, tab):
             counters[_C_WAITS] += 1
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _gravity(c, f, counters, key, w, prm, tab):
     """2. Gravity on rest particles: decide on the snapshot, then apply."""
     g_half = 0.5 * prm.g
@@ -378,7 +378,7 @@ def _gravity(c, f, counters, key, w, prm, tab):
         _touch(np.int64(w.dec_site[d]), c, f, w, tab)
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _move_out(s, cell, counters, w, tab, mn_n):
     """9. Propagation of the movers of site s into ``mov_next`` (8: walls); returns the size of ``mnext``.
 
@@ -414,7 +414,7 @@ def _move_out(s, cell, counters, w, tab, mn_n):
     return mn_n
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _steer_general(cell, key, s, s_steer, g_up):
     """3. Steering of a free-flight site, directions in the order k = 1, 2, 4, 5, each at most once."""
     before = cell
@@ -429,7 +429,7 @@ def _steer_general(cell, key, s, s_steer, g_up):
     return cell
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _steer_collide(c, f, counters, key, w, prm, tab):
     """3. Free-flight steering, 4. heap collisions and, where no later sub-step acts on the site, 9. propagation.
 
@@ -507,7 +507,7 @@ def _steer_collide(c, f, counters, key, w, prm, tab):
     ns[_NN] = mn_n
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _free_collide(c, f, counters, key, w, tab):
     """5. Free collisions from the collision table (sites collected by ``_steer_collide``)."""
     for idx in range(w.ns[_NC]):
@@ -528,7 +528,7 @@ def _free_collide(c, f, counters, key, w, tab):
             _touch(s, c, f, w, tab)
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _wet_contact(c, f, counters, key, w, prm, tab):
     """5b. Wet rules acting on a mover above a heap particle (decide on the lattice, then apply).
 
@@ -569,7 +569,7 @@ def _wet_contact(c, f, counters, key, w, prm, tab):
                     _touch(q, c, f, w, tab)
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _plate(c, f, counters, key, w, prm, tab):
     """7. Bottom plate: a mover along k = 4, 5 in row 0 stops with probability p."""
     for idx in range(w.ns[_NP]):
@@ -588,7 +588,7 @@ def _plate(c, f, counters, key, w, prm, tab):
                         _add_extra(w, s)
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _walk(c, f, counters, key, origin, e, kind, w, prm, tab):
     """Release extra number e of site origin (MODEL.md step 6, 10); False if max_hops was hit."""
     cur = origin
@@ -648,7 +648,7 @@ def _walk(c, f, counters, key, origin, e, kind, w, prm, tab):
         cur = w.in_nb[min(int(u * n_in), n_in - 1)]
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _release(c, f, counters, key, w, prm, tab):
     """6. Redistribution of the extra rest particles, in increasing site index; False on max_hops."""
     xlist = w.xlist
@@ -684,7 +684,7 @@ def _release(c, f, counters, key, w, prm, tab):
     return True
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _supported(c, f, w, tab, L):
     """11. Supported free rest particles join the heap."""
     kept = 0
@@ -709,7 +709,7 @@ def _supported(c, f, w, tab, L):
     w.ns[_NF] = kept
 
 
-@jit(**JIT)
+@jit(**JIT_INNER)
 def _propagate(c, counters, w, tab):
     """9. Propagation of the deferred sites, then the movers land; M becomes their sites."""
     mn_n = w.ns[_NN]
