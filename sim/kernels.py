@@ -732,6 +732,7 @@ def _propagate(c, counters, w, tab):
 
 @jit(**JIT)
 def _run(c, f, counters, scalars, n_steps, seed, prm, tab, w, stop_when_done, stop_at_injected):
+    _build_lists(c, f, w, tab)
     done_steps = 0
     while done_steps < n_steps:
         t = scalars[0]
@@ -756,11 +757,6 @@ def _run(c, f, counters, scalars, n_steps, seed, prm, tab, w, stop_when_done, st
         if stop_at_injected > 0 and counters[_C_INJECTED] >= stop_at_injected:
             return done_steps
     return done_steps
-
-
-@jit(**JIT)
-def _start(c, f, w, tab):
-    _build_lists(c, f, w, tab)
 
 
 def fast_advance(
@@ -804,6 +800,5 @@ def fast_advance(
         Steps run.
     """
     w = _new_work(c.size)
-    _start(c, f, w, tab)
     return int(_run(c, f, counters, scalars, int(n_steps), np.uint64(seed), prm, tab, w,
                     bool(stop_when_done), int(stop_at_injected)))
