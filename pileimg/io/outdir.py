@@ -56,7 +56,7 @@ COMMAND_OUTPUTS: dict[str, tuple[str, ...]] = {
     "profiles": ("surface.csv", "profiles.csv", "frames.csv", "frame.png", "run.json", ".partial"),
     "analyze": ("surface.csv", "profiles.csv", "frames.csv", "frame.png", "run.json", ".partial", "alignment.csv",
                 "profiles_aligned.csv", "deviation.csv", "fit.json", "fit_dry.json", "fit_wet.json", "residuals.csv"),
-    "simulate": ("profiles.csv", "profiles.parquet", "kinks.csv", "counters.csv", "lattice_*.npz", "fit.json",
+    "simulate": ("profiles.csv", "profiles.parquet", "kinks.csv", "counters.csv", "lattice_*.npz", "fit.json", "fit_wet.json",
                  "residuals.csv", "deviation.csv", "checkpoints", "run.json"),
     "compare": ("compare.csv", "compare_deviation.csv", "compare_budget.csv", "fit_*.json", "run.json"),
     "bench": ("bench_*.csv", "bench_*.png", "run.json"),
