@@ -119,7 +119,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     m.add_argument("--collision-table", choices=tuple(COLLISION_TABLES), default="reconstructed", help="free-collision table variant")
     m.add_argument("--redistribution", choices=tuple(REDISTRIBUTION_RULES), default="uniform-free", help="redistribution target rule")
     m.add_argument("--wet-blocking", choices=tuple(WET_BLOCKING_RULES), default="landing",
-                   help="when a particle is blocked with probability ETA: on landing (MODEL.md) or also while sliding in contact")
+                   help="when a particle is blocked: on landing with probability ETA (MODEL.md), or at each event of the "
+                        "rule with probability KAPPA*ETA (docs/simulator.md)")
+    m.add_argument("--wet-kappa", type=float, default=1.0, metavar="KAPPA",
+                   help="event rules: blocking probability per event is KAPPA*ETA (default 1; landing ignores it)")
+    m.add_argument("--source-drop", type=int, default=0, metavar="ROWS",
+                   help="inject this many rows (even) below the top; x keeps the source column as origin (default 0)")
     m.add_argument("--no-supported-join", action="store_true", help="switch off rule 11 (supported free rest particles join the heap)")
     m.add_argument("--max-steps", type=int, default=None, metavar="STEPS", help="hard cap on steps per sample (default 2*N*K + 100*L)")
     r = p.add_argument_group("run")
@@ -160,6 +165,8 @@ def params_from_args(args: argparse.Namespace) -> Any:
         collision_table=args.collision_table,
         redistribution=args.redistribution,
         wet_blocking=args.wet_blocking,
+        wet_kappa=args.wet_kappa,
+        source_drop=args.source_drop,
         supported_rest_joins_heap=not args.no_supported_join,
         max_steps=args.max_steps,
     )

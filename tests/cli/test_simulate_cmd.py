@@ -154,3 +154,24 @@ def test_resume_with_other_parameters_is_refused(tmp_path: Path, capsys: pytest.
     a, b = SimState.from_npz(out / "lattice_1.npz"), SimState.from_arrays(dict(np.load(io.BytesIO(before))))
     np.testing.assert_array_equal(a.cells, b.cells)
     assert json.loads((out / "run.json").read_text())["resumed_from_step"][1] == a.step
+
+
+def test_wet_event_rule_options_reach_the_simulator(tmp_path: Path) -> None:
+    out = tmp_path / "hop"
+    argv = ["--size", "32", "--particles", "200", "--inject-every", "4", "--eta", "0.05", "--samples", "1",
+            "--seed", "5", "--wet-blocking", "hop", "--wet-kappa", "2.5"]
+    assert main(["simulate", *argv, "--jobs", "1", "--out", str(out), "-q"]) == 0
+    params = json.loads((out / "run.json").read_text())["parameters"]
+    flat = json.dumps(params)
+    assert '"wet_blocking": "hop"' in flat and '"wet_kappa": 2.5' in flat
+    ref = run_ensemble(SimParams(L=32, particles=200, inject_every=4, eta=0.05, wet_blocking="hop", wet_kappa=2.5),
+                       n_samples=1, seed=5, backend="sequential")
+    np.testing.assert_array_equal(SimState.from_npz(out / "lattice_0.npz").cells, ref.samples[0].cells)
+
+
+@pytest.mark.parametrize("bad", [["--wet-kappa", "-1"], ["--source-drop", "3"]])
+def test_bad_wet_event_options_are_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                    bad: list[str]) -> None:
+    rc = main(["simulate", *ARGS, *bad, "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1, err
