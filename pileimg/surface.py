@@ -57,13 +57,17 @@ log = logging.getLogger(__name__)
 #: at the pixel boundary), ``linear`` (linear interpolation of the mid-level
 #: crossing), ``area`` (area-equivalent step edge: the coverage summed over a
 #: window, which is the definition of the surface), ``parabola`` (vertex of a
-#: parabola through the peak of the vertical gradient) and ``erf``
-#: (least-squares fit of a Gaussian-blurred step).
-SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf")
-#: The default: ``linear`` is unbiased for a symmetric blurred edge, robust to
-#: grain texture below the edge, and the fastest sub-pixel method
-#: (see ``benchmarks/image_bench.py`` for error against time).
-DEFAULT_METHOD = "linear"
+#: parabola through the peak of the vertical gradient), ``erf``
+#: (least-squares fit of a Gaussian-blurred step) and ``mass`` (the area-equivalent
+#: edge from a column window's summed intensity with background, heap and plate
+#: levels measured along the surface; exact for any blur, at the thin foot too).
+SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf", "mass")
+#: The default: ``mass`` has the least bias in the fitted tail (l_e, gamma): the other
+#: methods read the heap level inside the blurred thin foot, where it is mixed with the
+#: background and the plate (l_e +1.5% at 0.7 px blur, +7% at 1.5 px), and a local heap
+#: level makes the edge follow bright grains. It costs about 2.5x ``linear``'s time
+#: (``benchmarks/edge_bias.py`` for bias against time, ``benchmarks/image_bench.py``).
+DEFAULT_METHOD = "mass"
 
 
 @dataclass(frozen=True)
@@ -584,6 +588,7 @@ def refine_surface(
     min_contrast: float = 6.0,
     erf_iterations: int = 8,
     floor: np.ndarray | None = None,
+    level_columns: int = 12,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Sub-pixel surface in a band around a first guess, all columns at once.
 
@@ -613,16 +618,21 @@ def refine_surface(
         (symmetric, so unbiased).
     level_offset : int
         Distance (px) from the crossing at which the local levels are measured;
-        about 2 blur sigmas plus 1.
+        about 2 blur sigmas plus 1 (``mass`` widens its window and level distance
+        to 2 and 3 measured spreads of the edge, up to 8 px, and never narrows them).
     min_contrast : float
         Minimum heap-minus-background level, in units of the background noise std.
     erf_iterations : int
         Gauss-Newton iterations of the ``erf`` fit.
     floor : ndarray, shape (W,), optional
         Row of the plate surface per column (px). Heap levels are measured
-        only above it, and pixels below it count as heap, so a plate of another
-        brightness does not bias the thin foot of the heap; columns with less
-        than about 2.5 px of heap above it are not valid (flagged).
+        only above it, and pixels below it count as heap (``mass``: as plate,
+        at the plate's level), so a plate of another brightness does not bias
+        the thin foot of the heap; columns with less than about 2.5 px of heap
+        above it are not valid (flagged).
+    level_columns : int
+        ``mass`` only: half width (columns) of the averages of the heap and plate
+        levels along the surface (a few grains).
 
     Returns
     -------
@@ -749,6 +759,25 @@ def refine_surface(
         d = np.where(den < 0, 0.5 * (gm - gp) / np.where(den < 0, den, -1.0), 0.0)
         ok &= (j >= 1) & (j <= 3) & (np.abs(d) <= 1.0)
         y = top + lo + jc + 0.5 + d
+    elif method == "mass":
+        yb_band = (np.asarray(floor, dtype=np.float64) - top) if floor is not None else np.full(w, np.inf)
+        # symmetric truncation of a blurred step cancels: a window of +-2 spreads of the edge
+        # (measured) holds it, the levels are read 3 spreads away
+        kw_m, kl_m = k, k
+        for _ in range(4):
+            y_m, m_ok, spread = _mass_edge(bt, i1, yb_band, kw_m, kl_m, ok, level_columns=level_columns)
+            if not math.isfinite(spread):
+                break
+            i_med = int(np.median(i1[ok])) if ok.any() else n_b // 2
+            cap = min(_MASS_K_MAX, (i_med - 2) // 2, (n_b - 2 - _MASS_LEVEL_ROWS - i_med) // 2)
+            kw_new = min(max(k, math.ceil(2.0 * spread)), cap)
+            kl_new = min(max(k, math.ceil(3.0 * spread)), cap)
+            if kw_new <= kw_m and kl_new <= kl_m:
+                break
+            kw_m, kl_m = max(kw_m, kw_new), max(kl_m, kl_new)
+            log.debug("mass: spread %.3f rows: window +-%d, levels at %d rows", spread, kw_m, kl_m)
+        ok &= m_ok
+        y = top + y_m
     else:  # erf
         lo = np.clip(i1 - 1 - k, 0, n_b - 2 * k - 2)
         win = lo[None, :] + np.arange(2 * k + 2)[:, None]
@@ -759,6 +788,140 @@ def refine_surface(
     ok &= np.isfinite(y)
     y = np.where(ok, y, np.nan)
     return y, ok, np.where(inside, contrast, np.nan), noise
+
+
+def _running_mean(v: np.ndarray, use: np.ndarray, half: int) -> np.ndarray:
+    """Mean of ``v[use]`` within ``+-half`` columns of each column; where none, the nearest such means
+    interpolated (constant beyond the ends); NaN everywhere if ``use`` is empty.
+
+    Parameters
+    ----------
+    v : ndarray, shape (W,)
+    use : ndarray of bool, shape (W,)
+    half : int
+    """
+    w = v.size
+    m = use & np.isfinite(v)
+    if not m.any():
+        return np.full(w, np.nan)
+    cs = np.concatenate(([0.0], np.cumsum(np.where(m, v, 0.0))))
+    cn = np.concatenate(([0], np.cumsum(m)))
+    lo = np.clip(np.arange(w) - half, 0, w)
+    hi = np.clip(np.arange(w) + half + 1, 0, w)
+    n = cn[hi] - cn[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = (cs[hi] - cs[lo]) / n
+    have = n > 0
+    cols = np.arange(w)
+    return np.where(have, mean, np.interp(cols, cols[have], mean[have]))
+
+
+#: Rows averaged for the heap level of the ``mass`` method (a deep strip: the texture of a thin
+#: strip at a fixed depth below the surface need not have the texture's mean).
+_MASS_LEVEL_ROWS = 12
+#: Largest half window (rows) of the ``mass`` method.
+_MASS_K_MAX = 8
+
+
+def _mass_edge(
+    bt: np.ndarray, i1: np.ndarray, yb: np.ndarray, kw: int, kl: int, use: np.ndarray, *, level_columns: int
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Area-equivalent edge from the summed intensity of a column window (any blur), with the plate.
+
+    The window holds background (level b), heap (level a) and, where the base lies within the
+    blur of the edge, plate (level p) below the base row ``yb``; blurring moves intensity but
+    keeps its sum, so ``S = b (ys - y1) + a (ye - ys) + p (y2 - ye)`` gives the edge ``ys``.
+    The heap and plate levels are means along the surface over ``+-level_columns`` columns
+    (means, not medians: a grain texture's mean is what a window sums), measured in rows
+    clear of the edge and of the plate, so a thin foot borrows the level of its thicker
+    neighbours; the window is placed at the crossing of the mid level of *these* levels (a
+    local heap level would pull the window's end onto bright grains: a bias).
+
+    Parameters
+    ----------
+    bt : ndarray, shape (W, n)
+        Band, column-major (row i of column c at ``bt[c, i]``).
+    i1 : ndarray of int, shape (W,)
+        First band row at or above the local mid level (first guess of the crossing).
+    yb : ndarray, shape (W,)
+        Plate boundary (band rows; inf without plate).
+    kw : int
+        Half window (rows): the window is rows ``i - 1 - kw .. i + kw`` around the crossing ``i``.
+    kl : int
+        Distance (rows) of the level measurements from the crossing, ``>= kw``.
+    use : ndarray of bool, shape (W,)
+        Columns trusted so far.
+    level_columns : int
+        Half width (columns) of the level averages.
+
+    Returns
+    -------
+    y : ndarray, shape (W,)
+        Edge (band rows).
+    ok : ndarray of bool, shape (W,)
+    spread : float
+        Median spread (std, rows) of the edge in columns clear of the plate; NaN if too few.
+    """
+    w, n_b = bt.shape
+    cols = np.arange(w)
+    r = max(2, kw)  # rows of the background and plate levels
+    ra = _MASS_LEVEL_ROWS
+    cs = np.concatenate((np.zeros((w, 1)), np.cumsum(bt, axis=1, dtype=np.float64)), axis=1)
+
+    def rows_mean(a0: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+        inside = (a0 >= 0) & (a0 + n <= n_b)
+        a0c = np.clip(a0, 0, n_b - n)
+        return (cs[cols, a0c + n] - cs[cols, a0c]) / n, inside
+
+    def heap_level(i_c: np.ndarray) -> np.ndarray:
+        a_rows = i_c + kl + 1
+        a_col, ok_a = rows_mean(a_rows, ra)
+        return _running_mean(a_col, use & ok_a & (a_rows + ra - 0.5 + kl <= yb), level_columns)
+
+    b0, _ = rows_mean(i1 - 1 - kl - r, r)
+    a0 = heap_level(i1)
+    i2, f2 = _first_crossing(bt, np.where(np.isfinite(a0), 0.5 * (a0 + b0), np.inf))
+    i1 = np.where(f2, i2, i1)
+    a = heap_level(i1)
+    lo = i1 - 1 - kw
+    b, ok_b = rows_mean(i1 - 1 - kl - r, r)
+    # the plate lies within the blur of the window's bottom: the window reaches kl rows below it
+    near = yb - (i1 + kw + 0.5) < kl
+    first_plate = np.where(np.isfinite(yb), np.ceil(np.where(np.isfinite(yb), yb, 0.0) + 0.5), n_b).astype(np.int64)
+    hi = np.where(near, first_plate + kl - 1, i1 + kw)
+    p_col, ok_p = rows_mean(hi + 1, r)
+    p = _running_mean(p_col, use & near & ok_p, level_columns)
+    hi_c = np.clip(hi, 0, n_b - 1)
+    lo_c = np.clip(lo, 0, n_b - 1)
+    s = cs[cols, hi_c + 1] - cs[cols, lo_c]
+    y1 = lo - 0.5
+    y2 = hi + 0.5
+    ye = np.minimum(yb, y2)
+    pt = np.where(near, p * (y2 - ye), 0.0)
+    den = a - b
+    with np.errstate(invalid="ignore", divide="ignore"):
+        y = (a * ye - b * y1 + pt - s) / den
+    ok = ok_b & (lo >= 0) & (hi + 1 <= n_b) & (den > 0) & np.isfinite(y)
+    ok &= ~near | (ok_p & np.isfinite(p))
+    ok &= (y > y1) & (y < ye)
+    # spread of the edge: the second moment of the intensity step about the edge, from its
+    # background half only (grain texture below the edge would widen it)
+    thick = ok & ~near
+    spread = float("nan")
+    if np.count_nonzero(thick) >= 10:
+        nwin = kl + 2
+        lo_s = i1[thick] - 1 - kl
+        win = np.clip(lo_s[:, None] + np.arange(nwin)[None, :], 0, n_b - 1)
+        g = np.diff(bt[cols[thick, None], win], axis=1)  # g[:, j] lies at row lo_s + j + 0.5
+        d = (lo_s[:, None] + np.arange(nwin - 1)[None, :] + 0.5) - y[thick, None]
+        g = np.where(d < 0, g, 0.0)
+        gs = g.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m2 = (g * d * d).sum(axis=1) / gs
+        good = (gs > 0) & np.isfinite(m2) & (m2 > 0)
+        if np.count_nonzero(good) >= 10:
+            spread = float(np.sqrt(np.median(m2[good])))
+    return y, ok, spread
 
 
 def _erf_fit(
@@ -869,7 +1032,7 @@ def extract_surface(
     scale : int, optional
         Coarse grid factor; overrides ``grain_px``.
     half_window : int, optional
-        Half height (px) of the refinement band; default ``3 * scale + 6``.
+        Half height (px) of the refinement band; default ``3 * scale + 6`` (at least 24 for ``mass``).
     min_contrast : float
         Minimum heap/background contrast of a valid column, in noise std.
     smooth_columns : int
@@ -877,7 +1040,8 @@ def extract_surface(
     smooth_passes : int
         Vertical [1, 2, 1] smoothing passes before the sub-pixel search.
     level_offset : int
-        Distance (px) from the edge of the local level measurements; about 2 blur sigmas + 1.
+        Distance (px) from the edge of the local level measurements; about 2 blur sigmas + 1
+        (the least, for ``mass``: see :func:`refine_surface`).
 
     Returns
     -------
@@ -917,14 +1081,21 @@ def extract_surface(
     mask, f = segment_heap(sub, scale=scale, grain_px=grain_px, base_row=base_local)
     if not mask.any():
         raise InputError("no heap in frame (no bright/dark two-level columns reach the base)")
-    hw = int(half_window) if half_window is not None else 3 * f + 6
+    if half_window is not None:
+        hw = int(half_window)
+    elif method == "mass":
+        # room for the widest window and the deep heap-level strip below it
+        hw = max(3 * f + 6, _MASS_LEVEL_ROWS + _MASS_K_MAX + 4)
+    else:
+        hw = 3 * f + 6
     hw = max(3, min(hw, sub.shape[0] // 2 - 2))
+    level_columns = max(12, int(round(2.0 * grain_px))) if grain_px else 12
     yc, has = coarse_surface(mask, f, sub.shape[1])
     # the opening erodes narrow tops (the apex) by up to ~f px: centre the band a little higher
     y, valid, contrast, noise = refine_surface(
         sub, yc - 0.5 * f, has, method=method, half_window=hw, min_contrast=min_contrast, smooth_columns=smooth_columns,
         smooth_passes=smooth_passes, level_offset=level_offset,
-        floor=floor,
+        floor=floor, level_columns=level_columns,
     )
     if floor is not None:
         # the plate itself is not surface; a crossing below the base row is a misfit
