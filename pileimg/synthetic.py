@@ -440,21 +440,24 @@ def grain_texture(shape: tuple[int, int], grain_px: float, *, rng: np.random.Gen
     if grain_px < 2:
         raise InputError(f"grain size must be at least 2 px, got {grain_px}")
     dy = grain_px * math.sqrt(3) / 2
-    nr = int(math.ceil(H / dy)) + 3
-    nc = int(math.ceil(W / grain_px)) + 3
+    nr = int(math.ceil(H / dy)) + 5
+    nc = int(math.ceil(W / grain_px)) + 4
     jitter = 0.12 * grain_px
-    cx = (np.arange(nc)[None, :] - 1) * grain_px + (np.arange(nr)[:, None] % 2) * grain_px / 2
+    # the packing's origin is random: a fixed one would put the rows of grains at the same
+    # height above the plate in every heap (a bias common to all renders of a scene)
+    ox, oy = rng.uniform(0.0, grain_px), rng.uniform(0.0, 2.0 * dy)
+    cx = (np.arange(nc)[None, :] - 1) * grain_px + (np.arange(nr)[:, None] % 2) * grain_px / 2 - ox
     cx = cx + rng.uniform(-jitter, jitter, (nr, nc))
-    cy = (np.arange(nr)[:, None] - 1) * dy + rng.uniform(-jitter, jitter, (nr, nc))
+    cy = (np.arange(nr)[:, None] - 1) * dy - oy + rng.uniform(-jitter, jitter, (nr, nc))
     rad = grain_px / 2 * rng.uniform(0.85, 1.0, (nr, nc))
     yy = np.arange(H, dtype=np.float32)[:, None]
     xx = np.arange(W, dtype=np.float32)[None, :]
     best = np.zeros((H, W), dtype=np.float32)
-    r_guess = np.clip(np.rint(yy / dy).astype(np.int64) + 1, 0, nr - 1)
+    r_guess = np.clip(np.rint((yy + oy) / dy).astype(np.int64) + 1, 0, nr - 1)
     for dr in (-1, 0, 1):
         r = np.clip(r_guess + dr, 0, nr - 1)
         off = (r % 2) * grain_px / 2
-        c_guess = np.rint((xx - off) / grain_px).astype(np.int64) + 1
+        c_guess = np.rint((xx + ox - off) / grain_px).astype(np.int64) + 1
         for dc in (-1, 0, 1):
             c = np.clip(c_guess + dc, 0, nc - 1)
             d2 = (xx - cx[r, c]) ** 2 + (yy - cy[r, c]) ** 2

@@ -1,15 +1,16 @@
 #!/usr/bin/env python
-"""Regenerate ``data_samples/``: a synthetic growing heap of lead spheres, reproducibly.
+"""Regenerate ``data_samples/``: a synthetic growing dry heap of polenta, reproducibly.
 
 The heap follows eq. (3) of Alonso & Herrmann (1996) with the paper's fit for
-lead spheres and polenta, gamma = 0.98 and l_e = 1.5 mm, 2 mm grains, imaged at
-40 px/cm, growing by an outward shift of its sides (translational growth).
+polenta (Fig. 1a): 0.5 mm grains, gamma = 0.98 and l_e = 1.5 mm, so r = l / l_e = 1/3.
+It is about 16 cm high (15.6 cm in the first frame, 16.2 cm in the last), imaged at
+40 px/cm, and grows by an outward shift of its sides (translational growth).
 
 Writes (fixed seed, no time stamps: a rerun gives the same bytes with the same
 OpenCV/FFmpeg build):
 
-* ``heap.avi``   - 40 frames, 960 x 480, 8-bit grey, MJPG (lossy, as lab video is);
-* ``frame_000.png``, ``frame_020.png``, ``frame_039.png`` - the same frames, lossless;
+* ``heap.avi``   - 30 frames, 1560 x 720, 8-bit grey, MJPG (lossy, as lab video is);
+* ``frame_000.png``, ``frame_015.png``, ``frame_029.png`` - the same frames, lossless;
 * ``scene.toml`` - the scene file for ``pileimg profiles`` / ``analyze``;
 * ``truth.json`` - the true parameters, the renderer options and per-frame shifts.
 
@@ -30,46 +31,46 @@ from pileimg import __version__
 from pileimg.io.atomic import write_json_atomic, write_text_atomic
 from pileimg.synthetic import HeapScene, write_scene
 
-SEED = 20260412
-N_FRAMES = 40
-PNG_FRAMES = (0, 20, 39)
+SEED = 20261216
+N_FRAMES = 30
+PNG_FRAMES = (0, 15, 29)
 
 SCENE = HeapScene(
     model="dry",
     gamma=0.98,
     l_e_cm=0.15,
-    h_m_cm=8.0,
+    h_m_cm=15.6,
     px_per_cm_x=40.0,
     px_per_cm_y=40.0,
-    width=960,
-    height=480,
-    apex_x_px=480.0,
-    base_y_px=430.5,
+    width=1560,
+    height=720,
+    apex_x_px=780.0,
+    base_y_px=690.5,
     heap_brightness="brighter",
     background_level=50.0,
     contrast=130.0,
     plate_level=115.0,
-    grain_size_cm=0.2,
+    grain_size_cm=0.05,
     texture_contrast=0.35,
     illumination_gradient=(0.15, 0.05),
     noise_sigma=2.0,
     blur_sigma_px=0.7,
-    cell_x_px=(30.0, 930.0),
+    cell_x_px=(20.0, 1540.0),
     cell_wall_px=6.0,
 )
 
 SCENE_TOML = """\
-# Synthetic heap of 2 mm lead spheres; written by scripts/make_data_samples.py (do not edit).
-# Truth (gamma = 0.98, l_e = 0.15 cm, per-frame shifts) in truth.json.
+# Synthetic dry heap of polenta (0.5 mm grains); written by scripts/make_data_samples.py (do not edit).
+# Truth (gamma = 0.98, l_e = 0.15 cm, r = 1/3, per-frame shifts) in truth.json.
 [scene]
 px_per_cm = 40.0
 heap_brightness = "brighter"
-base_y_px = 430.5
-roi = [34, 0, 926, 480]
+base_y_px = 690.5
+roi = [24, 0, 1536, 720]
 sides = ["left", "right"]
 
 [material]
-grain_size_cm = 0.2
+grain_size_cm = 0.05
 """
 
 
@@ -86,7 +87,8 @@ def make(out: Path) -> dict[str, object]:
     record = write_scene(SCENE, s, out, seed=SEED, fps=25.0, video_name="heap.avi",
                          frames_pattern="frame_{index:03d}.png", frames_at=PNG_FRAMES)
     truth = {
-        "description": "Synthetic heap of 2 mm lead spheres, eq. (3) of Alonso & Herrmann, PRL 76, 4911 (1996); "
+        "description": "Synthetic dry heap of polenta (0.5 mm grains, r = l/l_e = 1/3), eq. (3) of Alonso & Herrmann, "
+                       "PRL 76, 4911 (1996), with the paper's polenta fit (Fig. 1a); "
                        "each frame's side profile is x(h) = (h_m - h)/gamma + l_e ln(h_m/h) + shift, which is eq. (3) "
                        "with h_m = the frame's apex height h_m_cm (listed per frame).",
         "generator": "scripts/make_data_samples.py",
@@ -97,6 +99,8 @@ def make(out: Path) -> dict[str, object]:
         "l_e_cm": SCENE.l_e_cm,
         "h_m_cm_at_zero_shift": SCENE.h_m_cm,
         "grain_size_cm": SCENE.grain_size_cm,
+        "material": "polenta",
+        "r": SCENE.grain_size_cm / SCENE.l_e_cm,  # type: ignore[operator]
         "px_per_cm": SCENE.px_per_cm_x,
         "base_y_px": SCENE.base_y,
         "apex_x_px": SCENE.apex_x,

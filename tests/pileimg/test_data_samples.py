@@ -15,7 +15,7 @@ from pileimg.synthetic import HeapScene, frame_truth
 REPO = Path(__file__).resolve().parents[2]
 SAMPLES = REPO / "data_samples"
 SCRIPT = REPO / "scripts" / "make_data_samples.py"
-FILES = ["frame_000.png", "frame_020.png", "frame_039.png", "heap.avi", "scene.toml", "truth.json"]
+FILES = ["frame_000.png", "frame_015.png", "frame_029.png", "heap.avi", "scene.toml", "truth.json"]
 
 
 def _script():  # type: ignore[no-untyped-def]
@@ -34,7 +34,12 @@ def test_folder_complete_and_small() -> None:
 
 def test_scene_file_parses_and_matches_truth() -> None:
     truth = json.loads((SAMPLES / "truth.json").read_text())
-    assert (truth["gamma"], truth["l_e_cm"], truth["grain_size_cm"], truth["px_per_cm"]) == (0.98, 0.15, 0.2, 40.0)
+    # the paper's polenta (Fig. 1a): 0.5 mm grains, gamma = 0.98, l_e = 1.5 mm, so r = l / l_e = 1/3
+    assert (truth["gamma"], truth["l_e_cm"], truth["grain_size_cm"], truth["px_per_cm"]) == (0.98, 0.15, 0.05, 40.0)
+    assert truth["material"] == "polenta" and truth["r"] == pytest.approx(1 / 3)
+    # a heap about 16 cm high, both feet inside the frame
+    heights = [f["h_m_cm"] for f in truth["frames"]]
+    assert 15.0 <= min(heights) and max(heights) <= 17.0
     scene_mod = pytest.importorskip("pileimg.scene")
     scene = scene_mod.load_scene(SAMPLES / "scene.toml")
     assert scene.px_per_cm_x == scene.px_per_cm_y == truth["px_per_cm"]
@@ -48,14 +53,15 @@ def test_video_matches_frames_and_truth() -> None:
     renderer = HeapScene.from_dict(truth["renderer"])
     reader = FrameReader(SAMPLES / "heap.avi")
     frames = {f.index: f.image for f in reader}
-    assert len(frames) == len(truth["frames"]) == 40 and not reader.truncated
+    n = len(truth["frames"])
+    assert len(frames) == n == 30 and not reader.truncated
     for name, k in truth["png_frames"].items():
         png = next(iter(FrameReader(SAMPLES / name))).image
         # the video is MJPG (lossy): close to the lossless PNG of the same frame, far from the others
         assert np.abs(frames[k].astype(float) - png).mean() < 3.0
-        other = frames[(k + 20) % 40]
+        other = frames[(k + n // 2) % n]
         assert np.abs(other.astype(float) - png).mean() > np.abs(frames[k].astype(float) - png).mean()
-    for rec in truth["frames"][::13]:
+    for rec in truth["frames"][::7]:
         t = frame_truth(renderer, rec["shift_px"])
         assert t.apex_y_px == pytest.approx(rec["apex_y_px"])
         assert renderer.apex_height_cm(shift_px=rec["shift_px"]) == pytest.approx(rec["h_m_cm"])

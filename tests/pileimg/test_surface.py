@@ -43,6 +43,7 @@ def _ramp_edge(width: int = 400, height: int = 300) -> np.ndarray:
         ("threshold", 0.5 + 1e-9),  # integer crossing reported at the pixel boundary
         ("parabola", 0.17),
         ("erf", 0.14),  # a sharp step is not a Gaussian-blurred one
+        ("mass", 1e-5),  # summed intensity: exact, as the area-equivalent edge
     ],
 )
 def test_sharp_sloped_edge_noise_free(method, tol_max):
@@ -65,7 +66,8 @@ def _truth_mask(truth, *, min_thickness: float = 4.0, apex_margin: float = 3.0) 
     return np.isfinite(yt) & (truth.base_y_of_x - yt > min_thickness) & (np.abs(cols - truth.apex_x_px) > apex_margin)
 
 
-@pytest.mark.parametrize("method, tol_rms", [("linear", 0.05), ("area", 0.06), ("parabola", 0.04), ("erf", 0.04)])
+@pytest.mark.parametrize("method, tol_rms", [("linear", 0.05), ("area", 0.06), ("parabola", 0.04), ("erf", 0.04),
+                                             ("mass", 0.01)])
 def test_blurred_edge_noise_free(method, tol_rms):
     scene = _moderate_scene(noise_sigma=0.0, illumination_gradient=(0.0, 0.0))
     img, truth = render_frame(scene, 0.0, float_image=True)
@@ -318,3 +320,76 @@ def test_largest_component_reaching_the_base_is_the_heap():
     img[150:200] = 30  # nothing reaches the base: the largest component
     mask, f = surface.segment_heap(img, scale=4)
     assert mask[100 // f, 150 // f] and not mask[20 // f, 190 // f]
+
+
+# --- the mass method: bias at the thin foot, under grain texture, and in the fitted tail ----------
+
+
+def _foot_scene(blur: float, **kw) -> HeapScene:
+    # a polenta-like tail (l_e = 6 px) meeting a plate darker than the heap
+    return HeapScene(**{**dict(width=800, height=420, h_m_cm=6.0, base_y_px=380.3, blur_sigma_px=blur, l_e_cm=0.15,
+                               cell_x_px=(20.0, 780.0)), **kw})
+
+
+@pytest.mark.parametrize("blur, tol", [(0.7, 0.03), (1.5, 0.05)])
+def test_mass_thin_foot_over_a_plate(blur, tol):
+    img, truth = render_frame(_foot_scene(blur), 0.0, float_image=True)
+    th = truth.base_y_of_x - truth.y_true_px
+    foot = np.isfinite(truth.y_true_px) & (th > 2.5) & (th < 8)
+    errs = {}
+    for method in ("linear", "mass"):
+        s = extract_surface(img, method=method, base_y=truth.base_y_px)
+        assert s.valid[foot].mean() >= 0.8
+        errs[method] = (s.y - truth.y_true_px)[foot & s.valid]
+    # stated bound: the foot's rows within tol px, where the mid-level crossing is off by 0.1-1 px
+    assert np.abs(errs["mass"]).max() <= tol
+    assert np.abs(errs["linear"]).max() > 2 * tol
+
+
+def test_mass_is_not_pulled_onto_bright_grains():
+    # 2 mm grains (8 px, 35% shading): over independent textures the flank's mean error is a few
+    # hundredths of a pixel (measured +0.006 +- 0.009 over 12 textures); a local heap level gives +0.07
+    means = []
+    for seed in range(4):
+        scene = _moderate_scene(grain_size_cm=0.2, texture_contrast=0.35, noise_sigma=2.0)
+        img, truth = render_frame(scene, 0.0, rng=np.random.default_rng(100 + seed))
+        s = extract_surface(img, method="mass", base_y=truth.base_y_px, grain_px=8.0)
+        yt = truth.y_true_px
+        flank = _truth_mask(truth, min_thickness=20.0, apex_margin=30.0) & s.valid
+        means.append(np.mean((s.y - yt)[flank]))
+    assert abs(np.mean(means)) <= 0.03
+
+
+def _tail_fit(scene: HeapScene, method: str) -> tuple[float, float]:
+    """Relative errors of gamma and l_e of a dry fit to two frames, both sides, true base and apex."""
+    import warnings
+
+    from pileimg.fit import fit_tail
+
+    hh, xx, gg = [], [], []
+    for k, shift in enumerate((0.0, 2.5)):
+        img, tr = render_frame(scene, shift, float_image=True)
+        s = extract_surface(img, method=method, base_y=tr.base_y_px, roi=(24, 0, scene.width - 24, scene.height))
+        v = s.valid
+        h = (tr.base_y_px - s.y[v]) / scene.px_per_cm_y
+        u = (s.columns[v] - tr.apex_x_px) / scene.px_per_cm_x
+        for side, sign in (("left", -1.0), ("right", 1.0)):
+            m = (sign * u > 0.1) & (h > 1.0 / scene.px_per_cm_y)
+            hh.append(h[m])
+            xx.append(sign * u[m])
+            gg += [f"{k}/{side}"] * int(m.sum())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit = fit_tail(np.concatenate(hh), np.concatenate(xx), groups=np.array(gg))
+    return fit.params["gamma"].value / scene.gamma - 1.0, fit.params["l_e"].value / scene.l_e_cm - 1.0
+
+
+@pytest.mark.parametrize("blur", [0.7, 1.5])
+def test_mass_tail_fit_is_unbiased(blur):
+    # polenta (l_e = 1.5 mm = 6 px at 40 px/cm), noise-free: the mid-level crossing gives l_e +1.7% (0.7 px
+    # blur) and +4% (1.5 px); stated bounds for mass: gamma within 0.05%, l_e within 0.6%
+    scene = HeapScene(width=880, height=360, h_m_cm=7.0, base_y_px=330.5, blur_sigma_px=blur, cell_x_px=(16.0, 864.0))
+    g, le = _tail_fit(scene, "mass")
+    assert abs(g) <= 5e-4 and abs(le) <= 6e-3
+    g_lin, le_lin = _tail_fit(scene, "linear")
+    assert le_lin > 0.01
