@@ -588,7 +588,7 @@ def refine_surface(
     min_contrast: float = 6.0,
     erf_iterations: int = 8,
     floor: np.ndarray | None = None,
-    level_columns: int = 12,
+    level_columns: int = 16,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Sub-pixel surface in a band around a first guess, all columns at once.
 
@@ -632,7 +632,7 @@ def refine_surface(
         above it are not valid (flagged).
     level_columns : int
         ``mass`` only: half width (columns) of the averages of the heap and plate
-        levels along the surface (a few grains).
+        levels along the surface (several grains; :func:`extract_surface` uses 6 grains, >= 16).
 
     Returns
     -------
@@ -1089,7 +1089,8 @@ def extract_surface(
     else:
         hw = 3 * f + 6
     hw = max(3, min(hw, sub.shape[0] // 2 - 2))
-    level_columns = max(12, int(round(2.0 * grain_px))) if grain_px else 12
+    # the levels' along-surface averages span several grains (their texture is noise), >= 33 columns
+    level_columns = max(16, int(round(6.0 * grain_px))) if grain_px else 16
     yc, has = coarse_surface(mask, f, sub.shape[1])
     # the opening erodes narrow tops (the apex) by up to ~f px: centre the band a little higher
     y, valid, contrast, noise = refine_surface(
