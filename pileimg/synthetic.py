@@ -96,6 +96,10 @@ class HeapScene:
     gamma, l_e_cm, h_m_cm, c_per_cm : float
         Model parameters: tan of the angle of repose, extra displacement ``l_e``
         (cm), apex height at zero shift ``h_m`` (cm), wet coefficient ``c`` (1/cm; wet only).
+        Any ``c`` without an overhang below the apex is accepted, about ``c < 1 / (2 h_m)``.
+        The paper's Fig. 4 strength, ``c = (sqrt(3)/2) c' eta`` with ``c' = 0.39`` and
+        ``eta = 0.005``, is 0.0017 per grain: 0.034 /cm for 0.5 mm polenta, which a heap
+        up to about 14.5 cm high takes (a 16 cm heap up to c = 0.031 /cm).
     px_per_cm_x, px_per_cm_y : float
         Image scale (px/cm).
     width, height : int

@@ -297,6 +297,18 @@ def test_spec_wet_tilted_jpeg_and_scene_mapping() -> None:
     assert "material" not in flat
 
 
+@pytest.mark.parametrize("h_m, c", [(14.5, 0.034), (16.0, 0.031)])
+def test_wet_heap_of_fig4_strength_renders(h_m: float, c: float) -> None:
+    # the paper's Fig. 4 (c' = 0.39, eta = 0.005) for 0.5 mm grains: c = 0.034 /cm
+    spec = {"model": "wet", "c_per_cm": c, "h_m_cm": h_m, "px_per_cm_x": 10.0, "px_per_cm_y": 10.0,
+            "width": 400, "height": 200, "base_y_px": 180.5}
+    r = render_spec(spec, seed=0)
+    assert r.truths[0].apex_y_px == pytest.approx(180.5 - 10.0 * h_m)
+    assert c * 2 * h_m > 0.9  # strongly wet: c (h + h_m) near 1 at the apex
+    with pytest.raises(InputError, match="overhang"):
+        scene_from_spec({**spec, "c_per_cm": 1.1 * c})
+
+
 def test_independent_heaps_differ_only_in_grains_and_noise() -> None:
     spec = {**SPEC, "n_frames": 1}
     hs = render_heaps(spec, 3, seed=4)
