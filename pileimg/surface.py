@@ -42,6 +42,8 @@ from pileimg.errors import InputError
 __all__ = [
     "SUBPIXEL_METHODS",
     "DEFAULT_METHOD",
+    "AUTO_LINEAR_FROM_GRAIN_PX",
+    "choose_method",
     "Surface",
     "as_heap_bright",
     "subtract_background",
@@ -58,16 +60,51 @@ log = logging.getLogger(__name__)
 #: crossing), ``area`` (area-equivalent step edge: the coverage summed over a
 #: window, which is the definition of the surface), ``parabola`` (vertex of a
 #: parabola through the peak of the vertical gradient), ``erf``
-#: (least-squares fit of a Gaussian-blurred step) and ``mass`` (the area-equivalent
+#: (least-squares fit of a Gaussian-blurred step), ``mass`` (the area-equivalent
 #: edge from a column window's summed intensity with background, heap and plate
-#: levels measured along the surface; exact for any blur, at the thin foot too).
-SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf", "mass")
-#: The default: ``mass`` has the least bias in the fitted tail (l_e, gamma): the other
-#: methods read the heap level inside the blurred thin foot, where it is mixed with the
-#: background and the plate (l_e +1.5% at 0.7 px blur, +7% at 1.5 px), and a local heap
-#: level makes the edge follow bright grains. It costs about 2.5x ``linear``'s time
-#: (``benchmarks/edge_bias.py`` for bias against time, ``benchmarks/image_bench.py``).
-DEFAULT_METHOD = "mass"
+#: levels measured along the surface; exact for any blur, at the thin foot too) and
+#: ``auto`` (``mass`` or ``linear`` by the grain size: :func:`choose_method`).
+SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf", "mass", "auto")
+#: The default: ``auto``, see :func:`choose_method`.
+DEFAULT_METHOD = "auto"
+#: Grain diameter (px) from which ``auto`` takes ``linear`` instead of ``mass``.
+AUTO_LINEAR_FROM_GRAIN_PX = 4.0
+
+
+def choose_method(method: str, *, grain_px: float | None = None) -> tuple[str, str]:
+    """The sub-pixel method to run, and why (``auto`` resolved; any other method is itself).
+
+    ``auto`` takes ``mass`` for fine grains (below :data:`AUTO_LINEAR_FROM_GRAIN_PX`, or grain
+    size unknown) and ``linear`` for coarser ones. Fine grains: ``linear`` reads its heap level
+    inside the blurred thin foot, and its l_e bias (+1.8 % at 1 px blur, 2 px grains, 40 px/cm;
+    +5 % at 1.5 px blur) is several times one heap's scatter, which ``mass`` avoids
+    (``benchmarks/edge_bias.py``). Coarse grains: ``mass`` sums the foot's grain texture whole;
+    through the whole pipeline its l_e scatters up to 2x more than ``linear``'s (2 mm grains:
+    rendered video formats 2.6-5.1 % against 1.7-2.8 %; wet stills of the calibration test, total
+    ci95 half-width of l_e 17 % against 10 % and of gamma 2.4 % against 1.2 %), while the bias it
+    removes (about 2 % of l_e) lies inside that scatter.
+
+    Parameters
+    ----------
+    method : str
+        One of :data:`SUBPIXEL_METHODS`.
+    grain_px : float, optional
+        Grain diameter (px, horizontal scale).
+
+    Returns
+    -------
+    method, reason : str
+    """
+    if method not in SUBPIXEL_METHODS:
+        raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
+    if method != "auto":
+        return method, "asked for"
+    if grain_px is None or not math.isfinite(grain_px) or grain_px <= 0:
+        return "mass", "auto: grain size unknown, the least-biased method (mass)"
+    if grain_px < AUTO_LINEAR_FROM_GRAIN_PX:
+        return "mass", f"auto: grains of {grain_px:.3g} px (< {AUTO_LINEAR_FROM_GRAIN_PX:g} px): mass (least bias)"
+    return "linear", (f"auto: grains of {grain_px:.3g} px (>= {AUTO_LINEAR_FROM_GRAIN_PX:g} px): linear "
+                      "(mass would sum the foot's grain texture: more scatter)")
 
 
 @dataclass(frozen=True)
@@ -85,7 +122,7 @@ class Surface:
     contrast : ndarray, shape (W,)
         Heap minus background level per column (grey levels); NaN without heap.
     method : str
-        Sub-pixel method used.
+        Sub-pixel method used (``auto`` resolved: :func:`choose_method`).
     touches_top, touches_left, touches_right : bool
         The heap reaches that edge of the region of interest (the profile may be cut).
     noise : float
@@ -607,7 +644,7 @@ def refine_surface(
     has : ndarray of bool, shape (W,)
         Columns to measure.
     method : str
-        One of :data:`SUBPIXEL_METHODS`.
+        One of :data:`SUBPIXEL_METHODS` (``auto`` is ``mass`` here: no grain size).
     half_window : int
         Half height (px) of the band searched around ``y0``.
     smooth_columns : int
@@ -644,8 +681,7 @@ def refine_surface(
     noise : float
         Median background noise std of the raw image (grey levels).
     """
-    if method not in SUBPIXEL_METHODS:
-        raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
+    method, _ = choose_method(method)  # no grain size here: ``auto`` is ``mass``
     img = np.asarray(image)
     h, w = img.shape
     y0 = np.asarray(y0, dtype=np.float64)
@@ -656,8 +692,12 @@ def refine_surface(
         raise InputError(f"image of {h} rows is too short for a refinement band of +-{hw} px")
     cols = np.arange(w)
     top = np.rint(np.where(np.isfinite(y0), y0, 0.0)).astype(np.int64) - hw
-    inside = has & (top >= 0) & (top + 2 * hw < h)
-    top = _iclip(top, 0, h - 2 * hw - 1)
+    # ``mass`` lets the band run past the image's bottom (a plate only a few rows tall, as in a
+    # field; else its wide band loses the thin foot): rows there repeat the bottom row and are never
+    # read. The other methods keep whole bands: their foot columns next to the plate are biased
+    reach = hw if method == "mass" else 2 * hw
+    inside = has & (top >= 0) & (top + reach < h)
+    top = _iclip(top, 0, h - reach - 1)
     # smooth a band `smooth_passes` rows taller on each side, so every kept row is filtered
     # alike wherever the band starts (shift equivariance)
     sp = int(max(0, smooth_passes))
@@ -680,6 +720,10 @@ def refine_surface(
         last = np.clip(np.where(np.isfinite(fl), fl, n_b - 1), -1, n_b - 1).astype(np.int64)
     else:
         last = np.full(w, n_b - 1, dtype=np.int64)
+    # last band row whose smoothing saw image rows only (``mass``'s band may run past the image)
+    last_img = (h - 1 - sp) - top
+    if method == "mass":
+        last = np.minimum(last, last_img)
     b0 = _median_rows(bt[:, :m].T)
     # first heap level: the band's lowest rows above the plate
     low_rows = _iclip(last[None, :] - np.arange(m)[:, None], 0, n_b - 1)
@@ -765,7 +809,8 @@ def refine_surface(
         # (measured) holds it, the levels are read 3 spreads away
         kw_m, kl_m = k, k
         for _ in range(4):
-            y_m, m_ok, spread = _mass_edge(bt, i1, yb_band, kw_m, kl_m, ok, level_columns=level_columns)
+            y_m, m_ok, spread = _mass_edge(bt, i1, yb_band, kw_m, kl_m, ok, level_columns=level_columns,
+                                           last_row=last_img)
             if not math.isfinite(spread):
                 break
             i_med = int(np.median(i1[ok])) if ok.any() else n_b // 2
@@ -824,7 +869,8 @@ _MASS_K_MAX = 8
 
 
 def _mass_edge(
-    bt: np.ndarray, i1: np.ndarray, yb: np.ndarray, kw: int, kl: int, use: np.ndarray, *, level_columns: int
+    bt: np.ndarray, i1: np.ndarray, yb: np.ndarray, kw: int, kl: int, use: np.ndarray, *, level_columns: int,
+    last_row: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Area-equivalent edge from the summed intensity of a column window (any blur), with the plate.
 
@@ -853,6 +899,9 @@ def _mass_edge(
         Columns trusted so far.
     level_columns : int
         Half width (columns) of the level averages.
+    last_row : ndarray of int, shape (W,), optional
+        Last band row inside the image (default: the band's last); rows below it are never read, and
+        the plate level is measured in as many of its ``max(2, kw)`` rows as lie above it.
 
     Returns
     -------
@@ -868,10 +917,13 @@ def _mass_edge(
     ra = _MASS_LEVEL_ROWS
     cs = np.concatenate((np.zeros((w, 1)), np.cumsum(bt, axis=1, dtype=np.float64)), axis=1)
 
-    def rows_mean(a0: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-        inside = (a0 >= 0) & (a0 + n <= n_b)
-        a0c = np.clip(a0, 0, n_b - n)
-        return (cs[cols, a0c + n] - cs[cols, a0c]) / n, inside
+    end = np.full(w, n_b, dtype=np.int64) if last_row is None else np.minimum(np.asarray(last_row) + 1, n_b)
+
+    def rows_mean(a0: np.ndarray, n: int | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        inside = (a0 >= 0) & (a0 + n <= end) & (n >= 1)
+        nn = np.maximum(n, 1)
+        a0c = np.clip(a0, 0, n_b - nn)
+        return (cs[cols, a0c + nn] - cs[cols, a0c]) / nn, inside
 
     def heap_level(i_c: np.ndarray) -> np.ndarray:
         a_rows = i_c + kl + 1
@@ -888,8 +940,11 @@ def _mass_edge(
     # the plate lies within the blur of the window's bottom: the window reaches kl rows below it
     near = yb - (i1 + kw + 0.5) < kl
     first_plate = np.where(np.isfinite(yb), np.ceil(np.where(np.isfinite(yb), yb, 0.0) + 0.5), n_b).astype(np.int64)
-    hi = np.where(near, first_plate + kl - 1, i1 + kw)
-    p_col, ok_p = rows_mean(hi + 1, r)
+    # a plate only a few rows tall (a field): the window may stop kw rows (2 spreads) into it, and
+    # the plate level is read as deep as the image allows, at least kw rows into the plate
+    hi = np.where(near, np.minimum(first_plate + kl - 1, end - 2), i1 + kw)
+    p0 = np.maximum(np.minimum(first_plate + kl, end - r), first_plate + kw)
+    p_col, ok_p = rows_mean(p0, np.minimum(r, end - p0))
     p = _running_mean(p_col, use & near & ok_p, level_columns)
     hi_c = np.clip(hi, 0, n_b - 1)
     lo_c = np.clip(lo, 0, n_b - 1)
@@ -901,8 +956,8 @@ def _mass_edge(
     den = a - b
     with np.errstate(invalid="ignore", divide="ignore"):
         y = (a * ye - b * y1 + pt - s) / den
-    ok = ok_b & (lo >= 0) & (hi + 1 <= n_b) & (den > 0) & np.isfinite(y)
-    ok &= ~near | (ok_p & np.isfinite(p))
+    ok = ok_b & (lo >= 0) & (hi + 1 <= end) & (den > 0) & np.isfinite(y)
+    ok &= ~near | (ok_p & np.isfinite(p) & (hi >= first_plate + kw - 1))
     ok &= (y > y1) & (y < ye)
     # spread of the edge: the second moment of the intensity step about the edge, from its
     # background half only (grain texture below the edge would widen it)
@@ -1020,7 +1075,8 @@ def extract_surface(
     heap_brighter : bool
         Whether the heap is brighter than the background.
     method : str
-        Sub-pixel method, one of :data:`SUBPIXEL_METHODS` (default :data:`DEFAULT_METHOD`).
+        Sub-pixel method, one of :data:`SUBPIXEL_METHODS` (default :data:`DEFAULT_METHOD`; ``auto``
+        picks ``mass`` or ``linear`` from ``grain_px``, :func:`choose_method`).
     roi : (x0, y0, x1, y1), optional
         Region of interest (px, half-open); default the whole frame.
     base_y : float or ndarray of shape (W,), optional
@@ -1053,8 +1109,8 @@ def extract_surface(
     InputError
         Bad image, ROI outside the frame, unknown method, or no heap found.
     """
-    if method not in SUBPIXEL_METHODS:
-        raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
+    method, why = choose_method(method, grain_px=grain_px)
+    log.debug("sub-pixel method %s (%s)", method, why)
     img = as_heap_bright(image, heap_brighter=heap_brighter)
     H, W = img.shape
     x0, y0r, x1, y1 = (0, 0, W, H) if roi is None else (int(v) for v in roi)

@@ -12,6 +12,7 @@ from pileimg.errors import InputError
 from pileimg.surface import (
     DEFAULT_METHOD,
     SUBPIXEL_METHODS,
+    choose_method,
     extract_surface,
     refine_surface,
     subtract_background,
@@ -393,3 +394,38 @@ def test_mass_tail_fit_is_unbiased(blur):
     assert abs(g) <= 5e-4 and abs(le) <= 6e-3
     g_lin, le_lin = _tail_fit(scene, "linear")
     assert le_lin > 0.01
+
+
+@pytest.mark.parametrize("plate, field", [(6.3, None), (12.3, 0), (12.3, 1)])
+def test_mass_keeps_the_foot_over_a_plate_a_few_rows_tall(plate, field):
+    # the plate ends at the image's bottom a few rows below the base: a thin plate, or a field of an
+    # interlaced frame (half the rows). mass's band runs past the bottom there; it used to flag every
+    # column within its band height (24 rows) of the bottom, the whole tail of a field (measured
+    # valid 1.0, 1.0, 0.83 of the foot, rows within 0.021 px; before, 0)
+    scene = HeapScene(width=800, height=200, h_m_cm=3.0, base_y_px=200 - plate, blur_sigma_px=0.7,
+                      cell_x_px=(20.0, 780.0))
+    img, truth = render_frame(scene, 0.0, float_image=True)
+    th = truth.base_y_of_x - truth.y_true_px
+    if field is None:
+        s = extract_surface(img, method="mass", base_y=truth.base_y_px)
+        yt = truth.y_true_px
+    else:
+        s = extract_surface(img[field::2], method="mass", base_y=(truth.base_y_px - field) / 2)
+        yt = (truth.y_true_px - field) / 2
+    foot = np.isfinite(yt) & (th > (5.0 if field is not None else 2.5)) & (th < 16)
+    assert s.valid[foot].mean() >= 0.75
+    assert np.abs((s.y - yt)[foot & s.valid]).max() <= 0.03
+
+
+def test_auto_method_follows_the_grain_size():
+    assert choose_method("auto")[0] == "mass"  # grain size unknown
+    assert choose_method("auto", grain_px=2.0)[0] == "mass"  # polenta at 40 px/cm
+    method, why = choose_method("auto", grain_px=8.0)  # 2 mm grains at 40 px/cm
+    assert method == "linear" and "8 px" in why
+    assert choose_method("erf", grain_px=8.0) == ("erf", "asked for")
+    img, truth = render_frame(_moderate_scene(grain_size_cm=0.2, noise_sigma=2.0), 0.0, rng=np.random.default_rng(3))
+    auto = extract_surface(img, base_y=truth.base_y_px, grain_px=8.0)
+    lin = extract_surface(img, method="linear", base_y=truth.base_y_px, grain_px=8.0)
+    assert auto.method == "linear" and np.array_equal(auto.y, lin.y, equal_nan=True)
+    with pytest.raises(InputError, match="sub-pixel method"):
+        choose_method("magic")
