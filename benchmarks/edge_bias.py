@@ -4,7 +4,8 @@ Every method measures the same rendered heaps (:func:`pileimg.synthetic.render_h
 is a plain-data spec below). The chain after the edge is held fixed and exact, so that only the
 edge method differs: the true base line (per column, tilt included) and the true apex axis, the
 surface converted to (h, x) by :func:`pileimg.geometry.to_base_frame`, the points with
-h > 1 px kept, and the dry tail (eq. 3) fitted jointly to all frames and both sides of one heap
+h > 1 px kept (``--hmin-px 6``: above 6 px, as the pipeline fits them, its foot left out), and
+the dry tail (eq. 3) fitted jointly to all frames and both sides of one heap
 (:func:`pileimg.fit.fit_tail`, one offset per profile; the wet model, eq. 6, for the wet family).
 
 Columns, per (family, method), over ``heaps`` independent heaps of ``frames`` frames each:
@@ -26,7 +27,7 @@ Columns, per (family, method), over ``heaps`` independent heaps of ``frames`` fr
     CPU time of :func:`pileimg.surface.extract_surface` per frame (one thread), and
     ``time_ratio``, that time over the ``linear`` method's, in the same run.
 
-Run ``python benchmarks/edge_bias.py`` (``--quick``: fewer heaps and methods, ``--heaps N``).
+Run ``python benchmarks/edge_bias.py`` (``--quick``: fewer heaps and methods, ``--heaps N``, ``--hmin-px H``).
 """
 
 from __future__ import annotations
@@ -99,15 +100,15 @@ def _surface_points(r: RenderedScene, k: int, method: str) -> tuple[np.ndarray, 
     return u - ua[0], h, err, dt
 
 
-def measure_heap(r: RenderedScene, method: str) -> dict[str, float]:
-    """Dry fit of one heap (all frames, both sides) from one method's surfaces."""
+def measure_heap(r: RenderedScene, method: str, *, hmin_px: float = 1.0) -> dict[str, float]:
+    """Dry fit of one heap (all frames, both sides) from one method's surfaces, points above ``hmin_px``."""
     hh, xx, gg, errs, t = [], [], [], [], 0.0
     for k in range(len(r.images)):
         u, h, err, dt = _surface_points(r, k, method)
         t += dt
         errs.append(err)
         for side, sign in (("left", -1.0), ("right", 1.0)):
-            m = (sign * u > 0) & (h > 1.0 / PPC)
+            m = (sign * u > 0) & (h > hmin_px / PPC)
             hh.append(h[m])
             xx.append(sign * u[m])
             gg += [f"{k}/{side}"] * int(m.sum())
@@ -120,7 +121,8 @@ def measure_heap(r: RenderedScene, method: str) -> dict[str, float]:
             "rms_px": float(np.sqrt(np.mean(e * e))), "mean_px": float(np.mean(e)), "time_s": t / len(r.images)}
 
 
-def run(quick: bool = False, heaps: int | None = None, frames: int = 3, seed: int = 2026) -> dict[str, pd.DataFrame]:
+def run(quick: bool = False, heaps: int | None = None, frames: int = 3, seed: int = 2026,
+        hmin_px: float = 1.0) -> dict[str, pd.DataFrame]:
     """Measure; returns ``{"edge_bias": DataFrame}`` (columns in the module docstring)."""
     cv2.setNumThreads(1)
     n_heaps = heaps if heaps is not None else (3 if quick else 8)
@@ -131,7 +133,7 @@ def run(quick: bool = False, heaps: int | None = None, frames: int = 3, seed: in
         spec = {**BASE, **change, "n_frames": frames}
         rendered = render_heaps(spec, n_heaps, seed=seed + fi)
         truth = rendered[0].scene
-        per = {m: [measure_heap(r, m) for r in rendered] for m in methods}
+        per = {m: [measure_heap(r, m, hmin_px=hmin_px) for r in rendered] for m in methods}
         t_lin = np.median([d["time_s"] for d in per["linear"]]) if "linear" in per else float("nan")
         for m, res in per.items():
             g = 100.0 * (np.array([d["gamma"] for d in res]) / truth.gamma - 1.0)
@@ -159,8 +161,10 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="3 families, 3 methods, 3 heaps")
     p.add_argument("--heaps", type=int, default=None, help="independent heaps per family (default 8, quick 3)")
     p.add_argument("--frames", type=int, default=3, help="frames per heap (default 3)")
+    p.add_argument("--hmin-px", type=float, default=1.0,
+                   help="fit the points above this height (px; default 1; the pipeline's fit: 6)")
     args = p.parse_args()
-    df = run(quick=args.quick, heaps=args.heaps, frames=args.frames)["edge_bias"]
+    df = run(quick=args.quick, heaps=args.heaps, frames=args.frames, hmin_px=args.hmin_px)["edge_bias"]
     pd.set_option("display.width", 200)
     for fam, sub in df.groupby("family", sort=False):
         print(f"\n== {fam} ==")

@@ -42,8 +42,6 @@ from pileimg.errors import InputError
 __all__ = [
     "SUBPIXEL_METHODS",
     "DEFAULT_METHOD",
-    "AUTO_LINEAR_FROM_GRAIN_PX",
-    "choose_method",
     "Surface",
     "as_heap_bright",
     "subtract_background",
@@ -60,51 +58,21 @@ log = logging.getLogger(__name__)
 #: crossing), ``area`` (area-equivalent step edge: the coverage summed over a
 #: window, which is the definition of the surface), ``parabola`` (vertex of a
 #: parabola through the peak of the vertical gradient), ``erf``
-#: (least-squares fit of a Gaussian-blurred step), ``mass`` (the area-equivalent
+#: (least-squares fit of a Gaussian-blurred step) and ``mass`` (the area-equivalent
 #: edge from a column window's summed intensity with background, heap and plate
-#: levels measured along the surface; exact for any blur, at the thin foot too) and
-#: ``auto`` (``mass`` or ``linear`` by the grain size: :func:`choose_method`).
-SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf", "mass", "auto")
-#: The default: ``auto``, see :func:`choose_method`.
-DEFAULT_METHOD = "auto"
-#: Grain diameter (px) from which ``auto`` takes ``linear`` instead of ``mass``.
-AUTO_LINEAR_FROM_GRAIN_PX = 4.0
-
-
-def choose_method(method: str, *, grain_px: float | None = None) -> tuple[str, str]:
-    """The sub-pixel method to run, and why (``auto`` resolved; any other method is itself).
-
-    ``auto`` takes ``mass`` for fine grains (below :data:`AUTO_LINEAR_FROM_GRAIN_PX`, or grain
-    size unknown) and ``linear`` for coarser ones. Fine grains: ``linear`` reads its heap level
-    inside the blurred thin foot, and its l_e bias (+1.8 % at 1 px blur, 2 px grains, 40 px/cm;
-    +5 % at 1.5 px blur) is several times one heap's scatter, which ``mass`` avoids
-    (``benchmarks/edge_bias.py``). Coarse grains: ``mass`` sums the foot's grain texture whole;
-    through the whole pipeline its l_e scatters up to 2x more than ``linear``'s (2 mm grains:
-    rendered video formats 2.6-5.1 % against 1.7-2.8 %; wet stills of the calibration test, total
-    ci95 half-width of l_e 17 % against 10 % and of gamma 2.4 % against 1.2 %), while the bias it
-    removes (about 2 % of l_e) lies inside that scatter.
-
-    Parameters
-    ----------
-    method : str
-        One of :data:`SUBPIXEL_METHODS`.
-    grain_px : float, optional
-        Grain diameter (px, horizontal scale).
-
-    Returns
-    -------
-    method, reason : str
-    """
-    if method not in SUBPIXEL_METHODS:
-        raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
-    if method != "auto":
-        return method, "asked for"
-    if grain_px is None or not math.isfinite(grain_px) or grain_px <= 0:
-        return "mass", "auto: grain size unknown, the least-biased method (mass)"
-    if grain_px < AUTO_LINEAR_FROM_GRAIN_PX:
-        return "mass", f"auto: grains of {grain_px:.3g} px (< {AUTO_LINEAR_FROM_GRAIN_PX:g} px): mass (least bias)"
-    return "linear", (f"auto: grains of {grain_px:.3g} px (>= {AUTO_LINEAR_FROM_GRAIN_PX:g} px): linear "
-                      "(mass would sum the foot's grain texture: more scatter)")
+#: levels measured along the surface; exact for any blur, at the thin foot too).
+SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf", "mass")
+#: The default: ``linear``, for the fit the pipeline makes, which leaves out the foot below
+#: 6 px (:data:`pileimg.pipeline.HMIN_PX`). ``linear`` reads its heap level inside the blurred
+#: thin foot: with the foot down to 1 px fitted, its l_e is high by 0.6-0.8 % (0.7 px blur, 0.5 and
+#: 2 mm grains) and 5.3 % (1.5 px blur), where ``mass`` is within 0.5 %. Above 6 px that bias is gone
+#: (``linear`` within 0.6 %, ``mass`` 0.3-0.9 %), and ``mass``, which sums the foot's grain texture
+#: whole, scatters more per heap (l_e sd 0.8-1.4 % against 0.2-1.3 %; ``python
+#: benchmarks/edge_bias.py --quick --heaps 8 --hmin-px 6``, and without ``--hmin-px``). Through the
+#: pipeline (2 mm grains) ``mass`` gave the wider intervals: total ci95 half-width of l_e 17 %
+#: against 10 % (median of 6 wet stills like the calibration test's scene 4). ``mass`` is the
+#: method for fits that use the foot below 6 px.
+DEFAULT_METHOD = "linear"
 
 
 @dataclass(frozen=True)
@@ -122,7 +90,7 @@ class Surface:
     contrast : ndarray, shape (W,)
         Heap minus background level per column (grey levels); NaN without heap.
     method : str
-        Sub-pixel method used (``auto`` resolved: :func:`choose_method`).
+        Sub-pixel method used.
     touches_top, touches_left, touches_right : bool
         The heap reaches that edge of the region of interest (the profile may be cut).
     noise : float
@@ -644,7 +612,7 @@ def refine_surface(
     has : ndarray of bool, shape (W,)
         Columns to measure.
     method : str
-        One of :data:`SUBPIXEL_METHODS` (``auto`` is ``mass`` here: no grain size).
+        One of :data:`SUBPIXEL_METHODS`.
     half_window : int
         Half height (px) of the band searched around ``y0``.
     smooth_columns : int
@@ -681,7 +649,8 @@ def refine_surface(
     noise : float
         Median background noise std of the raw image (grey levels).
     """
-    method, _ = choose_method(method)  # no grain size here: ``auto`` is ``mass``
+    if method not in SUBPIXEL_METHODS:
+        raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
     img = np.asarray(image)
     h, w = img.shape
     y0 = np.asarray(y0, dtype=np.float64)
@@ -1075,8 +1044,7 @@ def extract_surface(
     heap_brighter : bool
         Whether the heap is brighter than the background.
     method : str
-        Sub-pixel method, one of :data:`SUBPIXEL_METHODS` (default :data:`DEFAULT_METHOD`; ``auto``
-        picks ``mass`` or ``linear`` from ``grain_px``, :func:`choose_method`).
+        Sub-pixel method, one of :data:`SUBPIXEL_METHODS` (default :data:`DEFAULT_METHOD`).
     roi : (x0, y0, x1, y1), optional
         Region of interest (px, half-open); default the whole frame.
     base_y : float or ndarray of shape (W,), optional
@@ -1109,8 +1077,8 @@ def extract_surface(
     InputError
         Bad image, ROI outside the frame, unknown method, or no heap found.
     """
-    method, why = choose_method(method, grain_px=grain_px)
-    log.debug("sub-pixel method %s (%s)", method, why)
+    if method not in SUBPIXEL_METHODS:
+        raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
     img = as_heap_bright(image, heap_brighter=heap_brighter)
     H, W = img.shape
     x0, y0r, x1, y1 = (0, 0, W, H) if roi is None else (int(v) for v in roi)

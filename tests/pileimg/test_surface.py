@@ -12,7 +12,6 @@ from pileimg.errors import InputError
 from pileimg.surface import (
     DEFAULT_METHOD,
     SUBPIXEL_METHODS,
-    choose_method,
     extract_surface,
     refine_surface,
     subtract_background,
@@ -416,16 +415,3 @@ def test_mass_keeps_the_foot_over_a_plate_a_few_rows_tall(plate, field):
     assert s.valid[foot].mean() >= 0.75
     assert np.abs((s.y - yt)[foot & s.valid]).max() <= 0.03
 
-
-def test_auto_method_follows_the_grain_size():
-    assert choose_method("auto")[0] == "mass"  # grain size unknown
-    assert choose_method("auto", grain_px=2.0)[0] == "mass"  # polenta at 40 px/cm
-    method, why = choose_method("auto", grain_px=8.0)  # 2 mm grains at 40 px/cm
-    assert method == "linear" and "8 px" in why
-    assert choose_method("erf", grain_px=8.0) == ("erf", "asked for")
-    img, truth = render_frame(_moderate_scene(grain_size_cm=0.2, noise_sigma=2.0), 0.0, rng=np.random.default_rng(3))
-    auto = extract_surface(img, base_y=truth.base_y_px, grain_px=8.0)
-    lin = extract_surface(img, method="linear", base_y=truth.base_y_px, grain_px=8.0)
-    assert auto.method == "linear" and np.array_equal(auto.y, lin.y, equal_nan=True)
-    with pytest.raises(InputError, match="sub-pixel method"):
-        choose_method("magic")
