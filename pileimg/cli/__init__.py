@@ -103,6 +103,23 @@ def add_output_policy(parser: argparse.ArgumentParser, *, resume: bool = False) 
                                  "--resume or --fresh such a run is refused)")
 
 
+class _OnceFilter(logging.Filter):
+    """Lets each distinct warning through once: sub-runs (the budget's re-extractions) repeat them."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._seen: set[tuple[int, str]] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.WARNING:
+            return True
+        key = (record.levelno, record.getMessage())
+        if key in self._seen:
+            return False
+        self._seen.add(key)
+        return True
+
+
 def _configure_logging(args: argparse.Namespace) -> None:
     level = logging.WARNING
     if getattr(args, "quiet", False):
@@ -113,6 +130,7 @@ def _configure_logging(args: argparse.Namespace) -> None:
         level = logging.INFO
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("pileimg: %(message)s"))
+    handler.addFilter(_OnceFilter())
     root = logging.getLogger("pileimg")
     root.handlers[:] = [handler]
     root.setLevel(level)
