@@ -13,7 +13,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -22,6 +22,9 @@ from pileimg.average import deviation_profile
 from pileimg.errors import InputError
 from pileimg.fit import FitResult, fit_profiles
 from pileimg.profiles import ProfileTable, profile_labels
+
+if TYPE_CHECKING:
+    from pileimg.io.rundir import RunOutputs
 
 __all__ = ["Comparison", "compare_tables", "compare_run_dirs", "find_parameter", "normalised_deviation"]
 
@@ -205,8 +208,8 @@ def find_parameter(run: Mapping[str, Any], *names: str) -> Any:
 
 
 def compare_run_dirs(
-    exp_dir: str | os.PathLike[str],
-    sim_dir: str | os.PathLike[str],
+    exp_dir: str | os.PathLike[str] | RunOutputs,
+    sim_dir: str | os.PathLike[str] | RunOutputs,
     *,
     out_dir: str | os.PathLike[str],
     model: str = "both",
@@ -217,14 +220,15 @@ def compare_run_dirs(
     """``pileimg compare``: fit the profiles of two run directories and write the comparison.
 
     Writes ``compare.csv``, ``compare_deviation.csv``, ``fit_<dataset>_<model>.json`` and
-    ``run.json`` into *out_dir* and returns it.
+    ``run.json`` into *out_dir* and returns it. A directory may also be given loaded
+    (:class:`~pileimg.io.rundir.RunOutputs`); its ``path`` is what ``run.json`` records.
     """
     from pileimg.io.atomic import write_json_atomic
-    from pileimg.io.rundir import load_run_dir
+    from pileimg.io.rundir import RunOutputs, load_run_dir
     from pileimg.io.tables import write_table
     from pileimg.provenance import RunRecord
 
-    exp, sim = load_run_dir(exp_dir), load_run_dir(sim_dir)
+    exp, sim = (d if isinstance(d, RunOutputs) else load_run_dir(d) for d in (exp_dir, sim_dir))
     for run, what in ((exp, "experiment"), (sim, "simulation")):
         if run.profiles is None or len(run.profiles) == 0:
             raise InputError(f"{run.path}: no profiles.csv; the {what} directory must come from 'pileimg analyze' or 'simulate'")

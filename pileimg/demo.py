@@ -7,6 +7,12 @@
 3. Compare experiment and simulation in grain units (``--model auto``: budgets and verdicts).
 4. A quick error-against-run-time table of the fitter.
 5. One self-contained HTML report of all of it.
+
+The sub-runs name each other by paths relative to the directory that names them
+(``compare/run.json`` records ``../experiment``; ``report.html`` heads its sections
+``experiment``, ``simulation``, ...), so a demo directory stays valid wherever it is moved:
+in particular when ``pileimg demo`` writes it into a staging directory and moves it into
+place only once every stage has succeeded.
 """
 
 from __future__ import annotations
@@ -15,8 +21,12 @@ import logging
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pileimg.errors import InputError
+
+if TYPE_CHECKING:
+    from pileimg.io.rundir import RunOutputs
 
 __all__ = ["DEMO_SIMULATION", "DEMO_STAGES", "data_samples_dir", "run_demo"]
 
@@ -69,6 +79,15 @@ def _material(data: Path) -> str:
     return "the bundled heap"
 
 
+def _named(directory: Path, base: Path) -> RunOutputs:
+    """The run *directory*, loaded, with its path relative to *base* (the directory that names it)."""
+    from dataclasses import replace
+
+    from pileimg.io.rundir import load_run_dir
+
+    return replace(load_run_dir(directory), path=Path(os.path.relpath(directory, base)))
+
+
 def run_demo(
     out_dir: str | os.PathLike[str],
     *,
@@ -81,7 +100,8 @@ def run_demo(
     ----------
     out_dir : path
         Output directory; gets ``experiment/``, ``simulation/``, ``compare/``, ``bench/``,
-        ``report.html`` and ``run.json``.
+        ``report.html`` and ``run.json``. Nothing written names *out_dir* itself (paths are
+        relative), so the directory may be moved into place afterwards.
     seed : int
         Root seed of the simulation ensemble.
     on_stage : callable, optional
@@ -89,7 +109,6 @@ def run_demo(
     """
     from pileimg.compare import compare_run_dirs
     from pileimg.io.atomic import write_text_atomic
-    from pileimg.io.rundir import load_run_dir
     from pileimg.io.tables import write_table
     from pileimg.pipeline import run_analyze
     from pileimg.provenance import RunRecord
@@ -132,7 +151,7 @@ def run_demo(
     stage("compare")
     cmp_dir = out / "compare"
     with record.timer.stage("compare"):
-        compare_run_dirs(exp_dir, sim_dir, out_dir=cmp_dir, model="auto")
+        compare_run_dirs(_named(exp_dir, cmp_dir), _named(sim_dir, cmp_dir), out_dir=cmp_dir, model="auto")
     record.ran("compare", "same fitter on experiment and simulation, in grain units")
 
     stage("bench")
@@ -153,7 +172,7 @@ def run_demo(
 
     stage("report")
     with record.timer.stage("report"):
-        runs = [load_run_dir(d) for d in (exp_dir, sim_dir, cmp_dir, bench_dir) if d.is_dir()]
+        runs = [_named(d, out) for d in (exp_dir, sim_dir, cmp_dir, bench_dir) if d.is_dir()]
         report = write_text_atomic(out / "report.html", render_report(runs, title=f"pileimg demo: {_material(data)} and the lattice gas"))
     record.ran("report", "report.html from the run directories")
     record.write(out)

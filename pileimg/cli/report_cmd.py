@@ -146,15 +146,16 @@ def _demo(args: argparse.Namespace) -> int:
 
     if not 0 <= args.seed < 2**64:
         raise InputError(f"--seed must be in [0, 2**64), got {args.seed}")
-    # in place, not staged: the demo's runs record each other's paths (compare's run.json, the report)
-    with staged_output(args.out, command="demo", force=args.force, staging=False):
+    # staged like every run (the demo's sub-runs name each other by relative paths): an earlier
+    # demo in DIR is replaced only when this one succeeds
+    with staged_output(args.out, command="demo", force=args.force, resumable=False) as stage:
         bar, on_stage = _stage_bar(args, list(DEMO_STAGES), "demo")
         try:
-            report = run_demo(args.out, seed=args.seed, on_stage=on_stage)
+            report = run_demo(stage.path, seed=args.seed, on_stage=on_stage)
         finally:
             if bar is not None:
                 bar.close()
-    print(f"report: {report}")
+    print(f"report: {stage.shown(report)}")
     return 0
 
 

@@ -21,7 +21,6 @@ import logging
 import os
 import shutil
 import tempfile
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -287,7 +286,6 @@ class Stage:
     target: Path
     command: str
     keep: set[str] = field(default_factory=set)
-    started: float = field(default_factory=time.time)
 
     def shown(self, path: str | os.PathLike[str]) -> Path:
         """Where a path inside the stage will be once the run is committed."""
@@ -346,22 +344,6 @@ def _commit(stage: Stage, *, replace_other: str | None) -> list[str]:
     return outputs
 
 
-def _finish_in_place(stage: Stage, *, replace_other: str | None) -> None:
-    """For a run written in place: remove stale outputs of the previous run and write the manifest."""
-    target, meta = stage.target, stage.target / _META
-    manifest = _read_json(meta / _MANIFEST)
-    written = {p.name for p in target.iterdir() if p.name != _META and p.stat().st_mtime >= stage.started}
-    old: set[str] = set()
-    for command in {stage.command, *([replace_other] if replace_other else [])}:
-        if manifest is not None and manifest.get("command") == command and isinstance(manifest.get("outputs"), list):
-            old |= {str(n) for n in manifest["outputs"] if isinstance(n, str) and "/" not in n and n not in ("", ".", "..")}
-    for name in sorted(old - written):
-        _remove(target / name)
-    from pileimg.io.atomic import write_json_atomic
-
-    write_json_atomic(meta / _MANIFEST, {"command": stage.command, "outputs": sorted(written)})
-
-
 @contextlib.contextmanager
 def staged_output(
     path: str | os.PathLike[str],
@@ -371,7 +353,7 @@ def staged_output(
     resume: bool = False,
     fresh: bool = False,
     option: str = "--out",
-    staging: bool = True,
+    resumable: bool = True,
 ) -> Iterator[Stage]:
     """Check, lock and stage the output directory *path* of one run of *command*.
 
@@ -395,10 +377,9 @@ def staged_output(
         Discard such a checkpoint (without ``resume`` or ``fresh`` the run is refused).
     option : str
         The option name used in messages.
-    staging : bool
-        False: the run writes into *path* itself (for writers that record their own paths);
-        it is still checked, locked and refused over another command's run, and its stale
-        outputs are removed on success, but a failure may leave some outputs rewritten.
+    resumable : bool
+        False for a command that cannot continue a checkpoint (``demo``): its stage is never
+        kept, and one that an interrupted run left is discarded.
 
     Raises
     ------
@@ -410,7 +391,7 @@ def staged_output(
     created = not target.exists()
     check_out_dir(target, option=option)
     lock = DirLock(target).acquire()
-    stage = Stage(path=target / _META / _STAGE if staging else target, target=target, command=command)
+    stage = Stage(path=target / _META / _STAGE, target=target, command=command)
     info_path = target / _META / _STAGE_INFO
     keep_stage = False
     owns_stage = False  # refused before taking the stage over: leave it (an interrupted run's checkpoint) alone
@@ -419,10 +400,6 @@ def staged_output(
         other = existing_command(target)
         if other is not None and other != command and not force:
             raise InputError(f"{option} {target} holds a '{other}' run; choose another directory or add --force to replace it")
-        if not staging:
-            yield stage
-            _finish_in_place(stage, replace_other=other if (other is not None and other != command) else None)
-            return
         if stage.path.exists():
             info = _read_json(info_path) or {}
             staged_by = str(info.get("command", "unknown"))
@@ -430,7 +407,7 @@ def staged_output(
                 raise InputError(f"{target}: the checkpoint there is of an interrupted '{staged_by}' run, not '{command}'; "
                                  "use --fresh to discard it")
             if not resume:
-                if _has_checkpoint(stage.path) and not fresh:
+                if _has_checkpoint(stage.path) and not fresh and resumable:
                     raise InputError(f"{target} holds the checkpoint of an interrupted '{staged_by}' run: add --resume "
                                      "to continue it or --fresh to discard it")
                 shutil.rmtree(stage.path)
@@ -449,18 +426,18 @@ def staged_output(
             yield stage
         except PileimgError:
             # refused or failed: a fresh stage goes; a resumed one keeps its checkpoint (a refusal must not lose it)
-            keep_stage = resume and _has_checkpoint(stage.path)
+            keep_stage = resumable and resume and _has_checkpoint(stage.path)
             raise
         except BaseException:
-            keep_stage = _has_checkpoint(stage.path)  # interrupted: --resume continues from here
+            keep_stage = resumable and _has_checkpoint(stage.path)  # interrupted: --resume continues from here
             raise
         _commit(stage, replace_other=other if (other is not None and other != command) else None)
     finally:
-        if owns_stage and not keep_stage and staging:
+        if owns_stage and not keep_stage:
             _remove(stage.path)
             with contextlib.suppress(FileNotFoundError):
                 info_path.unlink()
-        if created and (owns_stage or not staging) and not keep_stage and not any(p.name != _META for p in target.iterdir()):
+        if created and owns_stage and not keep_stage and not any(p.name != _META for p in target.iterdir()):
             lock.release()
             shutil.rmtree(target, ignore_errors=True)  # we made it and nothing came of it
         else:
