@@ -91,6 +91,8 @@ class SceneSection:
         u = self.px_per_cm_rel_uncertainty
         if isinstance(u, bool) or not (math.isfinite(u) and u >= 0):
             raise ValueError(f"px_per_cm_rel_uncertainty must be a number >= 0, got {u!r}")
+        if u >= 1:  # a percentage typed as such (5.0 for 5 %) would pass as 500 %
+            raise ValueError(f"px_per_cm_rel_uncertainty is a fraction (0.005 for 0.5 %) and must be < 1, got {u!r}")
         if self.roi is not None:
             if len(self.roi) != 4:
                 raise ValueError(f"roi must be [x0, y0, x1, y1], got {list(self.roi)!r}")

@@ -172,12 +172,23 @@ def params_from_args(args: argparse.Namespace) -> Any:
     )
 
 
+def _say_ignored_wet_options(args: argparse.Namespace, params: Any) -> None:
+    """Warn for wet-rule options that the run cannot use (they would be silently without effect)."""
+    given = [f"--wet-blocking {args.wet_blocking}"] if args.wet_blocking != "landing" else []
+    given += [f"--wet-kappa {args.wet_kappa:g}"] if args.wet_kappa != 1.0 else []
+    if params.eta == 0 and given:
+        log.warning("%s: no effect with --eta 0 (dry sand, nothing blocks)", " and ".join(given))
+    elif args.wet_blocking == "landing" and args.wet_kappa != 1.0:
+        log.warning("--wet-kappa %g: no effect with --wet-blocking landing (it has no event to scale)", args.wet_kappa)
+
+
 def _run(args: argparse.Namespace) -> int:
     from pileimg.io.outdir import staged_output
     from pileimg.parallel import cap_jobs, check_memory
     from sim.rundir import simulate_to_dir
 
     params = params_from_args(args)
+    _say_ignored_wet_options(args, params)
     if args.resume and args.fresh:
         raise InputError("--resume and --fresh exclude each other")
     if args.samples < 1:

@@ -7,7 +7,9 @@ run did not write are simply absent from the loaded :class:`RunOutputs`.
 from __future__ import annotations
 
 import json
+import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,8 +63,11 @@ _TABLE_COLUMNS: dict[str, tuple[str, ...]] = {
     "surface.csv": ("frame", "column", "y_px"),
     "deviation.csv": ("h", "mean", "std"),
     "kinks.csv": ("h", "rho"),
+    "residuals.csv": ("h", "residual"),
     "compare_deviation.csv": ("label", "h", "mean", "std"),
 }
+# Columns a report plots when a table has them (simulate's blocked-site density).
+_OPTIONAL_NUMERIC: dict[str, tuple[str, ...]] = {"kinks.csv": ("rho0",)}
 
 
 def _csv(path: Path) -> pd.DataFrame | None:
@@ -73,7 +78,7 @@ def _csv(path: Path) -> pd.DataFrame | None:
     missing = [c for c in need if c not in df.columns]
     if missing:
         raise InputError(f"{path}: missing column(s) {', '.join(missing)} (need {', '.join(need)})")
-    for c in need:
+    for c in (*need, *(c for c in _OPTIONAL_NUMERIC.get(path.name, ()) if c in df.columns)):
         if c not in ("label",) and len(df) and not pd.api.types.is_numeric_dtype(df[c]):
             raise InputError(f"{path}: column {c!r} must be numeric")
     return df
@@ -121,7 +126,62 @@ def validate_run_json(doc: Any, path: str | os.PathLike[str] = "run.json") -> di
         v = doc.get(key)
         if v is not None and not _is_number(v):
             raise InputError(f"{_where(p, key)} must be a number, got {type(v).__name__}")
+    _check_block(doc, p, "", {"budget": _IS_OBJECT, "selection": _IS_OBJECT})
+    if isinstance(doc.get("budget"), dict):
+        _check_block(doc["budget"], p, "budget.", {"systematics": _IS_OBJECT})
+        _check_systematics(doc["budget"].get("systematics"), p, "budget.systematics.")
+    _check_selection(doc.get("selection"), p, "selection.")
     return doc
+
+
+# (test, what it must be) of the values a report or compare reads in the blocks of run.json and fit JSON
+_Check = tuple[Callable[[Any], bool], str]
+_IS_OBJECT: _Check = (lambda v: isinstance(v, dict), "an object")
+_IS_STRING: _Check = (lambda v: isinstance(v, str), "a string")
+_IS_NUMBER: _Check = (_is_number, "a number or null")
+_IS_BOOL: _Check = (lambda v: isinstance(v, bool), "true or false")
+_IS_NUMBERS: _Check = (lambda v: isinstance(v, list) and all(x is None or _is_number(x) for x in v), "a list of numbers")
+_IS_STRINGS: _Check = (lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v), "a list of strings")
+_IS_OBJECTS: _Check = (lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v), "a list of objects")
+_IS_TABLE: _Check = (lambda v: isinstance(v, dict) and all(isinstance(t, dict) and all(_is_number(x) for x in t.values())
+                                                         for t in v.values()), "an object of {parameter: number} objects")
+
+_SELECTION = {"chosen": _IS_STRING, "criterion": _IS_STRING, "reasons": _IS_STRING, "evidence": _IS_OBJECT}
+_SYSTEMATICS = {"base_sigma": _IS_NUMBER, "scale_rel": _IS_NUMBER, "hmin": _IS_NUMBER, "rms_limit": _IS_NUMBER,
+                "hmin_alternatives": _IS_NUMBERS, "edge_method": _IS_TABLE, "base_note": _IS_STRING, "edge_note": _IS_STRING}
+_PARAM_BUDGET = {"components": _IS_OBJECTS, "total_stderr": _IS_NUMBER, "covariance_stderr": _IS_NUMBER,
+                 "dof_effective": _IS_NUMBER, "quantile": _IS_NUMBER, "largest": _IS_STRING, "at_bound": _IS_BOOL,
+                 "covariance_ci95": _IS_NUMBERS}
+_COMPONENT = {"name": _IS_STRING, "stderr": _IS_NUMBER, "dof": _IS_NUMBER, "method": _IS_STRING, "note": _IS_STRING}
+_INFO = {"flags": _IS_STRINGS, "warnings": _IS_STRINGS, "budget": _IS_OBJECT}
+
+
+def _kind(v: Any) -> str:
+    if isinstance(v, list):
+        return f"a list of {', '.join(sorted({_kind(x) for x in v}))}" if v else "an empty list"
+    return "null" if v is None else type(v).__name__
+
+
+def _check_block(doc: dict[str, Any], p: Path, prefix: str, spec: dict[str, _Check]) -> None:
+    """Each key of *spec* that *doc* holds (not null) passes its test, else an error naming file and key."""
+    for key, (ok, what) in spec.items():
+        v = doc.get(key)
+        if v is not None and not ok(v):
+            raise InputError(f"{_where(p, prefix + key)} must be {what}, got {_kind(v)}")
+
+
+def _check_selection(sel: Any, p: Path, prefix: str) -> None:
+    if isinstance(sel, dict):
+        _check_block(sel, p, prefix, _SELECTION)
+
+
+def _check_systematics(sysm: Any, p: Path, prefix: str) -> None:
+    if isinstance(sysm, dict):
+        _check_block(sysm, p, prefix, _SYSTEMATICS)
+        for key in ("base_sigma", "scale_rel"):
+            v = sysm.get(key)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise InputError(f"{_where(p, prefix + key)} must be a finite number >= 0, got {v}")
 
 
 def validate_fit_json(doc: Any, path: str | os.PathLike[str] = "fit.json") -> dict[str, Any]:
@@ -156,6 +216,17 @@ def _check_fit(doc: Any, p: Path, prefix: str) -> None:
         v = doc.get(key)
         if v is not None and not _is_number(v):
             raise InputError(f"{_where(p, prefix + key)} must be a number, got {type(v).__name__}")
+    _check_block(doc, p, prefix, {"units": _IS_OBJECT, "info": _IS_OBJECT, "selection": _IS_OBJECT})
+    _check_selection(doc.get("selection"), p, prefix + "selection.")
+    info = doc.get("info")
+    if isinstance(info, dict):
+        _check_block(info, p, prefix + "info.", _INFO)
+        if isinstance(info.get("budget"), dict):
+            _check_block(info["budget"], p, prefix + "info.budget.", {"statistical": _IS_OBJECT, "systematics": _IS_OBJECT})
+            stat = info["budget"].get("statistical")
+            if isinstance(stat, dict):
+                _check_block(stat, p, prefix + "info.budget.statistical.", {"method": _IS_STRING})
+            _check_systematics(info["budget"].get("systematics"), p, prefix + "info.budget.systematics.")
     params = doc.get("params")
     if params is None:
         return
@@ -174,6 +245,14 @@ def _check_fit(doc: Any, p: Path, prefix: str) -> None:
         ci = par.get("ci95")
         if ci is not None and not (isinstance(ci, list) and len(ci) == 2 and all(c is None or _is_number(c) for c in ci)):
             raise InputError(f"{_where(p, key + '.ci95')} must be [low, high] numbers")
+        budget = par.get("budget")
+        if budget is None:
+            continue
+        if not isinstance(budget, dict):
+            raise InputError(f"{_where(p, key + '.budget')} must be an object (the error budget), got {_kind(budget)}")
+        _check_block(budget, p, key + ".budget.", _PARAM_BUDGET)
+        for i, comp in enumerate(budget.get("components") or []):
+            _check_block(comp, p, f"{key}.budget.components[{i}].", _COMPONENT)
 
 
 def _read_json_file(path: Path) -> Any:

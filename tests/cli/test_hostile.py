@@ -167,6 +167,37 @@ def test_read_only_file_system_is_named(tmp_path: Path, capsys: pytest.CaptureFi
         ("fit.json", {"model": "dry", "params": [1, 2]}, "'params'"),
         ("fit.json", {"model": "dry", "params": {"gamma": {"value": "big"}}}, "'params.gamma.value'"),
         ("fit.json", {"model": "dry", "params": {"gamma": {"value": 1.0, "ci95": "wide"}}}, "'params.gamma.ci95'"),
+        # the blocks that --model auto added (selection, error budgets) and what reads them
+        ("fit.json", {"model": "dry", "params": {}, "selection": "dry"}, "'selection'"),
+        ("fit.json", {"model": "dry", "params": {}, "selection": {"chosen": "dry", "evidence": [1]}}, "'selection.evidence'"),
+        ("fit.json", {"model": "dry", "params": {}, "selection": {"chosen": 1}}, "'selection.chosen'"),
+        ("fit.json", {"model": "dry", "params": {}, "selection": {"chosen": "dry", "reasons": ["a"]}}, "'selection.reasons'"),
+        ("fit.json", {"model": "dry", "params": {"gamma": {"value": 1.0, "budget": [1]}}}, "'params.gamma.budget'"),
+        ("fit.json", {"model": "dry", "params": {"gamma": {"value": 1.0, "budget": {"components": "xy"}}}},
+         "'params.gamma.budget.components'"),
+        ("fit.json", {"model": "dry", "params": {"gamma": {"value": 1.0, "budget": {"components": [3]}}}},
+         "'params.gamma.budget.components'"),
+        ("fit.json", {"model": "dry", "params": {"gamma": {"value": 1.0, "budget": {"components": [{"name": "s", "stderr": "big"}]}}}},
+         "'params.gamma.budget.components[0].stderr'"),
+        ("fit.json", {"model": "dry", "params": {"gamma": {"value": 1.0, "budget": {"total_stderr": "x"}}}},
+         "'params.gamma.budget.total_stderr'"),
+        ("fit.json", {"model": "dry", "params": {"gamma": {"value": 1.0, "budget": {"at_bound": "yes"}}}},
+         "'params.gamma.budget.at_bound'"),
+        ("fit.json", {"model": "dry", "params": {}, "info": [1]}, "'info'"),
+        ("fit.json", {"model": "dry", "params": {}, "info": {"flags": "abc"}}, "'info.flags'"),
+        ("fit.json", {"model": "dry", "params": {}, "info": {"budget": [1]}}, "'info.budget'"),
+        ("fit.json", {"model": "dry", "params": {}, "info": {"budget": {"statistical": {"method": 1}}}},
+         "'info.budget.statistical.method'"),
+        ("fit.json", {"model": "dry", "params": {}, "units": [1]}, "'units'"),
+        ("fit_dry.json", {"model": "dry", "params": {}, "selection": [1]}, "'selection'"),
+        ("fit_wet.json", {"model": "wet", "params": {"l_e": {"value": 1.0, "budget": "x"}}}, "'params.l_e.budget'"),
+        ("run.json", {"command": "analyze", "budget": [1]}, "'budget'"),
+        ("run.json", {"command": "analyze", "budget": {"systematics": [1]}}, "'budget.systematics'"),
+        ("run.json", {"command": "analyze", "budget": {"systematics": {"scale_rel": "x"}}}, "'budget.systematics.scale_rel'"),
+        ("run.json", {"command": "analyze", "budget": {"systematics": {"base_sigma": -1.0}}}, "'budget.systematics.base_sigma'"),
+        ("run.json", {"command": "analyze", "budget": {"systematics": {"hmin_alternatives": "0.2"}}},
+         "'budget.systematics.hmin_alternatives'"),
+        ("run.json", {"command": "analyze", "selection": {"chosen": 1}}, "'selection.chosen'"),
     ],
 )
 def test_report_on_json_of_the_wrong_shape(name: str, doc: object, key: str, tmp_path: Path,
@@ -179,6 +210,40 @@ def test_report_on_json_of_the_wrong_shape(name: str, doc: object, key: str, tmp
     line = _err_line(capsys)
     assert str(d / name) in line and key in line
     assert not (tmp_path / "r.html").exists()
+
+
+@pytest.mark.parametrize(
+    "doc, key",
+    [({"command": "analyze", "budget": [1]}, "'budget'"),
+     ({"command": "analyze", "budget": {"systematics": {"scale_rel": "x"}}}, "'budget.systematics.scale_rel'"),
+     ({"command": "analyze", "budget": {"systematics": {"edge_method": {"dry": {"gamma": "x"}}}}}, "'budget.systematics.edge_method'")],
+)
+def test_compare_auto_on_a_budget_of_the_wrong_shape(doc: dict[str, object], key: str, sim_dir: Path, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    exp = tmp_path / "exp"
+    write_profiles(read_profiles(sim_dir / "profiles.csv"), exp / "profiles.csv")
+    write_json_atomic(exp / "run.json", doc)
+    argv = ["compare", str(exp), str(sim_dir), "--model", "auto", "--exp-grain-size", "0.1", "--bootstrap", "0"]
+    assert main([*argv, "--out", str(tmp_path / "cmp")]) == 2
+    line = _err_line(capsys)
+    assert str(exp / "run.json") in line and key in line
+    assert not (tmp_path / "cmp").exists()
+
+
+@pytest.mark.parametrize(
+    "name, text, key",
+    [("kinks.csv", "h,rho,rho0\n1.0,0.5,abc\n", "'rho0'"),
+     ("residuals.csv", "profile,h,residual\na,1.0,abc\n", "'residual'"),
+     ("residuals.csv", "profile,h,res\na,1.0,2.0\n", "residual")],
+)
+def test_report_on_a_simulation_table_of_the_wrong_shape(name: str, text: str, key: str, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    d = tmp_path / "run"
+    write_profiles(make_profile_table(np.linspace(0.1, 2, 20), np.linspace(2, 0.1, 20)), d / "profiles.csv")
+    (d / name).write_text('# pileimg-meta: {"units": {}}\n' + text)
+    assert main(["report", str(d), "--out", str(tmp_path / "r.html")]) == 2
+    line = _err_line(capsys)
+    assert str(d / name) in line and key in line
 
 
 # --- 3. a truncated checkpoint -----------------------------------------------------------------------------------
@@ -512,7 +577,61 @@ def test_bad_option_rejected_before_the_extraction(lab: Path, tmp_path: Path, mo
     assert not (tmp_path / "demo").exists()
 
 
+@pytest.mark.parametrize(
+    "extra, message",
+    [('field_order = "middle"', "field_order"), ("field_order = 1", "'field_order'"),
+     ('interlaced = false\nfield_order = "top"', "field_order"), ('interlaced = "yes"', "'interlaced'"),
+     ("frame_rate = 0", "frame_rate"), ("frame_rate = nan", "frame_rate"), ('frame_rate = "25"', "'frame_rate'"),
+     ("frame_rate = true", "'frame_rate'"), ("px_per_cm_rel_uncertainty = -0.1", "px_per_cm_rel_uncertainty"),
+     ("px_per_cm_rel_uncertainty = inf", "px_per_cm_rel_uncertainty"),
+     ('px_per_cm_rel_uncertainty = "1%"', "'px_per_cm_rel_uncertainty'"),
+     ("px_per_cm_rel_uncertainty = 5.0", "a fraction")],  # 5 % typed as 5.0 would be a 500 % calibration error
+)
+def test_new_scene_keys_are_checked_before_the_work(extra: str, message: str, lab: Path, tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    _forbid(monkeypatch, "pileimg.pipeline.run_profiles")
+    scene = _scene(tmp_path, extra=extra)
+    argv = ["analyze", str(lab / "seq"), "--scene", str(scene), "--model", "auto", "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    line = _err_line(capsys)
+    assert str(scene) in line and message in line
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [(["--wet-blocking", "hop", "--wet-kappa", "-1"], "wet_kappa"), (["--wet-kappa", "nan"], "wet_kappa"),
+     (["--eta", "0.5", "--wet-blocking", "hop", "--wet-kappa", "1e308"], "a probability"),
+     (["--source-drop", "3"], "even"), (["--source-drop", "-2"], "source_drop"), (["--source-drop", "100"], "source_drop"),
+     (["--wet-blocking", "nope"], "--wet-blocking")],
+)
+def test_simulate_wet_options_checked_before_the_work(extra: list[str], message: str, tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    _forbid(monkeypatch, "sim.rundir.simulate_to_dir")
+    try:
+        code = main(["simulate", *SIM, *extra, "--out", str(tmp_path / "o")])
+    except SystemExit as exc:  # argparse's choice error
+        code = int(exc.code or 0)
+    assert code == 2
+    assert message in _err_line(capsys)
+    assert not (tmp_path / "o").exists()
+
+
 # --- warnings for what is silently assumed ------------------------------------------------------------------------
+
+@pytest.mark.parametrize(
+    "extra, said",
+    [(["--wet-blocking", "hop"], "--wet-blocking hop: no effect with --eta 0"),
+     (["--wet-kappa", "3"], "--wet-kappa 3: no effect with --eta 0"),
+     (["--eta", "0.2", "--wet-kappa", "2"], "--wet-kappa 2: no effect with --wet-blocking landing"),
+     (["--eta", "0.2", "--wet-blocking", "hop", "--wet-kappa", "2"], None)],
+)
+def test_wet_options_without_effect_are_said(extra: list[str], said: str | None, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["simulate", *SIM[:-1], *extra, "--out", str(tmp_path / "o")]) == 0  # without -q: warnings shown
+    err = capsys.readouterr().err
+    assert (said in err) if said else ("no effect" not in err), err
+
 
 def test_roi_clipped_is_said(lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["profiles", str(lab / "seq"), "--scene", str(lab / "roi_clip.toml"), "--out", str(tmp_path / "r")]) == 0
