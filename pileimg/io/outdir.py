@@ -394,6 +394,7 @@ def staged_output(
     stage = Stage(path=target / _META / _STAGE, target=target, command=command)
     info_path = target / _META / _STAGE_INFO
     keep_stage = False
+    copied = False  # the stage's checkpoints are copies of a finished run's (the originals stay in DIR)
     owns_stage = False  # refused before taking the stage over: leave it (an interrupted run's checkpoint) alone
     try:
         clean_stale_temps(target, depth=1)
@@ -418,6 +419,7 @@ def staged_output(
                 for name in _RESUMABLE_OUTPUTS:
                     if (target / name).is_dir():
                         shutil.copytree(target / name, stage.path / name)
+                        copied = True
         from pileimg.io.atomic import write_json_atomic
 
         write_json_atomic(info_path, {"command": command, "pid": os.getpid()})
@@ -425,8 +427,9 @@ def staged_output(
         try:
             yield stage
         except PileimgError:
-            # refused or failed: a fresh stage goes; a resumed one keeps its checkpoint (a refusal must not lose it)
-            keep_stage = resumable and resume and _has_checkpoint(stage.path)
+            # refused or failed: a fresh stage goes; a resumed one keeps its checkpoint (a refusal must not lose
+            # it), unless that is a copy of the finished run's, which would then pass for an interrupted run's
+            keep_stage = resumable and resume and not copied and _has_checkpoint(stage.path)
             raise
         except BaseException:
             keep_stage = resumable and _has_checkpoint(stage.path)  # interrupted: --resume continues from here

@@ -189,3 +189,21 @@ def test_demo_rerun_replaces_every_output_and_its_paths_hold(demo_dir, tmp_path,
     assert json.loads(after["run.json"])["seed"] == 7
     assert not (old / ".pileimg" / "stage").exists()
     _assert_paths_hold(old)
+
+
+def test_stage_an_interrupted_demo_left_is_discarded_not_refused(demo_dir, tmp_path, monkeypatch, capsys):
+    """The demo has no --resume or --fresh: a stage holding a checkpoint must not block the next demo."""
+    from pileimg.cli import main
+    from pileimg.errors import InputError
+
+    old = tmp_path / "demo"
+    shutil.copytree(demo_dir, old)
+    before = _tree(old)
+    left = old / ".pileimg" / "stage" / "experiment" / ".partial"
+    left.mkdir(parents=True)
+    (left / "state.csv").write_text("frame\n0\n")
+    (old / ".pileimg" / "stage.json").write_text('{"command": "demo", "pid": 1}')
+    _fake_stages(monkeypatch, demo_dir, "report", InputError("boom at the report"))
+    assert main(["demo", "--out", str(old), "-q"]) == 2
+    assert "boom at the report" in capsys.readouterr().err  # it ran (and failed at its last stage), not refused
+    assert _tree(old) == before

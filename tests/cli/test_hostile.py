@@ -438,6 +438,18 @@ def test_input_fingerprint_sees_same_size_new_content(tmp_path: Path) -> None:
     assert input_fingerprint(p) != a
 
 
+def test_refused_resume_of_a_finished_run_leaves_no_interrupted_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--resume copies a finished run's checkpoints into the stage; refused, the copy must not pass for an interrupted run's."""
+    out = tmp_path / "s"
+    wet = ["--eta", "0.2", "--wet-blocking", "hop", "--checkpoint-every", "50", "--out", str(out)]
+    assert main(["simulate", *SIM, *wet, "--wet-kappa", "2"]) == 0
+    before = _snapshot(out)
+    assert main(["simulate", *SIM, *wet, "--wet-kappa", "3", "--resume"]) == 2
+    assert "wet_kappa" in _err_line(capsys)
+    assert _snapshot(out) == before and not stage_dir(out).exists()
+    assert main(["simulate", *SIM, *wet, "--wet-kappa", "3"]) == 0  # not "holds the checkpoint of an interrupted run"
+
+
 # --- 8. one run per directory ----------------------------------------------------------------------------------------
 
 def test_second_run_into_a_locked_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
