@@ -1027,8 +1027,11 @@ def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systemati
 
 #: Residual RMS (px) above which a fit is flagged as unreliable (edge noise is a fraction of a px).
 RMS_LIMIT_PX = 1.5
-#: Sub-pixel methods compared with the run's own for the budget's edge-method spread.
-EDGE_METHODS = ("linear", "area", "parabola", "erf")
+#: Sub-pixel methods compared with the run's own for the budget's edge-method spread: every one of
+#: :data:`pileimg.surface.SUBPIXEL_METHODS` but ``threshold`` (integer crossings, not a sub-pixel
+#: estimate). ``mass`` is in: it is the method for fits that use the foot, and the median over the
+#: others keeps one method that fails on a scene from blowing the spread up.
+EDGE_METHODS = ("linear", "area", "parabola", "erf", "mass")
 #: Frames re-extracted with each method for the spread.
 EDGE_FRAMES = 3
 

@@ -11,7 +11,9 @@ heap repeat nearly the same measurement. :func:`fit_with_budget` therefore repla
     ``K - 1`` degrees of freedom;
   - ``"effective n (h-block sandwich)"``: otherwise, a cluster-robust sandwich covariance whose
     clusters are blocks of height (every profile of one sample that falls in the same block of
-    ``h`` is one cluster, so frames of one heap count once at each height), with Bartlett weights
+    ``h`` is one cluster, so frames of one heap count once at each height), bias-reduced (CR2:
+    each cluster's residuals scaled by ``(I - H_cc)^(-1/2)``, as the fit leans on the foot's few
+    high-leverage blocks), with Bartlett weights
     to the neighbouring blocks within one residual autocorrelation length (at least two); the block
     width is three autocorrelation lengths, at most a twelfth of the height range.
     Degrees of freedom: clusters minus parameters.
@@ -21,9 +23,12 @@ heap repeat nearly the same measurement. :func:`fit_with_budget` therefore repla
   - ``base line``: refit with every height moved by the base line's standard uncertainty;
   - ``px/cm calibration``: a relative scale error moves ``l_e``, ``r``, ``c`` (not ``gamma``);
   - ``h-window (hmin)``: the largest change when more of the lowest points (the foot, where blur
-    and the plate bias the edge most) are dropped, less what dropping points changes by chance;
+    and the plate bias the edge most) are dropped, less what dropping points changes by chance
+    (:func:`excess_change`: for nested subsets the statistical variance of the change is
+    ``var(sub) - var(full)``, from the same statistical estimator);
   - ``left/right``: half the difference between the two sides fitted apart (a residual tilt,
-    a light gradient or an off-centre apex axis move the sides in opposite directions);
+    a light gradient or an off-centre apex axis move the sides in opposite directions), less
+    what the sides' statistical scatter explains;
   - ``edge method``: the spread between sub-pixel edge methods, when the caller measured it.
 
 Besides, :func:`drop_outliers` removes stray points (far from the wet fit) before fitting.
@@ -51,7 +56,7 @@ from pileimg.fit.linear import CoefFit, basis
 from pileimg.fit.result import FitResult, Param
 from pileimg.profiles import ProfileTable
 
-__all__ = ["Systematics", "fit_with_budget", "drop_outliers", "OUTLIER_MADS", "statistical_cov", "SHARED_PARAMS", "MIN_HEAPS_FOR_RESAMPLING"]
+__all__ = ["Systematics", "fit_with_budget", "excess_change", "drop_outliers", "OUTLIER_MADS", "statistical_cov", "SHARED_PARAMS", "MIN_HEAPS_FOR_RESAMPLING"]
 
 log = logging.getLogger(__name__)
 
@@ -191,17 +196,13 @@ def statistical_cov(fit: FitResult, sample_of_group: np.ndarray, *, block: float
     g = np.asarray(fit.fitted_group, dtype=np.intp)
     e = np.asarray(fit.residuals, dtype=float)
     G = len(fit.groups)
-    X = basis(s, names)
-    cnt = np.bincount(g, minlength=G).astype(float)
-    mX = np.column_stack([np.bincount(g, weights=X[:, j], minlength=G) for j in range(X.shape[1])]) / cnt[:, None]
-    Z = X - mX[g]
-    scale = np.sqrt((Z * Z).sum(axis=0))
-    Zs = Z / scale
-    bread = np.linalg.inv(Zs.T @ Zs)
-    u = Zs * e[:, None]
+    Zs, scale, bread, cnt = _design(s, g, G, names)
     b = np.floor((s - s.min()) / block).astype(np.intp)
     nb = int(b.max()) + 1
     heap = np.asarray(sample_of_group, dtype=np.intp)[g]
+    e = _cr2_residuals(Zs, bread, e, g, cnt, heap * nb + b)
+    W = Zs @ bread / scale  # coefficient change = W' e (linear least squares)
+    u = W * e[:, None]
     K = int(heap.max()) + 1
     S = np.zeros((K, nb, len(names)))
     np.add.at(S, (heap, b), u)
@@ -213,11 +214,45 @@ def statistical_cov(fit: FitResult, sample_of_group: np.ndarray, *, block: float
             cross = np.einsum("hai,haj->ij", S[:, :-lag], S[:, lag:])
             meat += wt * (cross + cross.T)
     n_cl = int(np.count_nonzero(np.abs(S).sum(axis=2) > 0))
-    p = len(names) + G
-    n = s.size
-    corr = (n_cl / max(n_cl - 1, 1)) * ((n - 1) / max(n - p, 1))
-    cov = bread @ meat @ bread * corr / np.outer(scale, scale)
-    return cov, n_cl
+    return meat, n_cl
+
+
+def _design(s: np.ndarray, g: np.ndarray, G: int, names: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Within-profile (offset-free) design of the shared coefficients: scaled Z, its scale, (Z'Z)^-1, counts."""
+    X = basis(s, names)
+    cnt = np.bincount(g, minlength=G).astype(float)
+    safe = np.maximum(cnt, 1.0)
+    mX = np.column_stack([np.bincount(g, weights=X[:, j], minlength=G) for j in range(X.shape[1])]) / safe[:, None]
+    Z = X - mX[g]
+    scale = np.sqrt((Z * Z).sum(axis=0))
+    Zs = Z / scale
+    return Zs, scale, np.linalg.inv(Zs.T @ Zs), safe
+
+
+def _cr2_residuals(Zs: np.ndarray, bread: np.ndarray, e: np.ndarray, g: np.ndarray, cnt: np.ndarray,
+                   cluster: np.ndarray) -> np.ndarray:
+    """Bias-reduced (CR2, Bell & McCaffrey) residuals: ``(I - H_cc)^(-1/2) e_c`` per cluster.
+
+    The fit pulls the curve towards a cluster with high leverage (the foot's few blocks carry most
+    of ``l_e``), so raw residuals there understate the errors; ``H_cc`` is the cluster's block of
+    the hat matrix (shared coefficients plus the per-profile offsets).
+    """
+    out = e.copy()
+    Lb = np.linalg.cholesky(bread)
+    order = np.argsort(cluster, kind="stable")
+    cuts = np.flatnonzero(np.diff(cluster[order])) + 1
+    for idx in np.split(order, cuts):
+        gc = g[idx]
+        ug, inv = np.unique(gc, return_inverse=True)
+        # H_cc = A A' (low rank: shared coefficients plus one offset per profile in the cluster)
+        D = np.zeros((idx.size, ug.size))
+        D[np.arange(idx.size), inv] = 1.0 / np.sqrt(cnt[gc])
+        A = np.hstack([Zs[idx] @ Lb, D])
+        U, sv, _ = np.linalg.svd(A, full_matrices=False)
+        lev = np.clip(sv * sv, 0.0, 1.0 - 1e-6)
+        ec = e[idx]
+        out[idx] = ec + U @ ((1.0 / np.sqrt(1.0 - lev) - 1.0) * (U.T @ ec))
+    return out
 
 
 def _sandwich_sigma(fit: FitResult, cov: np.ndarray) -> dict[str, float]:
@@ -274,8 +309,42 @@ def _statistical(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, 
                  {"block": block, "lags": lags, "clusters": n_cl, "corr_length": corr, "heaps": K})
 
 
+
+
+
+def _nan0(v: float | None) -> float:
+    return float(v) if v is not None and math.isfinite(float(v)) else 0.0
+
+
+def _raw_note(raw: dict[str, float]) -> str:
+    shown = {k: v for k, v in raw.items() if k in ("gamma", "l_e", "c")}
+    return " (raw change " + ", ".join(f"{k} {v:.3g}" for k, v in shown.items()) + ")" if shown else ""
+
+
+def excess_change(d: float, var_d: float) -> float:
+    """Systematic part of an observed change ``d`` whose statistical variance is ``var_d``.
+
+    ``sqrt(max(0, d**2 - var_d))`` (``var_d < 0`` counts as 0): the change a refit shows, less the
+    scatter that its statistical variance explains, so that noise is not counted twice (once in
+    the statistical part, once as a systematic).
+
+    Parameters
+    ----------
+    d : float
+        Observed change of a parameter between two fits (its unit).
+    var_d : float
+        Statistical variance of that change (unit squared).
+
+    Returns
+    -------
+    float
+        Systematic standard uncertainty (unit of ``d``), ``0 <= result <= |d|``.
+    """
+    return float(math.sqrt(max(0.0, d * d - max(0.0, var_d))))
+
+
 def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, Any],
-                sysm: Systematics) -> list[tuple[str, dict[str, float], str]]:
+                sysm: Systematics, stat: _Stat | None = None) -> list[tuple[str, dict[str, float], str]]:
     base = _shared_values(fit)
     out: list[tuple[str, dict[str, float], str]] = []
     df = table.data
@@ -300,26 +369,45 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
     else:
         _, dh = _corr_length(fit)
         cuts = (h_lo + 3.0 * dh, h_lo + 6.0 * dh)
+    stat_full = _statistical(table, fit, model, kw) if stat is None else stat
     worst = {k: 0.0 for k in base}
+    raw = {k: 0.0 for k in base}
     used = []
     for cut in cuts:
-        r = _refit(table, model, {**kw, "hmin": cut})
+        kw_cut = {**kw, "hmin": cut}
+        r = _refit(table, model, kw_cut)
         if r is None:
             continue
         used.append(cut)
+        st = _statistical(table, r, model, kw_cut)
         for k, v in base.items():
-            worst[k] = max(worst[k], abs(r.params[k].value - v))
+            d = abs(r.params[k].value - v)
+            # nested subsets: the statistical variance of the change is var(sub) - var(full)
+            var_d = _nan0(st.sigma.get(k)) ** 2 - _nan0(stat_full.sigma.get(k)) ** 2
+            raw[k] = max(raw[k], d)
+            worst[k] = max(worst[k], excess_change(d, var_d))
     out.append(("h-window (hmin)", worst, "largest change with the lower end of the h-window at "
-                + ", ".join(f"{c:.3g}" for c in used) + f" instead of {kw.get('hmin') if kw.get('hmin') is not None else h_lo:.3g}"))
+                + ", ".join(f"{c:.3g}" for c in used) + f" instead of {kw.get('hmin') if kw.get('hmin') is not None else h_lo:.3g}"
+                + ", less what the statistical variance of the change, var(sub) - var(full), explains"
+                + _raw_note(raw)))
     sides = sorted(df["side"].astype(str).unique())
     if len(sides) == 2:
-        per_side = [_refit(ProfileTable(df[df["side"].astype(str) == sd].reset_index(drop=True), table.meta), model, kw)
-                    for sd in sides]
+        side_tables = [ProfileTable(df[df["side"].astype(str) == sd].reset_index(drop=True), table.meta) for sd in sides]
+        per_side = [_refit(t, model, kw) for t in side_tables]
         if all(r is not None for r in per_side):
             a, b = per_side
             assert a is not None and b is not None
-            out.append(("left/right", {k: abs(a.params[k].value - b.params[k].value) / 2.0 for k in base},
-                        "half the difference between the sides fitted apart (tilt, light gradient, apex axis)"))
+            sa, sb = (_statistical(t, f, model, kw) for t, f in zip(side_tables, (a, b)))
+            lr, lr_raw = {}, {}
+            for k in base:
+                d = abs(a.params[k].value - b.params[k].value) / 2.0
+                # independent halves: var((a - b) / 2) = (var_a + var_b) / 4
+                var_d = (_nan0(sa.sigma.get(k)) ** 2 + _nan0(sb.sigma.get(k)) ** 2) / 4.0
+                lr_raw[k] = d
+                lr[k] = excess_change(d, var_d)
+            out.append(("left/right", lr, "half the difference between the sides fitted apart (tilt, light gradient, "
+                        "apex axis), less what the sides' statistical variances, (var_a + var_b) / 4, explain"
+                        + _raw_note(lr_raw)))
         else:
             out.append(("left/right", {k: 0.0 for k in base}, "not included (a side alone could not be fitted)"))
     else:
@@ -408,7 +496,7 @@ def fit_with_budget(
         warnings.warn(w.message, w.category, stacklevel=2)
     assert isinstance(fit, FitResult)
     stat = _statistical(table, fit, model, kw)
-    syst = _systematic(table, fit, model, kw, sysm)
+    syst = _systematic(table, fit, model, kw, sysm, stat)
     params = dict(fit.params)
     for k, p in fit.params.items():
         if k not in SHARED_PARAMS or p.fixed:

@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from pileimg.fit import FitResult, fit_profiles
-from pileimg.fit.budget import Systematics, drop_outliers, fit_with_budget
+from pileimg.fit.budget import Systematics, drop_outliers, excess_change, fit_with_budget
 from pileimg.fit.rounding import format_measurement, round_to_uncertainty
 from pileimg.fit.select import Z_CRIT, select_model
 from pileimg.models import WetTail
@@ -23,23 +23,33 @@ from pileimg.profiles import ProfileTable, make_profile_table
 GAMMA, L_E, H_M = 0.98, 0.15, 8.0
 
 
-def _heap_table(rng, *, c=0.0, frames=4, heaps=1, corr=0.9, sigma=0.004, foot_bias=0.0) -> ProfileTable:
-    """Profiles (cm) of `heaps` heaps, `frames` frames each, both sides; noise AR(1) along h, shared by frames."""
+def _ar1(rng, n, corr, sigma):
+    out = np.empty(n)
+    e = rng.normal(0, sigma)
+    for i in range(n):
+        e = corr * e + math.sqrt(1 - corr**2) * rng.normal(0, sigma)
+        out[i] = e
+    return out
+
+
+def _heap_table(rng, *, c=0.0, frames=4, heaps=1, corr=0.9, sigma=0.004, foot_bias=0.0, own_sides=False,
+                side_slope=0.0) -> ProfileTable:
+    """Profiles (cm) of `heaps` heaps, `frames` frames each, both sides; noise AR(1) along h, shared by frames
+    (and by the two sides unless `own_sides`); `side_slope` tilts the right side's x by slope * h."""
     h = np.arange(0.15, H_M, 0.025)
     parts = []
     for k in range(heaps):
-        base_noise = np.empty(h.size)
-        e = rng.normal(0, sigma)
-        for i in range(h.size):
-            e = corr * e + math.sqrt(1 - corr**2) * rng.normal(0, sigma)
-            base_noise[i] = e
+        noise = {"left": _ar1(rng, h.size, corr, sigma)}
+        noise["right"] = _ar1(rng, h.size, corr, sigma) if own_sides else noise["left"]
         for t in range(frames):
             s = 0.03 * t
             m = WetTail(GAMMA, L_E, H_M + s * GAMMA, c)
             for side in ("left", "right"):
                 hh = h[h < m.h_m * 0.999]
-                x = m.x_of_h(hh) + base_noise[: hh.size] + rng.normal(0, sigma / 4, hh.size)
+                x = m.x_of_h(hh) + noise[side][: hh.size] + rng.normal(0, sigma / 4, hh.size)
                 x += foot_bias * np.exp(-hh / 0.1)
+                if side == "right":
+                    x += side_slope * hh
                 parts.append(pd.DataFrame({"sample": f"heap{k}", "time": float(t), "side": side, "h": hh, "x": x}))
     df = pd.concat(parts, ignore_index=True)
     return make_profile_table(df["h"].to_numpy(), df["x"].to_numpy(), sample=df["sample"].to_numpy(),
@@ -65,6 +75,50 @@ def test_budget_covers_where_the_covariance_does_not():
     assert all(v <= 20 for v in hits_c.values()), hits_c  # the covariance interval is too narrow here
     # and the interval stays useful
     assert b.params["gamma"].stderr / GAMMA < 0.0075 and b.params["l_e"].stderr / L_E < 0.075
+
+
+@pytest.mark.parametrize(("d", "var_d", "expect"), [(5.0, 9.0, 4.0), (1.0, 4.0, 0.0), (2.0, -1.0, 2.0), (-3.0, 0.0, 3.0)])
+def test_excess_change(d, var_d, expect):
+    assert excess_change(d, var_d) == pytest.approx(expect)
+
+
+def _component(p, name):
+    c = {x["name"]: x for x in p.budget["components"]}
+    return c[name]["stderr"], c["statistical"]["stderr"], c[name]["note"]
+
+
+def _raw(note, name):
+    return float(note.split(f"{name} ")[1].split(",")[0].rstrip(")"))
+
+
+def _term_ratios(seed, name, param, **table_kw):
+    """(term / statistical, raw change / statistical) of one budget term over 8 synthetic heaps."""
+    rows = []
+    for rng in [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]:
+        b = fit_with_budget(_heap_table(rng, **table_kw), model="dry", grain_size=0.05,
+                            systematics=Systematics(hmin_alternatives=(0.3, 0.45)))
+        term, st, note = _component(b.params[param], name)
+        rows.append((term / st, _raw(note, param) / st))
+    return np.array(rows)
+
+
+def _assert_noise_dropped_signal_kept(noise, signal):
+    # without a systematic the raw change is noise (at least half the statistical part) and is not counted again
+    assert np.median(noise[:, 1]) > 0.5 and np.median(noise[:, 0]) < 0.3, noise
+    # a real systematic is kept whole
+    assert np.all(signal[:, 0] >= 0.9 * signal[:, 1]) and np.all(signal[:, 0] > 1.0), signal
+
+
+def test_h_window_term_counts_a_foot_bias_not_the_noise_of_the_dropped_points():
+    _assert_noise_dropped_signal_kept(_term_ratios(5, "h-window (hmin)", "l_e", foot_bias=0.0),
+                                      _term_ratios(5, "h-window (hmin)", "l_e", foot_bias=0.2))
+
+
+def test_left_right_term_counts_a_tilt_not_the_noise_of_the_halves():
+    # independent noise on the two sides (as on a real heap), weakly correlated along h
+    kw = {"corr": 0.5, "own_sides": True}
+    _assert_noise_dropped_signal_kept(_term_ratios(6, "left/right", "gamma", side_slope=0.0, **kw),
+                                      _term_ratios(6, "left/right", "gamma", side_slope=0.004, **kw))
 
 
 def test_budget_components_json_round_trip_and_report():
