@@ -229,3 +229,10 @@ def test_closing_line_names_the_verdict_and_rounds():
     v, e = round_to_uncertainty(chosen.params["l_e"].value, chosen.params["l_e"].stderr)
     assert line.startswith("dry; ") and f"l_e = {v} +/- {e} cm" in line
     assert closing_line(fits["wet"]).startswith("wet fit (verdict: dry); ")
+
+
+def test_edge_spread_compares_every_sub_pixel_method_but_threshold():
+    from pileimg.pipeline import EDGE_METHODS
+    from pileimg.surface import SUBPIXEL_METHODS
+
+    assert set(EDGE_METHODS) == set(SUBPIXEL_METHODS) - {"threshold"}
