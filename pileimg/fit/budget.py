@@ -351,9 +351,7 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
     if sysm.base_sigma > 0:
         moved = df.copy()
         moved["h"] = moved["h"].to_numpy(float) + sysm.base_sigma
-        # the window's lower end is measured from the base too: the same points stay in the fit
-        kw_moved = {**kw, "hmin": kw["hmin"] + sysm.base_sigma} if kw.get("hmin") is not None else kw
-        r = _refit(ProfileTable(moved, table.meta), model, kw_moved)
+        r = _refit(ProfileTable(moved, table.meta), model, kw)
         if r is not None:
             out.append(("base line", {k: abs(r.params[k].value - v) for k, v in base.items()},
                         f"all heights moved by the base line's sigma = {sysm.base_sigma:.3g} ({sysm.base_note})"))

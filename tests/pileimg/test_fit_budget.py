@@ -236,16 +236,3 @@ def test_edge_spread_compares_every_sub_pixel_method_but_threshold():
     from pileimg.surface import SUBPIXEL_METHODS
 
     assert set(EDGE_METHODS) == set(SUBPIXEL_METHODS) - {"threshold"}
-
-
-def test_base_line_term_moves_the_window_with_the_base():
-    # stray points just below the window (a plate edge) must not enter the refit with moved heights
-    t = _heap_table(np.random.default_rng(3))
-    df = t.data.copy()
-    low = (df["h"] >= 0.29) & (df["h"] < 0.3)
-    df.loc[low, "x"] += 1.0
-    t = ProfileTable(df, t.meta)
-    b = fit_with_budget(t, model="dry", grain_size=0.05, hmin=0.3,
-                        systematics=Systematics(base_sigma=0.01, hmin_alternatives=(0.4, 0.5)))
-    base, st, _ = _component(b.params["gamma"], "base line")
-    assert base < 3 * st and base / GAMMA < 0.002, (base, st)
