@@ -134,8 +134,12 @@ def h_of_x_coef(x: ArrayLike, A: float, B: float, C: float, D: float) -> NDArray
     turns = turning_points_coef(B, C, D)
     h_star = float(turns[0]) if turns.size else math.inf
     if math.isfinite(h_star):
-        x_star = float(x_of_h_coef(h_star, A, B, C, D)) if D < 0.0 else A + h_star * (B + C * h_star)
-        if np.any(xa < x_star):
+        with np.errstate(over="ignore"):
+            x_star = float(x_of_h_coef(h_star, A, B, C, D)) if D < 0.0 else A + h_star * (B + C * h_star)
+        if not math.isfinite(x_star):
+            # a subnormal C puts the turning point where x itself overflows: as good as none
+            h_star = math.inf
+        elif np.any(xa < x_star):
             raise OverhangError(
                 f"dx/dh changes sign at h = {h_star:.6g} (x = {x_star:.6g}): "
                 f"h(x) is multivalued there and undefined on the tail branch for x < {x_star:.6g}"

@@ -203,6 +203,7 @@ def test_x_of_h_refuses_nonpositive_heights():
     frac=st.floats(0.0, 0.95),
 )
 @example(gamma=1.0, log_ratio=3.0, h_m=1.0, frac=0.0)  # hypothesis found it: x = l_e eps at h = h_m
+@example(gamma=0.25, log_ratio=0.0, h_m=0.25, frac=2.225e-309)  # subnormal c: x(h_*) overflowed
 def test_inverse_round_trip_and_monotone(gamma, log_ratio, h_m, frac):
     l_e = 10.0**log_ratio * h_m
     c0 = WetTail(gamma, l_e, h_m, 1.0)
