@@ -30,13 +30,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pileimg.io.tables import meta_path
+
 _READ_TEXT = """
 import io, json, sys
 import pandas as pd
 p = sys.argv[1]
 text = open(p, encoding="utf-8").read()
-first, _, rest = text.partition("\\n")
-df = pd.read_csv(io.StringIO(rest if first.startswith("# pileimg-meta: ") else text))
+df = pd.read_csv(io.StringIO(text))
 print(len(df))
 """
 
@@ -68,8 +69,8 @@ def make_table(path: Path, rows: int, *, n_profiles: int = 100, seed: int = 0) -
     df = pd.concat(chunks, ignore_index=True)
     meta = {"units": {"h": "cm", "x": "cm", "time": "frame"}}
     with open(path, "w", encoding="utf-8", newline="") as fh:
-        fh.write("# pileimg-meta: " + json.dumps(meta) + "\n")
         df.to_csv(fh, index=False, lineterminator="\n", float_format="%.6f")
+    meta_path(path).write_text(json.dumps(meta), encoding="utf-8")
 
 
 # the child reports its own peak RSS as it exits (RUSAGE_CHILDREN would give the largest child so far)

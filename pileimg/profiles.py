@@ -14,7 +14,7 @@ x         float      horizontal distance from the apex axis, positive on both si
 ========  =========  ==========================================================
 
 Units and provenance live in :class:`ProfileTable.meta` and travel with the
-table through CSV (a ``# pileimg-meta:`` header line) and Parquet (schema
+table through CSV (a ``<name>.meta.json`` sidecar) and Parquet (schema
 metadata).
 """
 

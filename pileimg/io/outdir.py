@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from pileimg.errors import InputError, PileimgError
+from pileimg.io.tables import meta_path
 
 __all__ = [
     "COMMAND_OUTPUTS",
@@ -49,16 +50,27 @@ _MANIFEST = "manifest.json"
 _STAGE_INFO = "stage.json"
 _LOCK = "lock"
 
+def _with_sidecars(*patterns: str) -> tuple[str, ...]:
+    """*patterns* and, after each CSV's, that of its metadata sidecar (:func:`pileimg.io.tables.meta_path`)."""
+    out: list[str] = []
+    for pat in patterns:
+        out.append(pat)
+        if pat.endswith(".csv"):
+            out.append(meta_path(pat).name)
+    return tuple(out)
+
+
 #: What each command writes at the top of its directory (glob patterns), for directories
 #: written before manifests existed and for recognising another command's leftovers.
 COMMAND_OUTPUTS: dict[str, tuple[str, ...]] = {
-    "profiles": ("surface.csv", "profiles.csv", "frames.csv", "frame.png", "run.json", ".partial"),
-    "analyze": ("surface.csv", "profiles.csv", "frames.csv", "frame.png", "run.json", ".partial", "alignment.csv",
-                "profiles_aligned.csv", "deviation.csv", "fit.json", "fit_dry.json", "fit_wet.json", "residuals.csv"),
-    "simulate": ("profiles.csv", "profiles.parquet", "kinks.csv", "counters.csv", "lattice_*.npz", "fit.json", "fit_wet.json",
-                 "residuals.csv", "deviation.csv", "checkpoints", "run.json"),
-    "compare": ("compare.csv", "compare_deviation.csv", "compare_budget.csv", "fit_*.json", "run.json"),
-    "bench": ("bench_*.csv", "bench_*.png", "run.json"),
+    "profiles": _with_sidecars("surface.csv", "profiles.csv", "frames.csv", "frame.png", "run.json", ".partial"),
+    "analyze": _with_sidecars("surface.csv", "profiles.csv", "frames.csv", "frame.png", "run.json", ".partial",
+                              "alignment.csv", "profiles_aligned.csv", "deviation.csv", "fit.json", "fit_dry.json",
+                              "fit_wet.json", "residuals.csv"),
+    "simulate": _with_sidecars("profiles.csv", "profiles.parquet", "kinks.csv", "counters.csv", "lattice_*.npz",
+                               "fit.json", "fit_wet.json", "residuals.csv", "deviation.csv", "checkpoints", "run.json"),
+    "compare": _with_sidecars("compare.csv", "compare_deviation.csv", "compare_budget.csv", "fit_*.json", "run.json"),
+    "bench": _with_sidecars("bench_*.csv", "bench_*.png", "run.json"),
     "demo": ("experiment", "simulation", "compare", "bench", "report.html", "run.json"),
 }
 

@@ -1,15 +1,18 @@
 """Reading and writing profile tables as CSV or Parquet.
 
-CSV files carry the metadata as JSON on a first line ``# pileimg-meta: {...}``;
-Parquet files carry it in the schema metadata under the key ``pileimg``.
+CSV files are plain (the header is the first line, so any tool reads them); their metadata is
+JSON in a sidecar ``<name>.meta.json`` beside them (:func:`meta_path`), written only when there
+is metadata. Parquet files carry it in the schema metadata under the key ``pileimg``. Files of
+the older form, whose first line is ``# pileimg-meta: {...}``, are still read.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,18 +20,58 @@ import numpy as np
 import pandas as pd
 
 from pileimg.errors import InputError
-from pileimg.io.atomic import atomic_path, write_text_atomic
+from pileimg.io.atomic import atomic_path
 from pileimg.profiles import COLUMNS, ProfileTable, validate_profile_frame
 
-__all__ = ["read_profiles", "write_profiles", "read_table", "write_table", "CsvTableWriter", "count_duplicate_rows"]
+__all__ = ["read_profiles", "write_profiles", "read_table", "write_table", "CsvTableWriter", "count_duplicate_rows",
+           "meta_path"]
 
 log = logging.getLogger(__name__)
 
 _PROFILE_DTYPES: dict[str, Any] = {"sample": "category", "side": "category", "time": np.float64, "h": np.float64,
                                    "x": np.float64}
 
-_META_PREFIX = "# pileimg-meta: "
+_OLD_META_PREFIX = "# pileimg-meta: "  # the first line of CSVs written before the sidecars
 _PARQUET_KEY = b"pileimg"
+_SIDECAR_SUFFIX = ".meta.json"
+
+
+def meta_path(path: str | os.PathLike[str]) -> Path:
+    """The metadata sidecar of the CSV table *path*: ``profiles.csv`` -> ``profiles.meta.json``.
+
+    Parameters
+    ----------
+    path : str or path
+        A ``.csv`` (or ``.txt``) table.
+
+    Returns
+    -------
+    Path
+        The JSON file beside it that holds its metadata (absent for a table without any).
+    """
+    p = Path(path)
+    return p.with_name(p.stem + _SIDECAR_SUFFIX)
+
+
+def _meta_json(meta: dict) -> str:
+    return json.dumps(meta, sort_keys=True, indent=2) + "\n"
+
+
+def _read_sidecar(p: Path) -> dict:
+    side = meta_path(p)
+    try:
+        text = side.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return {}
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{side}: the metadata of {p.name} cannot be read ({type(exc).__name__})") from exc
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{side}: the metadata of {p.name} is not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise InputError(f"{side}: the metadata of {p.name} must be a JSON object, got {type(meta).__name__}")
+    return meta
 
 
 def _format_of(path: Path) -> str:
@@ -47,17 +90,22 @@ def _not_a_file(p: Path) -> InputError:
 
 
 def _csv_head(p: Path) -> tuple[dict, int, list[str]]:
-    """Metadata, lines before the header, and column names of a CSV table (reading two lines)."""
+    """Metadata, lines before the header, and column names of a CSV table (reading two lines).
+
+    The metadata is the old form's first line when there is one (it is part of the file, so it
+    cannot be stale), else the sidecar's.
+    """
     with p.open("r", encoding="utf-8", newline="") as fh:
         first = fh.readline()
-        meta: dict = {}
         skip = 0
-        if first.startswith(_META_PREFIX):
-            meta = json.loads(first[len(_META_PREFIX):])
+        if first.startswith(_OLD_META_PREFIX):
+            meta = json.loads(first[len(_OLD_META_PREFIX):])
             if not isinstance(meta, dict):
                 raise json.JSONDecodeError("metadata is not an object", first, 0)
             skip = 1
             first = fh.readline()
+    if not skip:
+        meta = _read_sidecar(p)
     return meta, skip, [c.strip() for c in first.rstrip("\r\n").split(",")] if first.strip() else []
 
 
@@ -169,14 +217,50 @@ def read_table(path: str | os.PathLike[str], *, columns: Sequence[str] | None = 
     return df, meta if isinstance(meta, dict) else {}
 
 
+@contextlib.contextmanager
+def _csv_outputs(p: Path, meta: dict | None) -> Iterator[Path]:
+    """Yield the temporary path of the CSV *p*; on success move it and its sidecar into place.
+
+    Both are written in full before either is renamed, the sidecar first, so that a CSV under
+    its name never goes with an older sidecar for longer than one rename. A table without
+    metadata gets no sidecar, and a sidecar left by an earlier table of that name is removed.
+    """
+    with contextlib.ExitStack() as stack:
+        tmp = stack.enter_context(atomic_path(p))
+        if meta:
+            side_tmp = stack.enter_context(atomic_path(meta_path(p)))  # renamed before the CSV
+            side_tmp.write_text(_meta_json(meta), encoding="utf-8")
+        yield tmp
+    if not meta:
+        with contextlib.suppress(FileNotFoundError):
+            meta_path(p).unlink()
+
+
 def write_table(df: pd.DataFrame, path: str | os.PathLike[str], *, meta: dict | None = None) -> Path:
-    """Write a DataFrame as CSV or Parquet (by suffix), atomically, with metadata."""
+    """Write a DataFrame as CSV or Parquet (by suffix), atomically, with metadata.
+
+    Parameters
+    ----------
+    df : DataFrame
+        The table (its index is not written).
+    path : str or path
+        ``.csv`` (plain CSV, header first; the metadata goes to :func:`meta_path`) or
+        ``.parquet`` (the metadata goes into the schema).
+    meta : dict, optional
+        JSON-serialisable metadata (units and the like).
+
+    Returns
+    -------
+    Path
+        *path*.
+    """
     p = Path(path)
     fmt = _format_of(p)
     meta = meta or {}
     if fmt == "csv":
-        body = df.to_csv(index=False, lineterminator="\n")
-        return write_text_atomic(p, _META_PREFIX + json.dumps(meta, sort_keys=True) + "\n" + body)
+        with _csv_outputs(p, meta) as tmp:
+            df.to_csv(tmp, index=False, lineterminator="\n", encoding="utf-8")
+        return p
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -261,7 +345,7 @@ class CsvTableWriter:
     columns : sequence of str
         Column names, in order; every chunk must have them.
     meta : dict, optional
-        Metadata for the ``# pileimg-meta:`` first line.
+        Metadata, written to the sidecar :func:`meta_path` with the file.
 
     Examples
     --------
@@ -271,17 +355,14 @@ class CsvTableWriter:
 
     def __init__(self, path: str | os.PathLike[str], *, columns: list[str] | tuple[str, ...],
                  meta: dict | None = None) -> None:
-        import contextlib
-
         self.path = Path(path)
         if _format_of(self.path) != "csv":
             raise InputError(f"{self.path}: CsvTableWriter writes .csv files only")
         self.columns = list(columns)
         self.n_rows = 0
         self._stack = contextlib.ExitStack()
-        tmp = self._stack.enter_context(atomic_path(self.path))
+        tmp = self._stack.enter_context(_csv_outputs(self.path, meta))
         self._fh = self._stack.enter_context(tmp.open("w", encoding="utf-8", newline=""))
-        self._fh.write(_META_PREFIX + json.dumps(meta or {}, sort_keys=True) + "\n")
         self._fh.write(",".join(self.columns) + "\n")
 
     def write(self, df: pd.DataFrame) -> None:

@@ -279,7 +279,7 @@ def test_table_writer_is_atomic(tmp_path):
             raise RuntimeError("crash")
     df2, _ = read_table(tmp_path / "a.csv")
     pd.testing.assert_frame_equal(df, df2)  # the old file is intact
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "a.meta.json"]  # the old file and its sidecar
 
 
 def test_without_a_visible_plate_the_run_stops_naming_base_y_px(tmp_path):

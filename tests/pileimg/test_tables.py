@@ -116,8 +116,96 @@ def test_duplicate_count_equals_pandas(rows):
 
 def test_typed_csv_read_falls_back_to_name_the_bad_column(tmp_path):
     p = tmp_path / "bad.csv"
-    p.write_text("# pileimg-meta: {}\nsample,time,side,h,x,extra\na,0,left,1.0,2.0,z\na,0,left,oops,2.0,z\n")
+    p.write_text("sample,time,side,h,x,extra\na,0,left,1.0,2.0,z\na,0,left,oops,2.0,z\n")
     with pytest.raises(InputError, match="column 'h' has 1 non-numeric"):
         read_profiles(p)
     df, _ = read_table(p, columns=["h", "x"])
     assert list(df.columns) == ["h", "x"]  # only the columns asked for
+
+
+# --- plain CSV with a metadata sidecar (and the older form with a "# pileimg-meta:" first line) -------------------
+
+def test_written_csv_is_plain_with_its_metadata_in_a_sidecar(tmp_path):
+    import json
+
+    from pileimg.io.tables import meta_path
+
+    table = _table(5)
+    path = write_profiles(table, tmp_path / "profiles.csv")
+    plain = pd.read_csv(path)  # what any tool does: the first line is the header
+    assert list(plain.columns) == list(COLUMNS) and len(plain) == 10
+    np.testing.assert_array_equal(plain["x"].to_numpy(), table.data["x"].to_numpy())
+    assert meta_path(path) == tmp_path / "profiles.meta.json"
+    assert json.loads(meta_path(path).read_text()) == table.meta
+    assert not path.read_text().startswith("#")
+
+
+def test_old_form_with_a_comment_line_still_loads(tmp_path):
+    p = tmp_path / "old.csv"
+    p.write_text('# pileimg-meta: {"sample": "s1", "units": {"h": "cm", "x": "cm"}}\n'
+                 "sample,time,side,h,x\ns1,0,left,1.0,2.0\ns1,0,left,2.0,1.0\n")
+    back = read_profiles(p)
+    assert back.meta == {"sample": "s1", "units": {"h": "cm", "x": "cm"}}
+    assert back.data["h"].tolist() == [1.0, 2.0] and len(back) == 2
+    df, meta = read_table(p)
+    assert list(df.columns) == list(COLUMNS) and meta["sample"] == "s1"
+
+
+def test_old_form_line_wins_over_a_sidecar(tmp_path):
+    # the comment line is inside the file, so it cannot be stale; a sidecar beside it can
+    p = tmp_path / "t.csv"
+    p.write_text('# pileimg-meta: {"k": "line"}\na\n1\n')
+    (tmp_path / "t.meta.json").write_text('{"k": "sidecar"}')
+    assert read_table(p)[1] == {"k": "line"}
+
+
+def test_plain_csv_without_sidecar_warns_units_unknown(tmp_path, caplog):
+    p = tmp_path / "bare.csv"
+    p.write_text("sample,time,side,h,x\ns,0,right,1.0,2.0\n")
+    with caplog.at_level("WARNING", logger="pileimg"):
+        back = read_profiles(p)
+    assert back.meta == {} and "no pileimg metadata (units unknown)" in caplog.text
+
+
+def test_sidecar_round_trip_and_no_warning(tmp_path, caplog):
+    table = make_profile_table(np.array([1.0, 2.0]), np.array([3.0, 4.0]), units="lattice",
+                               meta={"nested": {"a": [1, 2.5, None]}, "text": "é"})
+    p = write_profiles(table, tmp_path / "p.csv")
+    with caplog.at_level("WARNING", logger="pileimg"):
+        back = read_profiles(p)
+    assert back.meta == table.meta and "no pileimg metadata" not in caplog.text
+
+
+@pytest.mark.parametrize("text, match", [("{not json", "not valid JSON"), ("[1, 2]", "must be a JSON object")])
+def test_bad_sidecar_is_one_error_naming_it(tmp_path, text, match):
+    p = tmp_path / "p.csv"
+    p.write_text("sample,time,side,h,x\ns,0,right,1.0,2.0\n")
+    (tmp_path / "p.meta.json").write_text(text)
+    with pytest.raises(InputError, match=match) as info:
+        read_profiles(p)
+    assert str(tmp_path / "p.meta.json") in str(info.value)
+
+
+def test_table_without_metadata_gets_no_sidecar_and_drops_a_stale_one(tmp_path):
+    from pileimg.io.tables import write_table
+
+    p = write_table(pd.DataFrame({"a": [1]}), tmp_path / "t.csv", meta={"k": 1})
+    assert (tmp_path / "t.meta.json").is_file()
+    write_table(pd.DataFrame({"a": [2]}), p)  # the same name, now without metadata
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["t.csv"]
+    assert read_table(p)[1] == {}
+
+
+def test_chunked_writer_writes_plain_csv_and_sidecar_atomically(tmp_path):
+    from pileimg.io.tables import CsvTableWriter
+
+    with CsvTableWriter(tmp_path / "a.csv", columns=["frame", "y"], meta={"units": {"y": "px"}}) as w:
+        w.write(pd.DataFrame({"y": [1.5, 2.0], "frame": [0, 1]}))
+    assert (tmp_path / "a.csv").read_text().splitlines()[0] == "frame,y"
+    assert read_table(tmp_path / "a.csv")[1] == {"units": {"y": "px"}}
+    with pytest.raises(RuntimeError):
+        with CsvTableWriter(tmp_path / "a.csv", columns=["frame", "y"], meta={"units": {"y": "cm"}}) as w:
+            w.write(pd.DataFrame({"y": [9.0], "frame": [9]}))
+            raise RuntimeError("crash")
+    assert read_table(tmp_path / "a.csv")[1] == {"units": {"y": "px"}}  # neither file replaced
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "a.meta.json"]  # no temporaries
