@@ -2,7 +2,9 @@
 
 Each sub-command lives in its own module with a ``register(subparsers)``
 function that adds its parser and sets ``func`` to a callable taking the
-parsed namespace and returning an exit code.
+parsed namespace and returning an exit code. The modules import nothing heavy at
+the top (the library is imported inside the command functions), so that building
+the parser, and ``--help``, stays fast (``benchmarks/cli_startup.py``).
 
 Exit codes: 0 success, 2 bad input or usage, 1 internal error, 130 interrupted.
 """
@@ -18,6 +20,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from pileimg import __version__
+from pileimg.cli._progress import show_progress
 from pileimg.errors import PileimgError
 
 __all__ = ["main", "build_parser", "OneLineParser", "add_common", "add_output_policy", "out_path", "show_progress"]
@@ -25,7 +28,7 @@ __all__ = ["main", "build_parser", "OneLineParser", "add_common", "add_output_po
 log = logging.getLogger("pileimg")
 
 # Sub-command modules, in the order they appear in --help.
-_COMMANDS = ("fit_cmd", "profiles_cmd", "simulate_cmd", "report_cmd")
+_COMMANDS = ("fit_cmd", "profiles_cmd", "simulate_cmd", "report_cmd", "compare_cmd", "demo_cmd", "bench_cmd")
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INTERRUPT = 0, 1, 2, 130
 
@@ -76,13 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in _COMMANDS:
-        try:
-            module = importlib.import_module(f"pileimg.cli.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"pileimg.cli.{name}":
-                continue  # not built yet
-            raise
-        module.register(sub)
+        importlib.import_module(f"pileimg.cli.{name}").register(sub)
     return parser
 
 
@@ -139,11 +136,6 @@ def _configure_logging(args: argparse.Namespace) -> None:
     simlog.handlers[:] = [handler]
     simlog.setLevel(level)
     simlog.propagate = False
-
-
-def show_progress(args: argparse.Namespace) -> bool:
-    """Whether progress bars are wanted (not with ``-q``, and only on a terminal)."""
-    return not getattr(args, "quiet", False) and sys.stderr.isatty()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -24,9 +24,6 @@ from typing import Any
 
 from pileimg.cli import add_common, out_path
 from pileimg.errors import InputError
-from pileimg.io.atomic import write_json_atomic
-from pileimg.io.tables import read_profiles
-from pileimg.provenance import RunRecord
 
 __all__ = ["register", "run_fit"]
 
@@ -91,8 +88,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def run_fit(args: argparse.Namespace) -> int:
     """Run ``pileimg fit``; returns the exit code (errors are raised as PileimgError)."""
     from pileimg.fit import fit_profiles
-
+    from pileimg.io.atomic import write_json_atomic
     from pileimg.io.outdir import check_out_file
+    from pileimg.io.tables import read_profiles
+    from pileimg.provenance import RunRecord
 
     if args.bootstrap < 0:
         raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
@@ -123,7 +122,7 @@ def run_fit(args: argparse.Namespace) -> int:
         warnings.simplefilter("always")
         with record.timer.stage("fit"):
             if args.model == "auto":
-                from pileimg.fit.select import select_model
+                from pileimg.fit.select import select_model  # only here: it loads the error budgets
 
                 kw.pop("method"), kw.pop("fit_h0")
                 result, _ = select_model(table, **kw)

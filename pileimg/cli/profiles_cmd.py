@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
 import math
 import shutil
@@ -11,11 +10,18 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from pileimg.cli import add_common, add_output_policy, out_path
+from pileimg.cli._progress import dask_client, progress_bar
 from pileimg.errors import InputError
 
-__all__ = ["register", "parse_frames"]
+__all__ = ["register", "parse_frames", "SUBPIXEL_METHODS", "DEFAULT_METHOD"]
 
 log = logging.getLogger(__name__)
+
+# pileimg.surface's names, written out so that building the parser does not import OpenCV and
+# SciPy (a test checks that they agree)
+SUBPIXEL_METHODS = ("threshold", "linear", "area", "parabola", "erf", "mass")
+DEFAULT_METHOD = "linear"
 
 _PROFILES_EPILOG = """\
 outputs (in DIR, or DIR/<input name>/ for several inputs):
@@ -72,10 +78,7 @@ def parse_frames(text: str | None) -> tuple[int, int | None, int]:
 
 
 def register(subparsers: Any) -> None:
-    """Add the ``profiles`` and ``analyze`` sub-commands."""
-    from pileimg.cli import add_common, add_output_policy, out_path
-    from pileimg.surface import DEFAULT_METHOD, SUBPIXEL_METHODS
-
+    """Add the ``profiles`` and ``analyze`` sub-commands (one module: they share every option but the fit's)."""
     for name, helptext, epilog in (
         ("profiles", "frames -> surface y(column) and profiles x(h) per side (cm)", _PROFILES_EPILOG),
         ("analyze", "profiles + alignment, averaging delta(h) and the tail fit", _ANALYZE_EPILOG),
@@ -116,9 +119,9 @@ def register(subparsers: Any) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from pileimg.batch import process_input, run_batch, unique_out_dirs
-    from pileimg.cli import show_progress
     from pileimg.io.outdir import staged_output
     from pileimg.parallel import cap_jobs
+    from pileimg.pipeline import ExtractOptions
     from pileimg.scene import load_scene
 
     name = args.command_name
@@ -138,25 +141,14 @@ def _run(args: argparse.Namespace) -> int:
         if not Path(src).exists():
             raise InputError(f"{src}: no such file or directory")
     opts = {"method": args.method, "h_min_px": args.h_min_px, "start": start, "stop": stop, "step": step}
-    from pileimg.pipeline import ExtractOptions
-
     ExtractOptions(**{**opts, "start": max(start, 0), "stop": None if stop is None or stop < 0 else stop})
     kw = dict(command=name, options=opts, model=getattr(args, "model", "auto"), bin_width=bin_width,
               resume=args.resume, checkpoint_every=args.checkpoint_every)
-    progress = show_progress(args)
+    staged = dict(command=name, force=args.force, resume=args.resume, fresh=args.fresh)
     if len(args.inputs) == 1:
-        bar = None
-        with staged_output(args.out, command=name, force=args.force, resume=args.resume, fresh=args.fresh) as stage:
-            if progress:
-                from tqdm import tqdm
-
-                bar = tqdm(desc=Path(args.inputs[0]).name, unit="frame", leave=False, file=sys.stderr)
-            try:
-                r = process_input(args.inputs[0], args.scene, stage.path, progress=bar.update if bar else None,
-                                  **kw)
-            finally:
-                if bar is not None:
-                    bar.close()
+        with (staged_output(args.out, **staged) as stage,
+              progress_bar(args, desc=Path(args.inputs[0]).name, unit="frame", leave=False) as bar):
+            r = process_input(args.inputs[0], args.scene, stage.path, progress=bar.update if bar else None, **kw)
             if not r["ok"]:
                 raise InputError(r["error"])
             r["out"] = str(stage.shown(r["out"]))
@@ -166,25 +158,11 @@ def _run(args: argparse.Namespace) -> int:
     if note:
         log.warning("--jobs %d: %s", args.jobs, note)
     backend = "sequential" if jobs == 1 else args.backend
-    results: list[dict[str, Any]] = []
-    with staged_output(args.out, command=name, force=args.force, resume=args.resume, fresh=args.fresh) as stage:
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(args.inputs), desc=name, unit="input", file=sys.stderr)
-        try:
-            with contextlib.ExitStack() as stack:
-                client = None
-                if backend == "dask":
-                    from pileimg.parallel import dask_cluster
-
-                    client = stack.enter_context(dask_cluster(args.dask_scheduler, n_workers=jobs))
-                results = run_batch(args.inputs, args.scene, stage.path, jobs=jobs, backend=backend, client=client,
-                                    on_result=(lambda r: bar.update(1)) if bar else None, **kw)
-        finally:
-            if bar is not None:
-                bar.close()
+    with staged_output(args.out, **staged) as stage:
+        with (progress_bar(args, total=len(args.inputs), desc=name, unit="input") as bar,
+              dask_client(backend, args.dask_scheduler, n_workers=jobs) as client):
+            results = run_batch(args.inputs, args.scene, stage.path, jobs=jobs, backend=backend, client=client,
+                                on_result=(lambda r: bar.update(1)) if bar else None, **kw)
         failed = [r for r in results if not r["ok"]]
         for r in failed:
             print(f"pileimg {name}: error: {r['error']}", file=sys.stderr)

@@ -16,16 +16,23 @@ Writes into ``--out DIR``:
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
-from pathlib import Path
 from typing import Any
 
-
-from pileimg.cli import add_common, add_output_policy, out_path, show_progress
+from pileimg.cli import add_common, add_output_policy, out_path
+from pileimg.cli._progress import dask_client, progress_bar
 from pileimg.errors import InputError
 
+__all__ = ["register", "params_from_args", "estimate_memory", "COLLISION_TABLES", "REDISTRIBUTION_RULES",
+           "WET_BLOCKING_RULES"]
+
 log = logging.getLogger(__name__)
+
+# The rule names of sim.rules, written out so that building the parser does not import sim (and
+# numpy); a test checks that they agree. SimParams validates them again.
+COLLISION_TABLES = ("reconstructed", "no-rest-stop", "none")
+REDISTRIBUTION_RULES = ("uniform-free", "free-not-up", "free-not-down", "blind-walk")
+WET_BLOCKING_RULES = ("landing", "contact", "collision", "contact-mark", "hop")
 
 _EXAMPLES = """examples:
   # a small dry heap, 4 samples on all cores
@@ -93,8 +100,6 @@ def estimate_memory(L: int, *, samples: int, jobs: int, snapshots: int) -> int:
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``simulate`` sub-command."""
-    from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES, WET_BLOCKING_RULES
-
     p = sub.add_parser(
         "simulate",
         help="run the lattice-gas heap simulator (ensembles, checkpoints)",
@@ -116,9 +121,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     m.add_argument("--s", type=float, default=0.5, metavar="S", help="free-flight steering of downward movers (default 0.5)")
     m.add_argument("--g-up", type=float, default=None, metavar="GU", help="free-flight steering of upward movers (default: G)")
     m.add_argument("--side-walls", choices=("reflect", "open"), default="reflect", help="reflecting or open (removing) side walls")
-    m.add_argument("--collision-table", choices=tuple(COLLISION_TABLES), default="reconstructed", help="free-collision table variant")
-    m.add_argument("--redistribution", choices=tuple(REDISTRIBUTION_RULES), default="uniform-free", help="redistribution target rule")
-    m.add_argument("--wet-blocking", choices=tuple(WET_BLOCKING_RULES), default="landing",
+    m.add_argument("--collision-table", choices=COLLISION_TABLES, default="reconstructed", help="free-collision table variant")
+    m.add_argument("--redistribution", choices=REDISTRIBUTION_RULES, default="uniform-free", help="redistribution target rule")
+    m.add_argument("--wet-blocking", choices=WET_BLOCKING_RULES, default="landing",
                    help="when a particle is blocked: on landing with probability ETA (MODEL.md), or at each event of the "
                         "rule with probability KAPPA*ETA (docs/simulator.md)")
     m.add_argument("--wet-kappa", type=float, default=1.0, metavar="KAPPA",
@@ -209,39 +214,35 @@ def _run(args: argparse.Namespace) -> int:
     need = estimate_memory(params.L, samples=args.samples, jobs=at_once, snapshots=len(set(args.snapshots)))
     check_memory(need, what=f"simulate --size {params.L} with {args.samples} sample(s), {at_once} at once",
                  limit=args.max_memory)
-    bar = on_sample = on_progress = None
-    if show_progress(args):
-        from tqdm import tqdm
-
-        # Particles injected, over all samples: per chunk in this process, per sample in workers.
-        bar = tqdm(total=args.samples * params.particles, unit="particle", desc="simulate", leave=False)
-        done: dict[int, int] = {}
-
-        def on_progress(index: int, state: Any) -> None:
-            n = int(state.counter("injected"))
-            bar.update(n - done.get(index, 0))
-            done[index] = n
-
-        def on_sample(sample: Any) -> None:
-            bar.update(params.particles - done.get(sample.index, 0))
-            done[sample.index] = params.particles
-
-    try:
-        with contextlib.ExitStack() as stack:
-            stage = stack.enter_context(staged_output(args.out, command="simulate", force=args.force,
-                                                      resume=args.resume, fresh=args.fresh))
-            client = None
-            if backend == "dask":
-                from pileimg.parallel import dask_cluster
-
-                client = stack.enter_context(dask_cluster(args.dask_scheduler, n_workers=jobs))
-            simulate_to_dir(
-                params, stage.path, samples=args.samples, seed=args.seed, kernel=args.kernel, backend=backend,
-                n_jobs=jobs, snapshot_at=args.snapshots, kink_bin=args.kink_bin,
-                checkpoint_every=args.checkpoint_every, resume=args.resume, client=client,
-                on_sample=on_sample, on_progress=on_progress,
-            )
-    finally:
-        if bar is not None:
-            bar.close()
+    with (progress_bar(args, total=args.samples * params.particles, unit="particle", desc="simulate", leave=False) as bar,
+          staged_output(args.out, command="simulate", force=args.force, resume=args.resume, fresh=args.fresh) as stage,
+          dask_client(backend, args.dask_scheduler, n_workers=jobs) as client):
+        on_sample, on_progress = _particle_counters(bar, params.particles)
+        simulate_to_dir(
+            params, stage.path, samples=args.samples, seed=args.seed, kernel=args.kernel, backend=backend,
+            n_jobs=jobs, snapshot_at=args.snapshots, kink_bin=args.kink_bin,
+            checkpoint_every=args.checkpoint_every, resume=args.resume, client=client,
+            on_sample=on_sample, on_progress=on_progress,
+        )
     return 0
+
+
+def _particle_counters(bar: Any, particles: int) -> tuple[Any, Any]:
+    """``on_sample`` and ``on_progress`` callbacks that advance *bar* by particles injected (None, None without one).
+
+    Over all samples: per chunk in this process, per finished sample from workers.
+    """
+    if bar is None:
+        return None, None
+    done: dict[int, int] = {}
+
+    def on_progress(index: int, state: Any) -> None:
+        n = int(state.counter("injected"))
+        bar.update(n - done.get(index, 0))
+        done[index] = n
+
+    def on_sample(sample: Any) -> None:
+        bar.update(particles - done.get(sample.index, 0))
+        done[sample.index] = particles
+
+    return on_sample, on_progress

@@ -131,9 +131,9 @@ def test_killed_run_resumes_bit_identically(tmp_path: Path) -> None:
 
 
 def test_progress_bar_when_wanted(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    import pileimg.cli.simulate_cmd as cmd
+    import pileimg.cli._progress as progress
 
-    monkeypatch.setattr(cmd, "show_progress", lambda args: True)
+    monkeypatch.setattr(progress, "show_progress", lambda args: True)
     assert main(["simulate", *ARGS, "--jobs", "1", "--out", str(tmp_path / "bar")]) == 0
     err = capsys.readouterr().err
     assert "simulate" in err and "particle" in err  # the tqdm bar, on stderr

@@ -1,0 +1,39 @@
+"""``pileimg bench``: error-against-run-time tables and plots of every method."""
+
+from __future__ import annotations
+
+import argparse
+
+from pileimg.cli import add_common, add_output_policy, out_path
+from pileimg.cli._progress import stage_progress
+
+__all__ = ["register"]
+
+_EXAMPLES = """examples:
+  pileimg bench --out bench_out      # error-against-run-time tables (CSV) and plots (PNG)
+"""
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``bench`` sub-command."""
+    p = sub.add_parser("bench", help="error-against-run-time tables of every method", epilog=_EXAMPLES,
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Run the fit, image and simulator benchmarks at a size that takes a few minutes; write CSV tables and PNG plots.")
+    p.add_argument("--out", type=out_path, required=True, help="output directory")
+    p.add_argument("--only", choices=("fit", "image", "sim"), action="append", help="run only these benchmarks (repeatable)")
+    add_output_policy(p)
+    add_common(p)
+    p.set_defaults(func=_bench)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from pileimg.bench import BENCHMARKS, run_benchmarks
+    from pileimg.io.outdir import staged_output
+
+    names = args.only or list(BENCHMARKS)
+    with (staged_output(args.out, command="bench", force=args.force) as stage,
+          stage_progress(args, names, "bench") as on_stage):
+        written = run_benchmarks(stage.path, only=names, on_start=on_stage)
+    for path in written:
+        print(stage.shown(path))
+    return 0
