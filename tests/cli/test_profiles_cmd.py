@@ -14,6 +14,7 @@ from pileimg.errors import InputError
 from pileimg.io.frames import write_frames
 from pileimg.io.tables import read_profiles, read_table
 from pileimg.synthetic import HeapScene, render_sequence
+from tests.cli.layout import assert_plain_csvs_with_sidecars
 
 SCENE = """[scene]
 px_per_cm = 40.0
@@ -69,6 +70,9 @@ def test_analyze_adds_alignment_deviation_and_fit(inputs, tmp_path):
     run = json.loads((out / "run.json").read_text())
     assert run["command"] == "analyze"
     assert {"fit", "average", "align:left", "align:right"} <= {s["stage"] for s in run["stages_run"]}
+    tables = ("surface", "profiles", "frames", "alignment", "profiles_aligned", "deviation", "residuals")
+    assert_plain_csvs_with_sidecars(out, expected={f"{t}{s}" for t in tables for s in (".csv", ".meta.json")})
+    assert json.loads((out / "profiles.meta.json").read_text())["units"] == {"h": "cm", "x": "cm", "time": "frame"}
 
 
 def test_frame_selection(inputs, tmp_path):

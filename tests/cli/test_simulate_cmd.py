@@ -20,6 +20,7 @@ from pileimg.io.tables import read_profiles, read_table
 from sim.ensembles import run_ensemble
 from sim.lattice import SimState
 from sim.params import SimParams
+from tests.cli.layout import assert_plain_csvs_with_sidecars
 
 ARGS = ["--size", "32", "--particles", "200", "--inject-every", "4", "--eta", "0.1", "--samples", "2", "--seed", "5"]
 PARAMS = SimParams(L=32, particles=200, inject_every=4, eta=0.1)
@@ -57,6 +58,7 @@ def test_outputs_and_run_json(tmp_path: Path) -> None:
     assert pq.data.equals(csv.data)
     kinks, _ = read_table(out / "kinks.csv")
     assert {"h", "rho", "rho0"} <= set(kinks.columns)
+    assert_plain_csvs_with_sidecars(out, expected={"profiles.meta.json", "kinks.meta.json"})
     rec = json.loads((out / "run.json").read_text())
     assert rec["command"] == "simulate" and rec["seed"] == 5
     assert rec["parameters"]["L"] == 32 and rec["parameters"]["eta"] == 0.1 and rec["parameters"]["samples"] == 2
