@@ -246,6 +246,15 @@ def test_report_on_a_simulation_table_of_the_wrong_shape(name: str, text: str, k
     assert str(d / name) in line and key in line
 
 
+def test_report_with_a_broken_metadata_sidecar_names_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    d = tmp_path / "run"
+    write_profiles(make_profile_table(np.linspace(0.1, 2, 20), np.linspace(2, 0.1, 20), units="cm"), d / "profiles.csv")
+    (d / "profiles.meta.json").write_text('{"units": ')  # cut short
+    assert main(["report", str(d), "--out", str(tmp_path / "r.html")]) == 2
+    line = _err_line(capsys)
+    assert str(d / "profiles.meta.json") in line and "not valid JSON" in line
+
+
 # --- 3. a truncated checkpoint -----------------------------------------------------------------------------------
 
 def test_truncated_checkpoint_is_exit_2_naming_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
