@@ -1,20 +1,30 @@
 """Deviation of a profile from the straight line of the angle of repose (the paper's Fig. 1c).
 
 δ(h) = x(h) − (h_m − h)/γ, binned in h: mean, std and count per bin.  Both
-the image pipeline (cm) and the simulator (lattice units) use it.
+the image pipeline (cm) and the simulator (lattice units) use it;
+:func:`deviation_from_fit` is the one way to take γ and each profile's h_m
+from a joint fit (``analyze``, ``simulate`` and ``compare`` all call it).
 """
 
 from __future__ import annotations
 
+import logging
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 
 from pileimg.errors import InputError
+from pileimg.profiles import COLUMNS, ProfileTable, profile_groups
 
-__all__ = ["deviation", "deviation_profile", "bin_edges"]
+if TYPE_CHECKING:
+    from pileimg.fit.result import FitResult
+
+__all__ = ["deviation", "deviation_profile", "deviation_from_fit", "bin_edges"]
+
+log = logging.getLogger(__name__)
 
 
 def deviation(h: ArrayLike, x: ArrayLike, *, gamma: float, h_m: float | ArrayLike) -> np.ndarray:
@@ -123,3 +133,111 @@ def deviation_profile(
     if not keep_empty:
         out = out[out["count"] > 0].reset_index(drop=True)
     return out
+
+
+def deviation_from_fit(
+    table: ProfileTable,
+    fit: FitResult,
+    *,
+    bin_width: float | None = None,
+    edges: ArrayLike | None = None,
+    by: str | None = None,
+    scale: float = 1.0,
+    keep_empty: bool = False,
+) -> pd.DataFrame:
+    """δ(h) of every profile of *table* with the fitted γ and that profile's own fitted h_m.
+
+    Each row's profile label (:func:`pileimg.profiles.profile_labels`, the names
+    :func:`pileimg.fit.fit_profiles` gives its per-profile ``h_m``) picks its h_m, then
+    :func:`deviation_profile` bins the points.  Profiles the fit has no finite h_m for
+    (not in the fit, or h_m undefined) are left out, with a log warning naming how many.
+
+    Parameters
+    ----------
+    table : ProfileTable
+        The profiles, shape (n rows); normally the table *fit* was made on (length unit of the table).
+    fit : FitResult
+        A joint fit with one h_m per profile (:func:`pileimg.fit.fit_profiles`).
+    bin_width : float, optional
+        Bin width in h, in units of *scale*. Give this or ``edges``.
+    edges : array_like, shape (m + 1,), optional
+        Increasing bin edges in units of *scale*.
+    by : {None, "sample", "time", "side"}
+        Bin each value of this column separately; the value then leads each row in a
+        column of that name (``analyze`` bins the sides apart).
+    scale : float
+        Lengths (h, x, h_m) are divided by it before binning: the grain size l gives δ/l
+        against h/l. Default 1 (the table's unit).
+    keep_empty : bool
+        Keep bins without points (see :func:`deviation_profile`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``[by,] h, mean, std, count``, one row per bin (per value of *by*), lengths
+        in the table's unit divided by *scale*.
+
+    Raises
+    ------
+    InputError
+        No profile of *table* has a finite h_m in *fit*, a bad *by* or *scale*, or bad bins.
+
+    Examples
+    --------
+    Two exact dry tails (eq. 3) of different apex heights, one of them at time 123456.5:
+    each profile's h_m is found by its label, so every point of both is averaged, and
+    δ(h) follows l_e ln(h_m / h) (the paper's Fig. 1c).
+
+    >>> import numpy as np
+    >>> from pileimg import DryTail, fit_profiles, make_profile_table
+    >>> h = np.geomspace(0.05, 7.0, 60)
+    >>> x = np.concatenate([DryTail(0.98, 0.15, 8.0).x_of_h(h), DryTail(0.98, 0.15, 9.0).x_of_h(h)])
+    >>> table = make_profile_table(np.tile(h, 2), x, time=np.repeat([0.0, 123456.5], 60), units="cm")
+    >>> fit = fit_profiles(table, model="dry")
+    >>> sorted(round(v, 6) for v in fit.h_m.values())
+    [8.0, 9.0]
+    >>> d = deviation_from_fit(table, fit, bin_width=1.0)
+    >>> int(d["count"].sum())
+    120
+    >>> top = d.iloc[-1]  # the bin [7, 8) holds h = 7 of both profiles
+    >>> float(top["h"]), int(top["count"])
+    (7.5, 2)
+    >>> bool(np.isclose(top["mean"], 0.15 * (np.log(8 / 7) + np.log(9 / 7)) / 2))
+    True
+    """
+    if not (math.isfinite(scale) and scale > 0):
+        raise InputError(f"scale must be a positive number, got {scale!r}")
+    if by is not None and (by not in COLUMNS[:3]):
+        raise InputError(f"by must be sample, time or side; got {by!r}")
+    df = table.data
+    groups = profile_groups(df)
+    h_m_of = fit.h_m
+    # one lookup per profile, not per row
+    per_profile = np.array([h_m_of.get(label, math.nan) for label in groups.categories], dtype=float)
+    h_m = per_profile[groups.codes] if len(df) else np.zeros(0)
+    ok = np.isfinite(h_m)
+    missing = int(np.count_nonzero(~np.isfinite(per_profile[np.unique(groups.codes)]))) if len(df) else 0
+    if not ok.any():
+        raise InputError(f"none of the {len(groups.categories)} profile(s) has a finite h_m in the fit "
+                         f"(fitted profiles: {', '.join(fit.groups[:3])}{' ...' if len(fit.groups) > 3 else ''})")
+    if missing:
+        log.warning("deviation: %d of %d profile(s) (%d point(s)) left out: the fit gives them no finite h_m",
+                    missing, len(groups.categories), int(np.count_nonzero(~ok)))
+    gamma = float(fit.params["gamma"].value)
+    h = df["h"].to_numpy(float) / scale
+    x = df["x"].to_numpy(float) / scale
+    hm = h_m / scale
+    binning = {"bin_width": bin_width, "edges": edges, "keep_empty": keep_empty}
+    if by is None:
+        return deviation_profile(h[ok], x[ok], gamma=gamma, h_m=hm[ok], **binning)
+    parts = []
+    for value, rows in df.groupby(by, sort=True, observed=True).indices.items():
+        m = np.zeros(len(df), dtype=bool)
+        m[rows] = True
+        m &= ok
+        if not m.any():
+            continue
+        d = deviation_profile(h[m], x[m], gamma=gamma, h_m=hm[m], **binning)
+        d.insert(0, by, value)
+        parts.append(d)
+    return pd.concat(parts, ignore_index=True)

@@ -18,10 +18,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from pileimg.average import deviation_profile
+from pileimg.average import deviation_from_fit
 from pileimg.errors import InputError
 from pileimg.fit import FitResult, fit_profiles
-from pileimg.profiles import ProfileTable, profile_labels
+from pileimg.profiles import ProfileTable
 
 if TYPE_CHECKING:
     from pileimg.io.rundir import RunOutputs
@@ -83,15 +83,16 @@ def normalised_deviation(table: ProfileTable, fit: FitResult, *, grain_size: flo
         Grain size l in the table's length unit.
     n_bins : int
         Number of bins over the h range.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``h`` (bin centre, in l), ``mean``, ``std`` (in l) and ``count``
+        (:func:`pileimg.average.deviation_from_fit` with ``scale = grain_size``).
     """
-    df = table.data
-    h_m_by_group = fit.h_m
-    h_m = np.array([h_m_by_group.get(g, math.nan) for g in profile_labels(df)]) if len(fit.groups) > 1 else np.full(len(df), next(iter(h_m_by_group.values())))
-    keep = np.isfinite(h_m)
-    h = df["h"].to_numpy(float)[keep] / grain_size
-    x = df["x"].to_numpy(float)[keep] / grain_size
+    h = table.data["h"].to_numpy(float) / grain_size
     width = (h.max() - h.min()) / n_bins if h.size else 1.0
-    return deviation_profile(h, x, gamma=fit.params["gamma"].value, h_m=h_m[keep] / grain_size, bin_width=max(width, 1e-12))
+    return deviation_from_fit(table, fit, bin_width=max(width, 1e-12), scale=grain_size)
 
 
 def compare_tables(

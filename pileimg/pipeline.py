@@ -52,7 +52,7 @@ import pandas as pd
 
 from pileimg.align import align_profiles
 from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
-from pileimg.average import deviation_profile
+from pileimg.average import deviation_from_fit
 from pileimg.errors import InputError
 from pileimg.fields import FieldMotion, field_motion, field_time
 from pileimg.geometry import (TILT_THRESHOLD_DEG, BaseLine, combine_base_lines, detect_base, detect_plate, find_apex,
@@ -1225,20 +1225,9 @@ def analyze_table(
     ran("fit", f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s); verdict "
                f"{sel.get('chosen')} ({sel.get('reasons', '')}); ci95 = total error budget, statistical part: {stat}")
     gamma = float(fit.params["gamma"].value)
-    hm_map = fit.h_m
-    labels = (df["sample"].astype(str) + "/" + df["time"].map(lambda t: f"{float(t):g}") + "/"
-              + df["side"].astype(str))
-    hm = labels.map(hm_map).to_numpy(dtype=float)
     if bin_width is None:
         bin_width = grain_size / 2 if grain_size is not None else float(df["h"].max()) / 50.0
-    devs = []
-    for side in sorted(df["side"].unique()):
-        m = (df["side"] == side).to_numpy() & np.isfinite(hm)
-        d = deviation_profile(df["h"].to_numpy()[m], df["x"].to_numpy()[m], gamma=gamma, h_m=hm[m],
-                              bin_width=bin_width)
-        d.insert(0, "side", side)
-        devs.append(d)
-    deviation = pd.concat(devs, ignore_index=True)
+    deviation = deviation_from_fit(table, fit, bin_width=bin_width, by="side")
     ran("average", f"delta(h) = x - (h_m - h)/gamma with the fitted gamma = {gamma:.4g} and per-frame h_m, "
                    f"bins of {bin_width:.3g} {unit}")
     aligned_table = ProfileTable(aligned.reset_index(drop=True), dict(table.meta))

@@ -58,11 +58,10 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
     """
     import warnings
 
-    from pileimg.average import deviation_profile
+    from pileimg.average import deviation_from_fit
     from pileimg.fit import fit_profiles
     from pileimg.io.atomic import write_json_atomic
     from pileimg.io.tables import write_table
-    from pileimg.profiles import profile_labels
 
     final = ens.final_profiles()
     try:
@@ -74,11 +73,7 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
         record.skipped("fit", f"dry fit of the final profiles impossible: {exc}")
         return
     assert not isinstance(fit, dict)
-    h_m_of = fit.h_m
-    df = final.data
-    h_m = np.array([h_m_of.get(label, math.nan) for label in profile_labels(df)])
-    ok = np.isfinite(h_m)
-    deviation = deviation_profile(df["h"].to_numpy(float)[ok], df["x"].to_numpy(float)[ok], gamma=math.sqrt(3.0), h_m=h_m[ok], bin_width=bin_width)
+    deviation = deviation_from_fit(final, fit, bin_width=bin_width)
     write_json_atomic(out / "fit.json", fit.summary())
     write_table(fit.residual_table(), out / "residuals.csv", meta={"units": {"h": "lattice", "residual": "lattice"}})
     write_table(deviation, out / "deviation.csv", meta={"units": {"h": "lattice", "mean": "lattice", "std": "lattice"}})

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import doctest
+import logging
+
 import numpy as np
+import pandas as pd
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pileimg.average import bin_edges, deviation, deviation_profile
+from pileimg.average import bin_edges, deviation, deviation_from_fit, deviation_profile
 from pileimg.errors import InputError
+from pileimg.fit import fit_profiles
 from pileimg.models import DryTail
+from pileimg.profiles import ProfileTable, make_profile_table
 
 
 def _reference(h, x, gamma, h_m, edges):
@@ -96,3 +102,87 @@ def test_invariants(n, shift, gamma, seed):
     c = deviation_profile(h[p], x[p], gamma=gamma, h_m=5.0, edges=edges)
     np.testing.assert_allclose(c["mean"], a["mean"], atol=1e-9)
     np.testing.assert_allclose(deviation(h, x, gamma=gamma, h_m=5.0), x - (5.0 - h) / gamma)
+
+
+# --- deviation_from_fit: γ and each profile's h_m from a joint fit ----------------------------
+
+def _two_tails(times=(0.0, 123456.5), h_ms=(8.0, 9.0), n=60, side="right"):
+    h = np.geomspace(0.05, 7.0, n)
+    x = np.concatenate([DryTail(0.98, 0.15, hm).x_of_h(h) for hm in h_ms])
+    return make_profile_table(np.tile(h, len(h_ms)), x, time=np.repeat(np.asarray(times, float), n), side=side,
+                              units="cm")
+
+
+def test_deviation_from_fit_keeps_a_profile_whose_time_g_format_rounds():
+    # f"{123456.5:g}" == "123456": a label built that way finds no h_m, and the profile's points vanished
+    table = _two_tails()
+    fit = fit_profiles(table, model="dry")
+    assert f"{123456.5:g}" == "123456" and "0/123456.5/right" in fit.h_m
+    out = deviation_from_fit(table, fit, bin_width=0.5)
+    assert out["count"].sum() == len(table.data) == 120
+    # the reference: each profile's own h_m from the fit, by hand
+    hm = np.repeat([fit.h_m["0/0/right"], fit.h_m["0/123456.5/right"]], 60)
+    ref = deviation_profile(table.data["h"], table.data["x"], gamma=fit.params["gamma"].value, h_m=hm, bin_width=0.5)
+    pd.testing.assert_frame_equal(out, ref)
+    # exact dry tails: δ = l_e ln(h_m / h) point by point, the h_m recovered
+    np.testing.assert_allclose(sorted(fit.h_m.values()), [8.0, 9.0], rtol=1e-9)
+
+
+def test_deviation_from_fit_by_side_and_in_grain_units():
+    table = ProfileTable(pd.concat([_two_tails(side="left").data, _two_tails(h_ms=(7.5, 8.5)).data],
+                                   ignore_index=True), {"units": {"h": "cm", "x": "cm", "time": "frame"}})
+    fit = fit_profiles(table, model="dry")
+    by_side = deviation_from_fit(table, fit, bin_width=0.5, by="side")
+    assert list(by_side.columns) == ["side", "h", "mean", "std", "count"]
+    assert by_side.groupby("side")["count"].sum().to_dict() == {"left": 120, "right": 120}
+    right = deviation_from_fit(ProfileTable(table.data[table.data["side"] == "right"], table.meta), fit, bin_width=0.5)
+    pd.testing.assert_frame_equal(by_side[by_side["side"] == "right"].drop(columns="side").reset_index(drop=True), right)
+    grains = deviation_from_fit(table, fit, bin_width=2.5, scale=0.2)
+    cm = deviation_from_fit(table, fit, bin_width=0.5)
+    np.testing.assert_allclose(grains["h"], cm["h"] / 0.2, rtol=1e-12)
+    np.testing.assert_allclose(grains["mean"], cm["mean"] / 0.2, rtol=1e-9, atol=1e-12)
+    assert grains["count"].tolist() == cm["count"].tolist()
+
+
+def test_deviation_from_fit_says_which_profiles_it_leaves_out(caplog):
+    table = _two_tails()
+    fit = fit_profiles(table.select(time=0.0), model="dry")  # knows one of the two profiles
+    with caplog.at_level(logging.WARNING, logger="pileimg.average"):
+        out = deviation_from_fit(table, fit, bin_width=0.5)
+    assert out["count"].sum() == 60
+    assert "1 of 2 profile(s) (60 point(s)) left out" in caplog.text
+    other = fit_profiles(table.select(time=123456.5), model="dry")
+    with pytest.raises(InputError, match="none of the 1 profile"):
+        deviation_from_fit(table.select(time=0.0), other, bin_width=0.5)
+    with pytest.raises(InputError, match="scale"):
+        deviation_from_fit(table, fit, bin_width=0.5, scale=0.0)
+    with pytest.raises(InputError, match="by must be"):
+        deviation_from_fit(table, fit, bin_width=0.5, by="h")
+
+
+def test_average_examples_run():
+    import pileimg.average
+
+    res = doctest.testmod(pileimg.average, optionflags=doctest.ELLIPSIS)
+    assert res.attempted > 0 and res.failed == 0
+
+
+def test_analyze_deviation_csv_keeps_the_profile_at_time_123456_5(tmp_path, monkeypatch):
+    """End to end: the second field of frame 123456 (time 123456.5) is averaged into deviation.csv."""
+    from pileimg.io.frames import write_frames
+    from pileimg.io.tables import read_profiles, read_table
+    from pileimg.pipeline import run_analyze
+    from pileimg.scene import scene_from_mapping
+    from pileimg.synthetic import HeapScene, render_sequence
+
+    hs = HeapScene(width=480, height=300, h_m_cm=5.0, base_y_px=270.0, noise_sigma=2.0, blur_sigma_px=1.0)
+    write_frames([img for img, _ in render_sequence(hs, [0.0, 1.0, 2.0], seed=0)], tmp_path / "seq", "f_{index:03d}.png")
+    scene = scene_from_mapping({"scene": {"px_per_cm": 40.0, "heap_brightness": "brighter", "base_y_px": 270.0}},
+                               base_dir=tmp_path)
+    # frame 2 becomes the second field of frame 123456 of a long interlaced video
+    monkeypatch.setattr("pileimg.pipeline.field_time", lambda index, field, order="tff": 123456.5 if index == 2 else float(index))
+    run_analyze(tmp_path / "seq", scene, tmp_path / "out", model="dry")
+    prof = read_profiles(tmp_path / "out" / "profiles.csv").data
+    assert 123456.5 in set(prof["time"]) and (prof["time"] == 123456.5).sum() > 50
+    dev, _ = read_table(tmp_path / "out" / "deviation.csv")
+    assert dev["count"].sum() == len(prof)
