@@ -59,7 +59,22 @@ def deviation(h: ArrayLike, x: ArrayLike, *, gamma: float, h_m: float | ArrayLik
 
 
 def bin_edges(h: ArrayLike, bin_width: float, *, origin: float = 0.0) -> np.ndarray:
-    """Edges ``origin + k * bin_width`` covering all finite ``h``."""
+    """Edges ``origin + k * bin_width`` covering all finite ``h``.
+
+    Parameters
+    ----------
+    h : array_like, shape (n,)
+        Heights (any length unit).
+    bin_width : float
+        Bin width (> 0, unit of ``h``).
+    origin : float
+        One of the edges.
+
+    Returns
+    -------
+    ndarray, shape (m + 1,)
+        Increasing edges, the first at or below ``min(h)``, the last above ``max(h)``.
+    """
     if not (math.isfinite(bin_width) and bin_width > 0):
         raise InputError(f"bin_width must be a positive number, got {bin_width!r}")
     hh = np.asarray(h, dtype=float)
@@ -150,7 +165,7 @@ def deviation_from_fit(
     Each row's profile label (:func:`pileimg.profiles.profile_labels`, the names
     :func:`pileimg.fit.fit_profiles` gives its per-profile ``h_m``) picks its h_m, then
     :func:`deviation_profile` bins the points.  Profiles the fit has no finite h_m for
-    (not in the fit, or h_m undefined) are left out, with a log warning naming how many.
+    (not in the fit, or h_m undefined) are left out, with a log warning saying how many.
 
     Parameters
     ----------
@@ -210,23 +225,10 @@ def deviation_from_fit(
     if by is not None and (by not in COLUMNS[:3]):
         raise InputError(f"by must be sample, time or side; got {by!r}")
     df = table.data
-    groups = profile_groups(df)
-    h_m_of = fit.h_m
-    # one lookup per profile, not per row
-    per_profile = np.array([h_m_of.get(label, math.nan) for label in groups.categories], dtype=float)
-    h_m = per_profile[groups.codes] if len(df) else np.zeros(0)
+    h_m = _row_h_m(df, fit)
     ok = np.isfinite(h_m)
-    missing = int(np.count_nonzero(~np.isfinite(per_profile[np.unique(groups.codes)]))) if len(df) else 0
-    if not ok.any():
-        raise InputError(f"none of the {len(groups.categories)} profile(s) has a finite h_m in the fit "
-                         f"(fitted profiles: {', '.join(fit.groups[:3])}{' ...' if len(fit.groups) > 3 else ''})")
-    if missing:
-        log.warning("deviation: %d of %d profile(s) (%d point(s)) left out: the fit gives them no finite h_m",
-                    missing, len(groups.categories), int(np.count_nonzero(~ok)))
     gamma = float(fit.params["gamma"].value)
-    h = df["h"].to_numpy(float) / scale
-    x = df["x"].to_numpy(float) / scale
-    hm = h_m / scale
+    h, x, hm = df["h"].to_numpy(float) / scale, df["x"].to_numpy(float) / scale, h_m / scale
     binning = {"bin_width": bin_width, "edges": edges, "keep_empty": keep_empty}
     if by is None:
         return deviation_profile(h[ok], x[ok], gamma=gamma, h_m=hm[ok], **binning)
@@ -235,9 +237,25 @@ def deviation_from_fit(
         m = np.zeros(len(df), dtype=bool)
         m[rows] = True
         m &= ok
-        if not m.any():
-            continue
-        d = deviation_profile(h[m], x[m], gamma=gamma, h_m=hm[m], **binning)
-        d.insert(0, by, value)
-        parts.append(d)
+        if m.any():
+            parts.append(deviation_profile(h[m], x[m], gamma=gamma, h_m=hm[m], **binning))
+            parts[-1].insert(0, by, value)
     return pd.concat(parts, ignore_index=True)
+
+
+def _row_h_m(df: pd.DataFrame, fit: FitResult) -> np.ndarray:
+    """Each row's fitted h_m, shape (len(df),), found by its profile label; NaN where the fit has none (logged)."""
+    groups = profile_groups(df)
+    h_m_of = fit.h_m
+    # one lookup per profile, not per row
+    per_profile = np.array([h_m_of.get(label, math.nan) for label in groups.categories], dtype=float)
+    h_m = per_profile[groups.codes]
+    ok = np.isfinite(h_m)
+    if not ok.any():
+        raise InputError(f"none of the {len(groups.categories)} profile(s) has a finite h_m in the fit "
+                         f"(fitted profiles: {', '.join(fit.groups[:3])}{' ...' if len(fit.groups) > 3 else ''})")
+    missing = int(np.count_nonzero(~np.isfinite(per_profile)))
+    if missing:
+        log.warning("deviation: %d of %d profile(s) (%d point(s)) left out: the fit gives them no finite h_m",
+                    missing, len(groups.categories), int(np.count_nonzero(~ok)))
+    return h_m

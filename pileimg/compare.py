@@ -3,34 +3,62 @@
 Heights and distances are divided by the grain size ``l`` (cm for experiments,
 1 lattice unit for the simulator), so that ``l_e / l``, ``r = l / l_e`` and
 ``δ(h)/l`` compare directly between centimetres and lattice units.
+
+One data flow
+-------------
+``analyze`` (experiment), ``simulate`` (simulation) and ``compare`` use the profiles in
+one way:
+
+1. **Fit** the profiles as extracted (``profiles.csv``), all jointly: γ, l_e (and c)
+   shared, one apex height h_m per profile (:func:`pileimg.fit.fit_profiles`). The free
+   h_m is what superposes profiles of a heap grown by a shift, so the fit needs no
+   aligned input; ``compare`` never reads ``profiles_aligned.csv``.
+2. **Average** δ(h) = x − (h_m − h)/γ with each point's own profile's fitted h_m
+   (:func:`pileimg.average.deviation_from_fit`).
+3. **Align** (``alignment.csv``, ``profiles_aligned.csv``; :func:`pileimg.align.align_profiles`)
+   only to show that the heap grows by a horizontal shift: a diagnostic, no input of 1 or 2.
+4. Before 1, points more than :data:`~pileimg.fit.budget.OUTLIER_MADS` robust sigma from the
+   wet fit are dropped from an **experiment** (stray edges of the image chain:
+   :func:`pileimg.fit.budget.drop_outliers`, as ``analyze`` does). A simulation's
+   profiles are lattice rows without stray edges, so that stage is left out for it, as
+   ``simulate`` leaves it out; :attr:`Comparison.stages` says which ran.
+
+Two shift algorithms, and why
+-----------------------------
+The experiment's alignment (:func:`pileimg.align.align_profiles`) solves all shifts jointly
+against one smooth common curve (a quadratic on the straight part), because image profiles
+have noisy, sub-pixel heights that differ from frame to frame. The simulator's check of
+growth by a shift (``sim.measure.shift_collapse``) compares each profile with one reference
+on the heights they share, shift = mean difference: lattice profiles sit on the same exact
+row heights, so no curve need be modelled, and the comparison can run down into the curved
+tail, where a quadratic would not fit. On profiles sharing one height grid the two agree:
+the joint least-squares shift against a free common curve *is* the mean difference
+(``tests/pileimg/test_compare.py`` checks this on exactly shifted profiles). ``sim`` may
+not import ``pileimg``, which keeps ``shift_collapse`` on its side.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import os
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from pileimg.average import deviation_from_fit
 from pileimg.errors import InputError
 from pileimg.fit import FitResult, fit_profiles
+from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
+from pileimg.fit.select import select_model
 from pileimg.profiles import ProfileTable
 
-if TYPE_CHECKING:
-    from pileimg.io.rundir import RunOutputs
-
-__all__ = ["Comparison", "compare_tables", "compare_run_dirs", "find_parameter", "normalised_deviation"]
+__all__ = ["Comparison", "compare_tables", "normalised_deviation"]
 
 log = logging.getLogger(__name__)
 
 _QUANTITIES = ("gamma", "theta_deg", "l_e_over_l", "r", "c_times_l", "c_prime")
+_BUDGET_COLUMNS = ["fit", "parameter", "component", "stderr"]
 
 
 @dataclass(frozen=True)
@@ -47,12 +75,15 @@ class Comparison:
         ``{"experiment_dry": FitResult, "simulation_dry": ..., ...}``.
     budget : DataFrame
         Error-budget components (``fit, parameter, component, stderr``); empty unless ``auto``.
+    stages : tuple of (str, bool, str)
+        ``(stage, ran, why)`` of the stages that depend on the data (``outliers:experiment``...).
     """
 
     table: pd.DataFrame
     deviation: pd.DataFrame
     fits: dict[str, FitResult]
-    budget: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=["fit", "parameter", "component", "stderr"]))
+    budget: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=_BUDGET_COLUMNS))
+    stages: tuple[tuple[str, bool, str], ...] = ()
 
 
 def _quantity(fit: FitResult, name: str, grain: float) -> tuple[float, float, float]:
@@ -95,6 +126,53 @@ def normalised_deviation(table: ProfileTable, fit: FitResult, *, grain_size: flo
     return deviation_from_fit(table, fit, bin_width=max(width, 1e-12), scale=grain_size)
 
 
+def _drop_experiment_outliers(table: ProfileTable, kw: dict[str, Any]) -> tuple[ProfileTable, tuple[str, bool, str]]:
+    """Step 4 of the data flow: the experiment without its stray edges, and the stage's record."""
+    clean, n_out = drop_outliers(table, **kw)
+    if n_out:
+        return clean, ("outliers:experiment", True, f"{n_out} point(s) more than {OUTLIER_MADS:g} robust sigma from "
+                                                     "the wet fit dropped (stray edges), as analyze does")
+    return clean, ("outliers:experiment", False, f"no point more than {OUTLIER_MADS:g} robust sigma from the wet fit")
+
+
+def _auto_fits(tables: dict[str, ProfileTable], grains: dict[str, float], exp_systematics: Systematics | None,
+               ) -> dict[str, tuple[FitResult, dict[str, FitResult]]]:
+    """Both models of each dataset with their error budgets, and the verdict (``select_model``)."""
+    selected = {}
+    for ds, table in tables.items():
+        kw: dict[str, Any] = {"grain_size": grains[ds]}
+        sysm = exp_systematics if ds == "experiment" else None
+        if sysm is not None and sysm.hmin is not None:
+            kw["hmin"] = sysm.hmin
+        selected[ds] = select_model(table, systematics=sysm, **kw)
+    return selected
+
+
+def _rows(model: str, fits: dict[str, FitResult], grains: dict[str, float], ci95_from: str) -> list[dict[str, Any]]:
+    """The rows of one model in :attr:`Comparison.table`."""
+    rows: list[dict[str, Any]] = []
+    for q in _QUANTITIES:
+        if model == "dry" and q in ("c_times_l", "c_prime"):
+            continue
+        e = _quantity(fits["experiment"], q, grains["experiment"])
+        s = _quantity(fits["simulation"], q, grains["simulation"])
+        if all(math.isnan(v) for v in (*e, *s)):
+            continue
+        rows.append({"model": model, "quantity": q, "experiment": e[0], "experiment_ci95_low": e[1],
+                     "experiment_ci95_high": e[2], "simulation": s[0], "simulation_ci95_low": s[1],
+                     "simulation_ci95_high": s[2], "ci95_from": ci95_from})
+    rows.append({"model": model, "quantity": "aic", "experiment": fits["experiment"].aic,
+                 "simulation": fits["simulation"].aic})
+    return rows
+
+
+def _budget(fits: dict[str, FitResult]) -> pd.DataFrame:
+    """The error-budget components of every fit, one row each."""
+    rows = [{"fit": name, "parameter": k, "component": c["name"], "stderr": c["stderr"]}
+            for name, f in fits.items() for k, p in f.params.items() for c in (p.budget or {}).get("components", [])]
+    return pd.DataFrame(rows, columns=_BUDGET_COLUMNS)
+
+
 def compare_tables(
     experiment: ProfileTable,
     simulation: ProfileTable,
@@ -106,14 +184,17 @@ def compare_tables(
     models: tuple[str, ...] = ("dry", "wet"),
     bootstrap: int = 200,
     seed: int = 0,
-    exp_systematics: Any = None,
+    exp_systematics: Systematics | None = None,
 ) -> Comparison:
     """Fit both tables with the same fitter and tabulate the parameters in grain units.
+
+    The profiles go through the one data flow of the module docstring: the experiment
+    without its outliers, each table fitted jointly with one h_m per profile.
 
     Parameters
     ----------
     experiment, simulation : ProfileTable
-        Profiles in cm and in lattice units.
+        Profiles as extracted (not aligned), in cm and in lattice units.
     exp_grain_size, sim_grain_size : float
         Grain size l in each table's length unit.
     exp_eta, sim_eta : float, optional
@@ -130,156 +211,43 @@ def compare_tables(
     exp_systematics : Systematics, optional
         The experiment's systematic uncertainties for ``auto`` (as ``analyze`` recorded them in
         ``run.json``; its recommended ``hmin`` is used too).
+
+    Returns
+    -------
+    Comparison
+        The table of quantities, δ(h)/l of both datasets (dry fit), the fits, the budget and the stages.
     """
     if exp_grain_size <= 0 or sim_grain_size <= 0:
         raise InputError("grain sizes must be positive")
+    grains = {"experiment": exp_grain_size, "simulation": sim_grain_size}
+    auto = tuple(models) == ("auto",)
+    out_kw: dict[str, Any] = {"grain_size": exp_grain_size}
+    if auto and exp_systematics is not None and exp_systematics.hmin is not None:
+        out_kw["hmin"] = exp_systematics.hmin
+    clean, stage = _drop_experiment_outliers(experiment, out_kw)
+    tables = {"experiment": clean, "simulation": simulation}
+    selected = _auto_fits(tables, grains, exp_systematics) if auto else {}
+    if auto:
+        models = ("dry", "wet")
+    etas = {"experiment": exp_eta, "simulation": sim_eta}
+    boot: dict[str, Any] = {"bootstrap": bootstrap, "rng": seed} if bootstrap else {}
+    ci95_from = ("total error budget" if auto else
+                 f"bootstrap over profiles, B = {bootstrap}" if bootstrap else "fitter covariance")
     rows: list[dict[str, Any]] = []
     fits: dict[str, FitResult] = {}
-    auto = tuple(models) == ("auto",)
-    selected: dict[str, tuple[FitResult, dict[str, FitResult]]] = {}
-    if auto:
-        from pileimg.fit.select import select_model
-
-        exp_kw: dict[str, Any] = {"grain_size": exp_grain_size}
-        if exp_systematics is not None and exp_systematics.hmin is not None:
-            exp_kw["hmin"] = exp_systematics.hmin
-        selected["experiment"] = select_model(experiment, systematics=exp_systematics, **exp_kw)
-        selected["simulation"] = select_model(simulation, grain_size=sim_grain_size)
-        models = ("dry", "wet")
     for model in models:
-        boot: dict[str, Any] = {"bootstrap": bootstrap, "rng": seed} if bootstrap else {}
-        if auto:
-            exp_fit, sim_fit = selected["experiment"][1][model], selected["simulation"][1][model]
-        else:
-            exp_fit = fit_profiles(experiment, model=model, grain_size=exp_grain_size, eta=exp_eta if model == "wet" and exp_eta else None, **boot)
-            sim_fit = fit_profiles(simulation, model=model, grain_size=sim_grain_size, eta=sim_eta if model == "wet" and sim_eta else None, **boot)
-        assert isinstance(exp_fit, FitResult) and isinstance(sim_fit, FitResult)
-        fits[f"experiment_{model}"], fits[f"simulation_{model}"] = exp_fit, sim_fit
-        for q in _QUANTITIES:
-            if model == "dry" and q in ("c_times_l", "c_prime"):
-                continue
-            e = _quantity(exp_fit, q, exp_grain_size)
-            s = _quantity(sim_fit, q, sim_grain_size)
-            if all(math.isnan(v) for v in (*e, *s)):
-                continue
-            rows.append(
-                {"model": model, "quantity": q, "experiment": e[0], "experiment_ci95_low": e[1], "experiment_ci95_high": e[2],
-                 "simulation": s[0], "simulation_ci95_low": s[1], "simulation_ci95_high": s[2],
-                 "ci95_from": "total error budget" if auto else (f"bootstrap over profiles, B = {bootstrap}" if bootstrap
-                                                                  else "fitter covariance")}
-            )
-        rows.append(
-            {"model": model, "quantity": "aic", "experiment": exp_fit.aic, "simulation": sim_fit.aic}
-        )
-    budget_rows = []
-    for name, f in fits.items():
-        for k, p in f.params.items():
-            for c in (p.budget or {}).get("components", []):
-                budget_rows.append({"fit": name, "parameter": k, "component": c["name"], "stderr": c["stderr"]})
+        pair = {ds: selected[ds][1][model] if auto else
+                fit_profiles(t, model=model, grain_size=grains[ds], eta=etas[ds] if model == "wet" and etas[ds] else None,
+                             **boot)
+                for ds, t in tables.items()}
+        fits.update({f"{ds}_{model}": f for ds, f in pair.items()})
+        rows += _rows(model, pair, grains, ci95_from)
     if selected:
         sels = {ds: chosen.selection or {} for ds, (chosen, _) in selected.items()}
         rows.append({"model": "auto", "quantity": "verdict", **{ds: v.get("chosen") for ds, v in sels.items()},
                      "ci95_from": " | ".join(f"{ds}: {v.get('reasons')}" for ds, v in sels.items())})
-    dry_exp = fits.get("experiment_dry") or fits[f"experiment_{models[0]}"]
-    dry_sim = fits.get("simulation_dry") or fits[f"simulation_{models[0]}"]
-    dev = pd.concat(
-        [
-            normalised_deviation(experiment, dry_exp, grain_size=exp_grain_size).assign(label="experiment"),
-            normalised_deviation(simulation, dry_sim, grain_size=sim_grain_size).assign(label="simulation"),
-        ],
-        ignore_index=True,
-    )[["label", "h", "mean", "std", "count"]]
-    return Comparison(table=pd.DataFrame(rows), deviation=dev, fits=fits,
-                      budget=pd.DataFrame(budget_rows, columns=["fit", "parameter", "component", "stderr"]))
-
-
-def find_parameter(run: Mapping[str, Any], *names: str) -> Any:
-    """The first value found under any of *names*, searching a run.json document depth first."""
-    stack: list[Any] = [run]
-    while stack:
-        node = stack.pop(0)
-        if isinstance(node, Mapping):
-            for name in names:
-                if name in node and node[name] is not None and not isinstance(node[name], Mapping):
-                    return node[name]
-            stack.extend(v for v in node.values() if isinstance(v, (Mapping, list)))
-        elif isinstance(node, list):
-            stack.extend(v for v in node if isinstance(v, (Mapping, list)))
-    return None
-
-
-def compare_run_dirs(
-    exp_dir: str | os.PathLike[str] | RunOutputs,
-    sim_dir: str | os.PathLike[str] | RunOutputs,
-    *,
-    out_dir: str | os.PathLike[str],
-    model: str = "both",
-    exp_grain_size: float | None = None,
-    bootstrap: int = 200,
-    seed: int = 0,
-) -> Path:
-    """``pileimg compare``: fit the profiles of two run directories and write the comparison.
-
-    Writes ``compare.csv``, ``compare_deviation.csv``, ``fit_<dataset>_<model>.json`` and
-    ``run.json`` into *out_dir* and returns it. A directory may also be given loaded
-    (:class:`~pileimg.io.rundir.RunOutputs`); its ``path`` is what ``run.json`` records.
-    """
-    from pileimg.io.atomic import write_json_atomic
-    from pileimg.io.rundir import RunOutputs, load_run_dir
-    from pileimg.io.tables import write_table
-    from pileimg.provenance import RunRecord
-
-    exp, sim = (d if isinstance(d, RunOutputs) else load_run_dir(d) for d in (exp_dir, sim_dir))
-    for run, what in ((exp, "experiment"), (sim, "simulation")):
-        if run.profiles is None or len(run.profiles) == 0:
-            raise InputError(f"{run.path}: no profiles.csv; the {what} directory must come from 'pileimg analyze' or 'simulate'")
-    l_exp = exp_grain_size if exp_grain_size is not None else find_parameter(exp.run, "grain_size_cm", "grain_size")
-    if l_exp is None:
-        raise InputError(f"{exp.path}: the experiment's grain size is unknown; give --exp-grain-size (cm) or set [material] grain_size_cm in the scene")
-    exp_profiles = exp.profiles_aligned if exp.profiles_aligned is not None else exp.profiles
-    if model not in ("both", "auto", "dry", "wet"):
-        raise InputError(f"model must be auto, both, dry or wet; got {model!r}")
-    models = ("dry", "wet") if model == "both" else (model,)
-    record = RunRecord("compare", parameters={"exp_dir": str(exp.path), "sim_dir": str(sim.path), "models": list(models), "exp_grain_size_cm": float(l_exp),
-                                                          "bootstrap": bootstrap}, seed=seed if bootstrap else None)
-    sysm = None
-    recorded = (exp.run.get("budget") or {}).get("systematics")
-    if model == "auto" and isinstance(recorded, Mapping):
-        from pileimg.fit.budget import Systematics
-
-        fields = dict(recorded)
-        if fields.get("hmin_alternatives") is not None:
-            fields["hmin_alternatives"] = tuple(fields["hmin_alternatives"])
-        try:
-            sysm = Systematics(**fields)
-        except TypeError as exc:
-            log.warning("%s: run.json's budget systematics not understood (%s); none used", exp.path, exc)
-    with record.timer.stage("fit"):
-        cmp = compare_tables(
-            exp_profiles,  # type: ignore[arg-type]
-            sim.profiles,  # type: ignore[arg-type]
-            exp_grain_size=float(l_exp),
-            sim_eta=_float_or_none(find_parameter(sim.run, "eta")),
-            models=models,
-            bootstrap=bootstrap,
-            seed=seed,
-            exp_systematics=sysm,
-        )
-    out = Path(out_dir)
-    write_table(cmp.table, out / "compare.csv", meta={"normalisation": "lengths in grain sizes l"})
-    write_table(cmp.deviation, out / "compare_deviation.csv", meta={"units": {"h": "l", "mean": "l", "std": "l"}})
-    if len(cmp.budget):
-        write_table(cmp.budget, out / "compare_budget.csv", meta={"units": "each parameter's own"})
-    for name, fit in cmp.fits.items():
-        write_json_atomic(out / f"fit_{name}.json", fit.summary())
-    record.ran("fit", f"models {', '.join(models)} on both datasets")
-    record.write(out)
-    log.info("comparison written to %s", out)
-    return out
-
-
-def _float_or_none(v: Any) -> float | None:
-    try:
-        return None if v is None else float(v)
-    except (TypeError, ValueError):
-        return None
+    dev = pd.concat([normalised_deviation(tables[ds], fits.get(f"{ds}_dry") or fits[f"{ds}_{models[0]}"],
+                                          grain_size=grains[ds]).assign(label=ds) for ds in tables],
+                    ignore_index=True)[["label", "h", "mean", "std", "count"]]
+    stages = (stage, ("outliers:simulation", False, "lattice profiles have no stray edges"))
+    return Comparison(table=pd.DataFrame(rows), deviation=dev, fits=fits, budget=_budget(fits), stages=stages)

@@ -94,7 +94,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from pileimg.compare import compare_run_dirs
+    from pileimg.runs.compare import compare_run_dirs
 
     from pileimg.io.outdir import staged_output
     from pileimg.io.rundir import read_run_json
@@ -141,7 +141,7 @@ def _stage_bar(args: argparse.Namespace, names: list[str], desc: str) -> tuple[A
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from pileimg.demo import DEMO_STAGES, run_demo
+    from pileimg.runs.demo import DEMO_STAGES, run_demo
     from pileimg.io.outdir import staged_output
 
     if not 0 <= args.seed < 2**64:
@@ -160,7 +160,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from pileimg.bench import BENCHMARKS, run_benchmarks
+    from pileimg.runs.bench import BENCHMARKS, run_benchmarks
 
     from pileimg.io.outdir import staged_output
 

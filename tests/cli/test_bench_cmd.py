@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from pileimg.bench import BENCHMARKS, benchmarks_dir, load_benchmark
+from pileimg.runs.bench import BENCHMARKS, benchmarks_dir, load_benchmark
 from pileimg.cli import main
 from pileimg.io.tables import read_table
 

@@ -55,7 +55,7 @@ def test_demo_writes_report_and_machine_readable_outputs(demo_dir):
 
 def test_demo_story_is_right(demo_dir):
     """The bundled heap's model is the verdict, and the total ci95 hold its true gamma and l_e."""
-    from pileimg.demo import data_samples_dir
+    from pileimg.runs.demo import data_samples_dir
 
     truth = json.loads((data_samples_dir() / "truth.json").read_text())
     fit = json.loads((demo_dir / "experiment" / "fit.json").read_text())
@@ -133,12 +133,12 @@ def _fake_stages(monkeypatch: pytest.MonkeyPatch, demo_dir: Path, fail_at: str, 
 
         raise InputError("left out in this test")
 
-    monkeypatch.setattr("pileimg.pipeline.run_analyze", analyze)
-    monkeypatch.setattr("pileimg.fit.rounding.closing_line", lambda fit: "fake")
-    monkeypatch.setattr("sim.rundir.simulate_to_dir", simulate)
-    monkeypatch.setattr("pileimg.compare.compare_run_dirs", compare)
-    monkeypatch.setattr("pileimg.bench.load_benchmark", no_bench)
-    monkeypatch.setattr("pileimg.report.render_report", render)
+    monkeypatch.setattr("pileimg.runs.demo.run_analyze", analyze)
+    monkeypatch.setattr("pileimg.runs.demo.closing_line", lambda fit: "fake")
+    monkeypatch.setattr("pileimg.runs.demo.simulate_to_dir", simulate)
+    monkeypatch.setattr("pileimg.runs.demo.compare_run_dirs", compare)
+    monkeypatch.setattr("pileimg.runs.demo.load_benchmark", no_bench)
+    monkeypatch.setattr("pileimg.runs.demo.render_report", render)
 
 
 @pytest.mark.parametrize(("fail_at", "exc", "code"), [
@@ -177,7 +177,7 @@ def test_demo_rerun_replaces_every_output_and_its_paths_hold(demo_dir, tmp_path,
     before = _tree(old)
     started = time.time()
     # a smaller simulation than the fixture's: seconds, and its outputs differ from the old ones
-    monkeypatch.setattr("pileimg.demo.DEMO_SIMULATION", {"L": 64, "particles": 1500, "inject_every": 8, "samples": 2})
+    monkeypatch.setattr("pileimg.runs.demo.DEMO_SIMULATION", {"L": 64, "particles": 1500, "inject_every": 8, "samples": 2})
     assert main(["demo", "--out", str(old), "-q", "--seed", "7"]) == 0
     after = _tree(old)
     assert after["notes.txt"] == b"the user's"

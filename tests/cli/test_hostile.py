@@ -26,6 +26,7 @@ from pileimg.io.atomic import write_json_atomic
 from pileimg.io.frames import write_frames, write_video
 from pileimg.io.tables import read_profiles, read_table, write_profiles
 from pileimg.profiles import ProfileTable, make_profile_table
+from pileimg.runs import demo as _demo  # noqa: F401  # imported before a test forbids the drivers it binds
 from pileimg.synthetic import HeapScene, render_sequence
 
 SCENE = """[scene]
@@ -112,8 +113,8 @@ def test_unwritable_out_dir_is_exit_2_before_work(where: str, command: str, lab:
     out = {"file": tmp_path / "afile", "proc": Path("/proc/pileimg-hostile/x"), "sys": Path("/sys/pileimg-hostile")}[where]
     if where == "file":
         out.write_text("not a directory")
-    for target in ("pileimg.pipeline.run_profiles", "sim.rundir.simulate_to_dir", "pileimg.demo.run_demo",
-                   "pileimg.bench.run_benchmarks", "pileimg.compare.compare_run_dirs"):
+    for target in ("pileimg.pipeline.run_profiles", "sim.rundir.simulate_to_dir", "pileimg.runs.demo.run_demo",
+                   "pileimg.runs.bench.run_benchmarks", "pileimg.runs.compare.compare_run_dirs"):
         _forbid(monkeypatch, target)
     argv = {
         "profiles": ["profiles", str(lab / "seq"), "--scene", str(lab / "scene.toml")],
@@ -583,7 +584,7 @@ def test_bad_option_rejected_before_the_extraction(lab: Path, tmp_path: Path, mo
     _forbid(monkeypatch, "pileimg.pipeline.run_profiles")
     assert _profiles(lab, tmp_path / "bw", "--bin-width", "-1", cmd="analyze") == 2
     assert "--bin-width" in _err_line(capsys)
-    _forbid(monkeypatch, "pileimg.demo.run_demo")
+    _forbid(monkeypatch, "pileimg.runs.demo.run_demo")
     assert main(["demo", "--seed", "-1", "--out", str(tmp_path / "demo")]) == 2
     assert "--seed" in _err_line(capsys)
     assert not (tmp_path / "demo").exists()

@@ -1,4 +1,4 @@
-"""Experiment against simulation in grain units, on exact synthetic profiles."""
+"""Experiment against simulation in grain units, on exact synthetic profiles (the computation, no files)."""
 
 from __future__ import annotations
 
@@ -7,13 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from pileimg.cli import main
-from pileimg.compare import compare_tables, find_parameter, normalised_deviation
-from pileimg.io.rundir import load_run_dir
-from pileimg.io.tables import write_profiles
+from pileimg.align import align_profiles
+from pileimg.compare import compare_tables, normalised_deviation
 from pileimg.models import DryTail, WetTail
-from pileimg.profiles import make_profile_table
-from pileimg.provenance import RunRecord
+from pileimg.profiles import ProfileTable, make_profile_table
+from sim.measure import shift_collapse
 
 
 def _profiles(tail, h_top, *, units, n=80, shifts=(0.0, 0.7)):  # shift: x outward (cm or lattice)
@@ -64,39 +62,6 @@ def test_normalised_deviation_is_in_grain_units():
     np.testing.assert_allclose(upper["mean"], 0.75 * np.log((8.0 / 0.2) / upper["h"]), rtol=0.0, atol=0.01)
 
 
-def test_find_parameter_searches_nested_run_json():
-    run = {"parameters": {"scene": {"material": {"grain_size_cm": 0.2}}}}
-    assert find_parameter(run, "grain_size_cm") == 0.2
-    assert find_parameter(run, "eta") is None
-
-
-def _run_dir(path, table, command, params):
-    path.mkdir()
-    write_profiles(table, path / "profiles.csv")
-    RunRecord(command, parameters=params).write(path)
-    return path
-
-
-def test_compare_command(tmp_path, capsys):
-    exp = _run_dir(tmp_path / "exp", _profiles(EXP, 8.0, units="cm"), "analyze", {"grain_size_cm": 0.2})
-    sim = _run_dir(tmp_path / "sim", _profiles(SIM, 150.0, units="lattice"), "simulate", {"eta": 0.002})
-    out = tmp_path / "cmp"
-    assert main(["compare", str(exp), str(sim), "--out", str(out), "-q"]) == 0
-    loaded = load_run_dir(out)
-    assert loaded.kind == "comparison"
-    assert {"fit_experiment_dry", "fit_simulation_wet"} <= set(loaded.fits)
-    assert main(["report", str(out), "--out", str(tmp_path / "r.html"), "-q"]) == 0
-    assert "Experiment against simulation" in (tmp_path / "r.html").read_text()
-
-
-def test_compare_without_grain_size_is_one_line_error(tmp_path, capsys):
-    exp = _run_dir(tmp_path / "exp", _profiles(EXP, 8.0, units="cm"), "analyze", {})
-    sim = _run_dir(tmp_path / "sim", _profiles(SIM, 150.0, units="lattice"), "simulate", {"eta": 0.0})
-    assert main(["compare", str(exp), str(sim), "--out", str(tmp_path / "c")]) == 2
-    err = capsys.readouterr().err
-    assert "grain size is unknown" in err and err.count("\n") == 1
-
-
 def test_bootstrap_intervals_account_for_correlated_profiles():
     # Each profile carries its own smooth error (correlated along h): the fitter's covariance,
     # which assumes independent residuals, is too narrow; resampling whole profiles is not.
@@ -132,3 +97,37 @@ def test_auto_gives_verdicts_budgets_and_total_intervals():
     assert {"statistical", "base line", "h-window (hmin)"} <= set(cmp.budget["component"])
     lo, hi = t.loc[("dry", "l_e_over_l"), ["experiment_ci95_low", "experiment_ci95_high"]]
     assert lo <= 0.15 / 0.2 <= hi
+
+
+def test_the_experiment_loses_its_stray_edges_as_in_analyze_the_simulation_keeps_its_points():
+    exp = _profiles(EXP, 8.0, units="cm", n=200)
+    rng = np.random.default_rng(2)
+    exp.data["x"] += rng.normal(0, 0.003, len(exp.data))
+    stray = exp.data.copy()
+    stray.loc[[17, 333], "x"] += 1.5  # two stray edges, 500 sigma off
+    sim = _profiles(SIM, 150.0, units="lattice", n=200)
+    cmp = compare_tables(ProfileTable(stray, exp.meta), sim, exp_grain_size=0.2, models=("dry",), bootstrap=0)
+    stages = {s: (ran, why) for s, ran, why in cmp.stages}
+    assert stages["outliers:experiment"][0] and stages["outliers:experiment"][1].startswith("2 point(s)")
+    assert not stages["outliers:simulation"][0]
+    assert cmp.fits["experiment_dry"].n_points == len(stray) - 2
+    assert cmp.fits["simulation_dry"].n_points == len(sim.data)
+    clean = compare_tables(exp, sim, exp_grain_size=0.2, models=("dry",), bootstrap=0)
+    assert cmp.fits["experiment_dry"].params["l_e"].value == pytest.approx(clean.fits["experiment_dry"].params["l_e"].value,
+                                                                          rel=1e-3)
+    assert int(cmp.deviation.query("label == 'experiment'")["count"].sum()) == len(stray) - 2
+
+
+def test_the_two_shift_algorithms_agree_on_profiles_sharing_one_height_grid():
+    # lattice rows: every profile on the same exact heights; x = X(h) + d_t, X a quadratic
+    # (so that align's common curve is exact); shift_collapse's reference is the last time
+    h = (np.arange(1, 121) + 0.0) * math.sqrt(3) / 2
+    d = np.array([0.0, 1.25, 2.5, 4.0])
+    X = (130.0 - h) / math.sqrt(3) + 2e-4 * (h - 60.0) ** 2
+    table = make_profile_table(np.tile(h, d.size), np.concatenate([X + dk for dk in d]),
+                               time=np.repeat(np.arange(d.size, dtype=float), h.size), units="lattice")
+    collapse = shift_collapse(table)
+    al = align_profiles([(h, X + dk) for dk in d], h_range=(float(h[0]), float(h[-1])), reference=d.size - 1)
+    np.testing.assert_allclose(collapse["shift"], al.shift[:-1], atol=1e-9)
+    np.testing.assert_allclose(collapse["shift"], d[:-1] - d[-1], atol=1e-9)
+    np.testing.assert_allclose(collapse["rms_residual"], 0.0, atol=1e-9)

@@ -12,7 +12,7 @@ import importlib.util
 
 import pytest
 
-from pileimg.bench import benchmarks_dir
+from pileimg.runs.bench import benchmarks_dir
 
 _WIDTH = {"gamma": 0.015, "l_e": 0.15, "c": 0.40}
 

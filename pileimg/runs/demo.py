@@ -17,16 +17,27 @@ place only once every stage has succeeded.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from collections.abc import Callable
+from dataclasses import replace
+from importlib.resources import files
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from pileimg.errors import InputError
-
-if TYPE_CHECKING:
-    from pileimg.io.rundir import RunOutputs
+from pileimg.fit.rounding import closing_line
+from pileimg.io.atomic import write_text_atomic
+from pileimg.io.rundir import RunOutputs, load_run_dir
+from pileimg.io.tables import write_table
+from pileimg.pipeline import run_analyze
+from pileimg.provenance import RunRecord
+from pileimg.report import render_report
+from pileimg.runs.bench import load_benchmark
+from pileimg.runs.compare import compare_run_dirs
+from pileimg.scene import load_scene
+from sim.params import SimParams
+from sim.rundir import simulate_to_dir
 
 __all__ = ["DEMO_SIMULATION", "DEMO_STAGES", "data_samples_dir", "run_demo"]
 
@@ -45,17 +56,25 @@ def data_samples_dir() -> Path:
 
     ``$PILEIMG_DATA_SAMPLES`` overrides; a wheel install carries it as ``pileimg.data_samples``;
     an editable install finds it beside the package in the source tree.
+
+    Returns
+    -------
+    Path
+        The first of those folders that holds ``scene.toml``.
+
+    Raises
+    ------
+    InputError
+        None of them does.
     """
     env = os.environ.get("PILEIMG_DATA_SAMPLES")
     candidates = [Path(env)] if env else []
     try:
-        from importlib.resources import files
-
         # a namespace package: resolve through a file in it, not the (multiplexed) folder
         candidates.append(Path(str(files("pileimg.data_samples").joinpath("scene.toml"))).parent)
     except ModuleNotFoundError:
         pass  # editable install: the source tree's folder below
-    candidates.append(Path(__file__).resolve().parent.parent / "data_samples")
+    candidates.append(Path(__file__).resolve().parents[2] / "data_samples")
     for here in candidates:
         if (here / "scene.toml").is_file():
             return here
@@ -66,8 +85,6 @@ def data_samples_dir() -> Path:
 
 def _material(data: Path) -> str:
     """What the bundled sample is, from its ``truth.json`` description (no truth in the code)."""
-    import json
-
     try:
         desc = str(json.loads((data / "truth.json").read_text(encoding="utf-8")).get("description", ""))
     except (OSError, ValueError):
@@ -81,11 +98,53 @@ def _material(data: Path) -> str:
 
 def _named(directory: Path, base: Path) -> RunOutputs:
     """The run *directory*, loaded, with its path relative to *base* (the directory that names it)."""
-    from dataclasses import replace
-
-    from pileimg.io.rundir import load_run_dir
-
     return replace(load_run_dir(directory), path=Path(os.path.relpath(directory, base)))
+
+
+def _experiment(data: Path, out: Path, record: RunRecord) -> Path:
+    """Stage 1: ``analyze --model auto`` of the bundled video."""
+    exp_dir = out / "experiment"
+    video = data / "heap.avi"
+    with record.timer.stage("experiment"):
+        res = run_analyze(video, load_scene(data / "scene.toml"), exp_dir, model="auto")
+    record.ran("experiment", f"analyze --model auto {video.name} with {data.name}/scene.toml: {closing_line(res['fit'])}")
+    return exp_dir
+
+
+def _simulation(out: Path, record: RunRecord, seed: int) -> Path:
+    """Stage 2: a small dry ensemble (:data:`DEMO_SIMULATION`)."""
+    sim_dir = out / "simulation"
+    sim = DEMO_SIMULATION
+    with record.timer.stage("simulation"):
+        params = SimParams(L=sim["L"], particles=sim["particles"], inject_every=sim["inject_every"])
+        simulate_to_dir(params, sim_dir, samples=sim["samples"], seed=seed, backend="sequential")
+    record.ran("simulation", f"{sim['samples']} dry samples, L = {sim['L']}, {sim['particles']} particles")
+    return sim_dir
+
+
+def _compare(exp_dir: Path, sim_dir: Path, out: Path, record: RunRecord) -> Path:
+    """Stage 3: ``compare --model auto``, naming the two runs by paths relative to its own directory."""
+    cmp_dir = out / "compare"
+    with record.timer.stage("compare"):
+        compare_run_dirs(_named(exp_dir, cmp_dir), _named(sim_dir, cmp_dir), out_dir=cmp_dir, model="auto")
+    record.ran("compare", "same fitter on experiment and simulation, in grain units")
+    return cmp_dir
+
+
+def _bench(out: Path, record: RunRecord) -> Path:
+    """Stage 4: the quick fit work-precision table (left out where the benchmark scripts are absent)."""
+    bench_dir = out / "bench"
+    with record.timer.stage("bench"):
+        try:
+            tables = load_benchmark("fit").run(quick=True)
+        except InputError as exc:
+            record.skipped("bench", str(exc))
+            return bench_dir
+        for name, table in tables.items():
+            write_table(table, bench_dir / f"bench_fit_{name}.csv")
+        RunRecord("bench", parameters={"benchmarks": ["fit"], "quick": True}).write(bench_dir)
+    record.ran("bench", "quick fit work-precision table")
+    return bench_dir
 
 
 def run_demo(
@@ -105,26 +164,17 @@ def run_demo(
     seed : int
         Root seed of the simulation ensemble.
     on_stage : callable, optional
-        Called with each stage's name as it starts.
-    """
-    from pileimg.compare import compare_run_dirs
-    from pileimg.io.atomic import write_text_atomic
-    from pileimg.io.tables import write_table
-    from pileimg.pipeline import run_analyze
-    from pileimg.provenance import RunRecord
-    from pileimg.report import render_report
-    from pileimg.scene import load_scene
-    from sim.rundir import simulate_to_dir
-    from sim.params import SimParams
+        Called with each stage's name (:data:`DEMO_STAGES`) as it starts.
 
+    Returns
+    -------
+    Path
+        ``report.html`` in *out_dir*.
+    """
     out = Path(out_dir)
     data = data_samples_dir()
-    video = data / "heap.avi"
-    record = RunRecord(
-        "demo",
-        parameters={"data_samples": str(data), "video": video.name, "simulation": DEMO_SIMULATION},
-        seed=seed,
-    )
+    record = RunRecord("demo", parameters={"data_samples": str(data), "video": "heap.avi", "simulation": DEMO_SIMULATION},
+                       seed=seed)
 
     def stage(name: str) -> None:
         log.info("demo: %s", name)
@@ -132,44 +182,13 @@ def run_demo(
             on_stage(name)
 
     stage("experiment")
-    exp_dir = out / "experiment"
-    with record.timer.stage("experiment"):
-        scene = load_scene(data / "scene.toml")
-        res = run_analyze(video, scene, exp_dir, model="auto")
-    from pileimg.fit.rounding import closing_line
-
-    record.ran("experiment", f"analyze --model auto {video.name} with {data.name}/scene.toml: {closing_line(res['fit'])}")
-
+    exp_dir = _experiment(data, out, record)
     stage("simulation")
-    sim_dir = out / "simulation"
-    sim = DEMO_SIMULATION
-    with record.timer.stage("simulation"):
-        params = SimParams(L=sim["L"], particles=sim["particles"], inject_every=sim["inject_every"])
-        simulate_to_dir(params, sim_dir, samples=sim["samples"], seed=seed, backend="sequential")
-    record.ran("simulation", f"{sim['samples']} dry samples, L = {sim['L']}, {sim['particles']} particles")
-
+    sim_dir = _simulation(out, record, seed)
     stage("compare")
-    cmp_dir = out / "compare"
-    with record.timer.stage("compare"):
-        compare_run_dirs(_named(exp_dir, cmp_dir), _named(sim_dir, cmp_dir), out_dir=cmp_dir, model="auto")
-    record.ran("compare", "same fitter on experiment and simulation, in grain units")
-
+    cmp_dir = _compare(exp_dir, sim_dir, out, record)
     stage("bench")
-    bench_dir = out / "bench"
-    with record.timer.stage("bench"):
-        from pileimg.bench import load_benchmark
-
-        try:
-            tables = load_benchmark("fit").run(quick=True)
-        except InputError as exc:
-            tables = {}
-            record.skipped("bench", str(exc))
-        else:
-            for name, table in tables.items():
-                write_table(table, bench_dir / f"bench_fit_{name}.csv")
-            RunRecord("bench", parameters={"benchmarks": ["fit"], "quick": True}).write(bench_dir)
-            record.ran("bench", "quick fit work-precision table")
-
+    bench_dir = _bench(out, record)
     stage("report")
     with record.timer.stage("report"):
         runs = [_named(d, out) for d in (exp_dir, sim_dir, cmp_dir, bench_dir) if d.is_dir()]

@@ -17,7 +17,11 @@ from types import ModuleType
 
 import pandas as pd
 
+from pileimg import plots
 from pileimg.errors import InputError
+from pileimg.io.atomic import write_bytes_atomic
+from pileimg.io.tables import write_table
+from pileimg.provenance import RunRecord
 
 __all__ = ["BENCHMARKS", "benchmarks_dir", "load_benchmark", "run_benchmarks"]
 
@@ -32,16 +36,43 @@ BENCHMARKS: dict[str, str] = {
 
 
 def benchmarks_dir() -> Path:
-    """The ``benchmarks/`` folder of the source tree this package was installed from."""
+    """The ``benchmarks/`` folder of the source tree this package was installed from.
+
+    Returns
+    -------
+    Path
+        ``$PILEIMG_BENCHMARKS`` if set, else ``benchmarks/`` beside the ``pileimg`` package.
+
+    Raises
+    ------
+    InputError
+        The folder does not exist (an install without the source checkout).
+    """
     env = os.environ.get("PILEIMG_BENCHMARKS")
-    here = Path(env) if env else Path(__file__).resolve().parent.parent / "benchmarks"
+    here = Path(env) if env else Path(__file__).resolve().parents[2] / "benchmarks"
     if not here.is_dir():
         raise InputError(f"benchmark scripts not found at {here}: 'pileimg bench' needs the source checkout (pip install -e .)")
     return here
 
 
 def load_benchmark(name: str) -> ModuleType:
-    """Import one benchmark script as a module."""
+    """Import one benchmark script as a module.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`BENCHMARKS`.
+
+    Returns
+    -------
+    module
+        The script, imported; it has ``run(quick=...)``.
+
+    Raises
+    ------
+    InputError
+        An unknown name, or a missing or unloadable script, or one without ``run``.
+    """
     if name not in BENCHMARKS:
         raise InputError(f"unknown benchmark {name!r}; choose from {', '.join(BENCHMARKS)}")
     path = benchmarks_dir() / BENCHMARKS[name]
@@ -82,11 +113,6 @@ def run_benchmarks(
     list of Path
         The files written.
     """
-    from pileimg import plots
-    from pileimg.io.atomic import write_bytes_atomic
-    from pileimg.io.tables import write_table
-    from pileimg.provenance import RunRecord
-
     out = Path(out_dir)
     names = list(only) if only else list(BENCHMARKS)
     record = RunRecord("bench", parameters={"benchmarks": names, "quick": quick})
