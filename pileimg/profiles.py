@@ -13,7 +13,7 @@ h         float      height above the base (cm, or lattice units)
 x         float      horizontal distance from the apex axis, positive on both sides
 ========  =========  ==========================================================
 
-Units and provenance live in :class:`ProfileTable.meta` and travel with the
+Units and provenance live in the ``meta`` dict of a :class:`ProfileTable` and travel with the
 table through CSV (a ``# pileimg-meta:`` header line) and Parquet (schema
 metadata).
 """

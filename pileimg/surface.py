@@ -63,7 +63,7 @@ log = logging.getLogger(__name__)
 #: levels measured along the surface; exact for any blur, at the thin foot too).
 SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf", "mass")
 #: The default: ``linear``, for the fit the pipeline makes, which leaves out the foot below
-#: 6 px (:data:`pileimg.pipeline.HMIN_PX`). ``linear`` reads its heap level inside the blurred
+#: 6 px (``HMIN_PX`` of the profile pipeline). ``linear`` reads its heap level inside the blurred
 #: thin foot: with the foot down to 1 px fitted, its l_e is high by 0.6-0.8 % (0.7 px blur, 0.5 and
 #: 2 mm grains) and 5.3 % (1.5 px blur), where ``mass`` is within 0.5 %. Above 6 px that bias is gone
 #: (``linear`` within 0.6 %, ``mass`` 0.3-0.9 %), and ``mass``, which sums the foot's grain texture

@@ -264,7 +264,7 @@ def fit_tail(
     grain_size : float
         Grain size ``l`` (length unit) for ``r = l / l_e`` and ``c_prime``.
     units : str
-        Length unit, recorded in :attr:`FitResult.units`.
+        Length unit, recorded as the result's ``units``.
     bootstrap : int
         If > 0, the number of bootstrap resamples (over profiles when there are several,
         over points otherwise); the stderr and ci95 (percentile) then come from it.

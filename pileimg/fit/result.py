@@ -132,9 +132,9 @@ class FitResult:
         Options and diagnostics (``gamma_fixed``, ``eta``, ``grain_size``, ``hmin``,
         ``n_dropped``, ``overhang``, ``warnings``, bootstrap settings, ...).
     fitted_h : ndarray, shape (n,), optional
-        Heights of the fitted points (after ``hmin``), in the order of :attr:`residuals`.
+        Heights of the fitted points (after ``hmin``), in the order of ``residuals``.
     fitted_group : ndarray of int, shape (n,), optional
-        Index into :attr:`groups` of each fitted point.
+        Index into ``groups`` of each fitted point.
     selection : dict, optional
         The dry/wet verdict of :func:`pileimg.fit.select.select_model` (``chosen``, ``criterion``,
         ``evidence``, ``reasons``) when this result is the chosen one of ``--model auto``.
@@ -195,7 +195,7 @@ class FitResult:
         h : array_like
             Heights (length unit), ``h > h0``.
         group : str or int, optional
-            Profile label (see :attr:`groups`) or index; needed when several profiles were fitted.
+            Profile label (see ``groups``) or index; needed when several profiles were fitted.
         """
         if group is None:
             if len(self.groups) != 1:

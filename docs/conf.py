@@ -1,0 +1,135 @@
+"""Sphinx configuration: an API reference built from the numpydoc docstrings.
+
+Built by ``tests/test_docs_build.py`` (``sphinx-build -W --keep-going``), so a broken
+cross-reference or a malformed docstring fails the test suite.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import types
+
+from sphinx.util.nodes import make_refnode
+
+sys.path.insert(0, os.path.abspath(".."))  # import pileimg and sim from this checkout
+
+import pileimg  # noqa: E402
+
+project = "pileimg"
+author = "pileimg developers"
+release = version = pileimg.__version__
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "numpydoc",
+    "myst_parser",
+]
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+templates_path = ["_templates"]
+exclude_patterns = ["_build", "api/generated/*.md"]
+root_doc = "index"
+
+# Every docstring reference must resolve: nitpicky turns an unresolved one into a warning
+# (an error under -W). Only names of other packages are exempt (no intersphinx: the build is offline).
+nitpicky = True
+_external = (
+    r"(numpy|np|numpy\.typing|pandas|pd|scipy|matplotlib|pathlib|collections|typing|typing_extensions"
+    r"|types|os|io|json|logging|enum|dataclasses|contextlib|concurrent|multiprocessing|subprocess"
+    r"|fcntl|numba|joblib|dask|distributed|cv2|av|pyarrow|skimage|lmfit|tqdm|tomllib|datetime)(\..+)?"
+)
+nitpick_ignore_regex = [
+    (r"py:.*", _external),
+    (r"py:.*", r"(int|float|str|bool|bytes|dict|list|tuple|set|frozenset|object|type|None|callable|iterable"
+               r"|Exception|ValueError|TypeError|RuntimeError|OSError|UserWarning|RuntimeWarning|Warning"
+               r"|ArrayLike|NDArray|Any|Path|DataFrame|Series|Axes|Figure|Generator|Iterator|Iterable"
+               r"|Sequence|Mapping|Callable|Self|PathLike|TracebackType|ndarray)"),
+]
+
+autosummary_generate = True
+autosummary_ignore_module_all = False  # a module page documents exactly its __all__
+autodoc_typehints = "none"  # the numpydoc sections carry types with shapes and units
+autodoc_member_order = "bysource"
+autodoc_default_options = {"show-inheritance": True}
+
+numpydoc_show_class_members = False  # members are documented by the class template
+numpydoc_class_members_toctree = False
+numpydoc_xref_param_type = False
+
+myst_heading_anchors = 3
+# The narrative pages are Markdown written for GitHub: their links to source files outside docs/
+# (scripts, tests) are not Sphinx documents.
+suppress_warnings = ["myst.xref_missing"]
+
+html_theme = "alabaster"
+html_static_path: list[str] = []
+
+
+def _canonical(path: str) -> str | None:
+    """Where the object named by the dotted ``path`` is documented: its defining module and qualname.
+
+    ``pileimg.fit.fit_tail`` (the public, re-exported name) gives ``pileimg.fit.api.fit_tail``.
+    """
+    parts = path.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        break
+    else:
+        return None
+    name = obj.__name__
+    for part in parts[i:]:
+        obj = getattr(obj, part, None)
+        mod, qual = getattr(obj, "__module__", None), getattr(obj, "__qualname__", None)
+        if isinstance(obj, types.ModuleType):
+            name = obj.__name__
+        elif isinstance(mod, str) and isinstance(qual, str) and "<" not in qual and qual.endswith(part):
+            name = f"{mod}.{qual}"
+        else:
+            name = f"{name}.{part}"
+    return name
+
+
+def _resolve_reexport(app, env, node, contnode):
+    """Resolve a reference to a public re-exported name (or an imported one) to its documentation.
+
+    A name that exists nowhere, or an object that is not documented, stays unresolved (a warning).
+    """
+    if node.get("refdomain") != "py":
+        return None
+    target = node["reftarget"].lstrip(".~")
+    mod, cls = node.get("py:module"), node.get("py:class")
+    candidates = [target]
+    if mod:
+        candidates[:0] = [f"{mod}.{cls}.{target}"] * bool(cls) + [f"{mod}.{target}"]
+    objects = env.get_domain("py").objects
+    for cand in candidates:
+        name = _canonical(cand)
+        if name and name in objects and name != cand:
+            entry = objects[name]
+            return make_refnode(app.builder, node["refdoc"], entry.docname, entry.node_id, contnode, name)
+    return None
+
+
+# Pages whose docstrings, owned by other branches of the current redesign (issue 11), still hold
+# references that do not resolve. Their unresolved references are not reported until the merge;
+# every other page is held to nitpicky. Empty this set after the merge.
+WAIVED_REFERENCE_PAGES = {
+    "api/generated/pileimg.compare",  # Comparison.budget
+    "api/generated/pileimg.pipeline",  # HMIN_PX, SCENE_BASE_SIGMA_PX (not in __all__)
+    "api/generated/pileimg.fit.select",  # FitResult.selection
+    "api/generated/pileimg.io.outdir",  # the attribute 'path'
+}
+
+
+def _waive(app, domain, node):
+    return True if node.get("refdoc") in WAIVED_REFERENCE_PAGES else None
+
+
+def setup(app):
+    app.connect("missing-reference", _resolve_reexport)
+    app.connect("warn-missing-reference", _waive)
