@@ -56,22 +56,80 @@ class OverhangError(InputError):
 
 
 def theta_deg(gamma: float) -> float:
-    """Angle of repose theta = atan(gamma), in degrees."""
+    """Angle of repose theta = atan(gamma), in degrees.
+
+    Parameters
+    ----------
+    gamma : float
+        Slope ``tan theta`` of the straight part (dimensionless).
+
+    Returns
+    -------
+    float
+        ``theta`` in degrees.
+    """
     return math.degrees(math.atan(gamma))
 
 
 def r_from_l_e(l_e: float, grain_size: float = 1.0) -> float:
-    """Trapping rate r = l / l_e for grain size ``l`` (same length unit as ``l_e``)."""
+    """Trapping rate r = l / l_e for grain size ``l``.
+
+    Parameters
+    ----------
+    l_e : float
+        Extra horizontal displacement (length unit, e.g. cm or lattice units).
+    grain_size : float
+        Grain size ``l``, in the unit of ``l_e`` (1 = lattice units).
+
+    Returns
+    -------
+    float
+        ``r`` (dimensionless).
+    """
     return grain_size / l_e
 
 
 def c_prime_from_c(c: float, *, gamma: float, eta: float, grain_size: float = 1.0) -> float:
-    """c' = 2 c / (gamma l eta), from ``c = gamma l c' eta / 2`` (paper, eq. (6))."""
+    """c' = 2 c / (gamma l eta), from ``c = gamma l c' eta / 2`` (paper, eq. (6)).
+
+    Parameters
+    ----------
+    c : float
+        Wet coefficient (1 / length unit).
+    gamma : float
+        Slope ``tan theta`` (dimensionless).
+    eta : float
+        Blocking probability of the simulator (dimensionless, > 0).
+    grain_size : float
+        Grain size ``l`` (length unit; 1 = lattice units).
+
+    Returns
+    -------
+    float
+        ``c'`` (1 / length unit squared times ``l``; dimensionless in lattice units).
+    """
     return 2.0 * c / (gamma * grain_size * eta)
 
 
 def c_from_c_prime(c_prime: float, *, gamma: float, eta: float, grain_size: float = 1.0) -> float:
-    """c = gamma l c' eta / 2 (paper, eq. (6) in its general form)."""
+    """c = gamma l c' eta / 2 (paper, eq. (6) in its general form).
+
+    Parameters
+    ----------
+    c_prime : float
+        The paper's ``c'``.
+    gamma : float
+        Slope ``tan theta`` (dimensionless).
+    eta : float
+        Blocking probability (dimensionless, > 0).
+    grain_size : float
+        Grain size ``l`` (length unit; 1 = lattice units).
+
+    Returns
+    -------
+    float
+        ``c`` (1 / length unit).
+    """
     return gamma * grain_size * c_prime * eta / 2.0
 
 
@@ -79,19 +137,56 @@ def c_from_c_prime(c_prime: float, *, gamma: float, eta: float, grain_size: floa
 
 
 def x_of_h_coef(h: ArrayLike, A: float, B: float, C: float, D: float) -> NDArray[np.float64]:
-    """``x = A + B h + C h**2 + D ln h`` for ``h > 0`` (array, same length unit)."""
+    """``x = A + B h + C h**2 + D ln h`` for ``h > 0``.
+
+    Parameters
+    ----------
+    h : array_like
+        Heights above the base, ``> 0`` (length unit), any shape.
+    A, B, C, D : float
+        Coefficients of the linear form (``B = -1/gamma``, ``C = c/gamma``, ``D = -l_e``).
+
+    Returns
+    -------
+    ndarray
+        ``x(h)``, shape of ``h``, same length unit.
+    """
     h = np.asarray(h, dtype=float)
     return A + h * (B + C * h) + D * np.log(h)
 
 
 def dxdh_coef(h: ArrayLike, B: float, C: float, D: float) -> NDArray[np.float64]:
-    """``dx/dh = B + 2 C h + D / h``."""
+    """``dx/dh = B + 2 C h + D / h``.
+
+    Parameters
+    ----------
+    h : array_like
+        Heights, ``> 0`` (length unit), any shape.
+    B, C, D : float
+        Coefficients of ``x = A + B h + C h**2 + D ln h``.
+
+    Returns
+    -------
+    ndarray
+        ``dx/dh`` (dimensionless), shape of ``h``.
+    """
     h = np.asarray(h, dtype=float)
     return B + 2.0 * C * h + D / h
 
 
 def turning_points_coef(B: float, C: float, D: float) -> NDArray[np.float64]:
-    """Heights ``h > 0`` where ``dx/dh = 0``, sorted (roots of ``2 C h**2 + B h + D``)."""
+    """Heights ``h > 0`` where ``dx/dh = 0``, sorted (roots of ``2 C h**2 + B h + D``).
+
+    Parameters
+    ----------
+    B, C, D : float
+        Coefficients of ``x = A + B h + C h**2 + D ln h``.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        The positive finite turning points (``k`` = 0, 1 or 2), ascending (length unit).
+    """
     if C == 0.0:
         roots = [] if B == 0.0 else [-D / B]
     else:
@@ -118,6 +213,18 @@ def h_of_x_coef(x: ArrayLike, A: float, B: float, C: float, D: float) -> NDArray
 
     Requires ``B < 0`` and ``D <= 0`` (``gamma > 0``, ``l_e >= 0``), the physical case: the
     branch is ``0 < h < h_*`` with ``h_*`` the first turning point (``inf`` if none).
+
+    Parameters
+    ----------
+    x : array_like
+        Distances from the apex axis (length unit), any shape, finite.
+    A, B, C, D : float
+        Coefficients of ``x = A + B h + C h**2 + D ln h``.
+
+    Returns
+    -------
+    ndarray
+        Heights ``h(x)`` on the branch, shape of ``x`` (length unit).
 
     Raises
     ------
@@ -185,7 +292,18 @@ def h_of_x_coef(x: ArrayLike, A: float, B: float, C: float, D: float) -> NDArray
 
 
 def zero_crossings_coef(A: float, B: float, C: float, D: float) -> NDArray[np.float64]:
-    """All ``h > 0`` with ``x(h) = 0`` (at most three), sorted."""
+    """All ``h > 0`` with ``x(h) = 0`` (at most three), sorted.
+
+    Parameters
+    ----------
+    A, B, C, D : float
+        Coefficients of ``x = A + B h + C h**2 + D ln h``.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        The heights (length unit) where the curve meets the apex axis, ascending; ``k <= 3``.
+    """
     edges = [0.0, *turning_points_coef(B, C, D).tolist(), math.inf]
     roots = []
 
@@ -277,7 +395,18 @@ class WetTail:
         return theta_deg(self.gamma)
 
     def r(self, grain_size: float = 1.0) -> float:
-        """Trapping rate ``r = l / l_e``."""
+        """Trapping rate ``r = l / l_e``.
+
+        Parameters
+        ----------
+        grain_size : float
+            Grain size ``l`` in the model's length unit (1 = lattice units).
+
+        Returns
+        -------
+        float
+            ``r`` (dimensionless).
+        """
         return r_from_l_e(self.l_e, grain_size)
 
     @property
@@ -295,7 +424,18 @@ class WetTail:
         return float(turns[0]) if turns.size else math.inf
 
     def x_of_h(self, h: ArrayLike) -> NDArray[np.float64]:
-        """Closed form ``x(h)`` for heights ``h > 0`` (array, length unit)."""
+        """Closed form ``x(h)`` for heights ``h > 0``.
+
+        Parameters
+        ----------
+        h : array_like
+            Heights above the base, ``> 0`` (length unit), any shape.
+
+        Returns
+        -------
+        ndarray
+            Distances from the apex axis, shape of ``h`` (length unit).
+        """
         h = np.asarray(h, dtype=float)
         if np.any(~(h > 0.0)):
             raise InputError("x(h) needs heights h > 0 (ln h diverges at the base)")
@@ -304,17 +444,49 @@ class WetTail:
         return (hm - h) / g * (1.0 - c * (h + hm)) + le * (math.log(hm) - np.log(h))
 
     def dxdh(self, h: ArrayLike) -> NDArray[np.float64]:
-        """``dx/dh = -1/gamma + 2 c h / gamma - l_e / h``."""
+        """``dx/dh = -1/gamma + 2 c h / gamma - l_e / h``.
+
+        Parameters
+        ----------
+        h : array_like
+            Heights, ``> 0`` (length unit), any shape.
+
+        Returns
+        -------
+        ndarray
+            ``dx/dh`` (dimensionless), shape of ``h``.
+        """
         _, B, C, D = self.coefficients
         return dxdh_coef(h, B, C, D)
 
     def dhdx(self, h: ArrayLike) -> NDArray[np.float64]:
-        """ODE form, eqs. (2)/(5): ``dh/dx = -gamma / (1 + gamma l_e / h - 2 c h)`` as a function of ``h``."""
+        """ODE form, eqs. (2)/(5): ``dh/dx = -gamma / (1 + gamma l_e / h - 2 c h)`` as a function of ``h``.
+
+        Parameters
+        ----------
+        h : array_like
+            Heights, ``> 0`` (length unit), any shape.
+
+        Returns
+        -------
+        ndarray
+            ``dh/dx`` (dimensionless), shape of ``h``.
+        """
         h = np.asarray(h, dtype=float)
         return -self.gamma / (1.0 + self.gamma * self.l_e / h - 2.0 * self.c * h)
 
     def h_of_x(self, x: ArrayLike) -> NDArray[np.float64]:
         """Stable inverse ``h(x)`` on the tail branch (``x >= 0`` gives ``0 < h <= h_m``).
+
+        Parameters
+        ----------
+        x : array_like
+            Distances from the apex axis (length unit), any shape, finite.
+
+        Returns
+        -------
+        ndarray
+            Heights above the base, shape of ``x`` (length unit).
 
         Raises
         ------
@@ -351,11 +523,15 @@ class WetTail:
         ----------
         x : array_like, shape (n,)
             Distances from the apex axis, ``>= 0`` (length unit).
+        method : {"Radau", "BDF", "LSODA"}
+            Stiff solver of :func:`scipy.integrate.solve_ivp`.
+        rtol, atol : float
+            Relative and absolute tolerances of the solver, on ``s = ln h``.
 
         Returns
         -------
         ndarray, shape (n,)
-            Heights ``h(x)``.
+            Heights ``h(x)`` (length unit).
         """
         xa = np.asarray(x, dtype=float)
         if xa.ndim != 1 or np.any(~np.isfinite(xa)) or np.any(xa < 0.0):

@@ -288,6 +288,22 @@ def fit_tail(
         Uncertainties cannot be estimated (no degrees of freedom, singular covariance).
     FitWarning
         The fitted curve overhangs inside the data, or ``h_m`` is undefined.
+
+    Examples
+    --------
+    Exact points of eq. (3) with the paper's polenta constants (``gamma = 0.98``,
+    ``l_e = 1.5 mm``), in cm, give the constants back:
+
+    >>> import numpy as np
+    >>> from pileimg.fit import fit_tail
+    >>> from pileimg.models import DryTail
+    >>> h = np.linspace(0.05, 4.0, 200)                       # cm above the base
+    >>> x = DryTail(gamma=0.98, l_e=0.15, h_m=5.0).x_of_h(h)   # cm from the apex axis
+    >>> fit = fit_tail(h, x, model="dry")
+    >>> list(fit.params)
+    ['gamma', 'theta_deg', 'l_e', 'r', 'h_m']
+    >>> print(f"{fit.params['gamma'].value:.6f} {fit.params['l_e'].value:.6f} cm {fit.params['h_m'].value:.6f} cm")
+    0.980000 0.150000 cm 5.000000 cm
     """
     t0 = time.perf_counter()
     if model not in MODELS:
@@ -434,11 +450,44 @@ def fit_profiles(
     Parameters
     ----------
     table : ProfileTable
+        The profiles (``h`` and ``x`` in the table's length unit: cm, px or lattice units).
     model : {"dry", "wet"}
+        Eq. (3) or eq. (6).
     by : {None, "sample", "time", "side"}
         Fit each value of this column separately; returns ``{str(value): FitResult}``.
     **kw
         Passed to :func:`fit_tail` (``units`` defaults to the table's length unit).
+
+    Returns
+    -------
+    FitResult or dict of str to FitResult
+        One joint fit (profiles labelled ``"sample/time/side"``, see
+        :func:`pileimg.profiles.profile_labels`), or with ``by`` one fit per value of that column.
+
+    Raises
+    ------
+    InputError
+        An empty table, a bad ``by``, or bad input to :func:`fit_tail`.
+
+    Examples
+    --------
+    Two frames of a growing heap, the later one shifted 0.5 cm outwards: one ``gamma`` and
+    ``l_e`` for both, one apex height each.
+
+    >>> import numpy as np
+    >>> from pileimg.fit import fit_profiles
+    >>> from pileimg.models import DryTail
+    >>> from pileimg.profiles import make_profile_table
+    >>> h = np.linspace(0.05, 4.0, 100)                       # cm
+    >>> x = DryTail(gamma=0.98, l_e=0.15, h_m=5.0).x_of_h(h)   # cm
+    >>> table = make_profile_table(np.r_[h, h], np.r_[x, x + 0.5], time=np.repeat([0.0, 2.0], h.size))
+    >>> fit = fit_profiles(table, model="dry")
+    >>> fit.groups
+    ['0/0/right', '0/2/right']
+    >>> print(f"{fit.params['gamma'].value:.6f}", {k: round(v, 4) for k, v in fit.h_m.items()})
+    0.980000 {'0/0/right': 5.0, '0/2/right': 5.4766}
+    >>> sorted(fit_profiles(table, by="time"))
+    ['0', '2']
     """
     if by not in (None, "sample", "time", "side"):
         raise InputError(f"by must be sample, time or side; got {by!r}")

@@ -41,13 +41,35 @@ def bootstrap_params(
 
     Parameters
     ----------
-    data : the validated input of :func:`pileimg.fit.fit_tail`
+    data : object
+        The validated input of :func:`pileimg.fit.fit_tail` (``h``, ``x``, ``gidx``, ``G``,
+        ``w``, ``sigma``, ``sigma_h``, ``labels``, ...).
     params : dict of str to Param
         The parameters of the full-data fit.
     n_boot : int
         Number of resamples.
     rng : numpy.random.Generator or int or None
         Random source (explicit, for reproducibility).
+    method : {"linear", "odr", "nls"}
+        Fit method of each replicate.
+    fit_h0 : bool
+        Fit the height origin ``h0`` in each replicate.
+    eta : float or None
+        Blocking probability, for ``c_prime``.
+    grain_size : float
+        Grain size ``l`` (length unit).
+    wet : bool
+        The wet model.
+    B_fixed : float or None
+        ``B = -1/gamma`` held fixed, or ``None``.
+    absolute_sigma : bool
+        Sigmas taken as absolute.
+
+    Returns
+    -------
+    dict of str to Param
+        ``params`` with the bootstrap stderr and percentile ci95 (NaN where fewer than two
+        replicates could be fitted; fixed parameters unchanged).
     """
     from pileimg.fit.api import _fit_coef
 

@@ -22,7 +22,20 @@ __all__ = ["solve_h_m", "derive_params", "quantile95"]
 
 
 def quantile95(dof: int, absolute_sigma: bool) -> float:
-    """Two-sided 95 % quantile: normal for known sigma, Student t with ``dof`` otherwise."""
+    """Two-sided 95 % quantile: normal for known sigma, Student t with ``dof`` otherwise.
+
+    Parameters
+    ----------
+    dof : int
+        Degrees of freedom of the fit.
+    absolute_sigma : bool
+        The sigmas are known (normal quantile) rather than estimated (Student t).
+
+    Returns
+    -------
+    float
+        The factor ``q`` of ``ci95 = value -/+ q stderr`` (NaN for ``dof <= 0`` and estimated sigma).
+    """
     # scipy.special rather than scipy.stats: the same quantiles without stats' import time.
     if absolute_sigma:
         return float(ndtri(0.975))
@@ -72,6 +85,35 @@ def derive_params(
     """Parameters (in report order), the per-profile ``h_m`` and notes on what could not be derived.
 
     ``gamma_fixed`` is reported as given (not as ``-1/B`` rounded twice).
+
+    Parameters
+    ----------
+    fit : CoefFit
+        The coefficient fit.
+    wet : bool
+        The wet model (derive ``c`` and, with ``eta``, ``c_prime``).
+    groups : list of str
+        Profile labels, one per offset ``A_g``.
+    s_top : ndarray, shape (G,)
+        Highest fitted height of each profile above the origin (length unit).
+    eta : float or None
+        Blocking probability, for ``c_prime``.
+    grain_size : float
+        Grain size ``l`` (length unit), for ``r`` and ``c_prime``.
+    absolute_sigma : bool
+        Known sigmas (normal quantile for the ci95) or estimated ones (Student t).
+    gamma_fixed : float, optional
+        The fixed ``gamma``, when it was not fitted.
+
+    Returns
+    -------
+    params : dict of str to Param
+        ``gamma``, ``theta_deg``, ``l_e``, ``r``, [``c``, ``c_prime``,] [``h0``,] ``h_m`` or
+        ``h_m[<profile>]``, with delta-method stderr and ci95.
+    h_m : ndarray, shape (G,)
+        Apex height of each profile (length unit; NaN where undefined).
+    notes : list of str
+        What could not be derived, and why.
     """
     names = fit.shared_names
     col = {n: i for i, n in enumerate(names)}

@@ -37,7 +37,34 @@ class CoefFit:
     ``cov_shared`` is the covariance of the free shared coefficients ``shared_names``;
     ``cov_os[g]`` the covariance of ``A_g`` with them and ``var_o[g]`` the variance of ``A_g``.
     Fixed coefficients (``B`` for a fixed gamma, ``C = 0`` for the dry model, ``h0 = 0``) are
-    in ``fixed``.
+    in ``fixed``. Lengths are in the unit of the fitted data (cm, px or lattice units).
+
+    Parameters
+    ----------
+    A : ndarray, shape (G,)
+        Offset ``A_g`` of each profile (length unit).
+    shared_names : list of str
+        Names of the free shared coefficients, a subset of ``B, C, D, h0`` in that order.
+    shared : ndarray, shape (k,)
+        Their values, in the order of ``shared_names``.
+    fixed : dict of str to float
+        The coefficients held fixed and their values.
+    cov_shared : ndarray, shape (k, k)
+        Covariance of ``shared``.
+    cov_os : ndarray, shape (G, k)
+        Covariance of each ``A_g`` with ``shared``.
+    var_o : ndarray, shape (G,)
+        Variance of each ``A_g``.
+    residuals : ndarray, shape (n,)
+        ``x - x_model`` at the fitted points (length unit).
+    chi2 : float
+        Weighted sum of squared residuals.
+    dof : int
+        Degrees of freedom (points minus fitted coefficients).
+    cov_ok : bool
+        Whether the covariance could be estimated.
+    notes : list of str
+        Why it could not (no degrees of freedom, singular matrix ...).
     """
 
     A: NDArray[np.float64]
@@ -54,14 +81,38 @@ class CoefFit:
     notes: list[str] = field(default_factory=list)
 
     def value(self, name: str) -> float:
-        """Value of a shared coefficient (free or fixed)."""
+        """Value of a shared coefficient (free or fixed).
+
+        Parameters
+        ----------
+        name : {"B", "C", "D", "h0"}
+            The coefficient.
+
+        Returns
+        -------
+        float
+            Its value (0 for one neither fitted nor fixed).
+        """
         if name in self.shared_names:
             return float(self.shared[self.shared_names.index(name)])
         return float(self.fixed.get(name, 0.0))
 
 
 def basis(s: NDArray[np.float64], names: list[str]) -> NDArray[np.float64]:
-    """Columns ``s``, ``s**2``, ``ln s`` for the names ``B``, ``C``, ``D``; shape (n, len(names))."""
+    """Design columns ``s``, ``s**2``, ``ln s`` for the names ``B``, ``C``, ``D``.
+
+    Parameters
+    ----------
+    s : ndarray, shape (n,)
+        Heights above the origin, ``> 0`` (length unit).
+    names : list of str
+        Column names, each ``"B"``, ``"C"`` or ``"D"``.
+
+    Returns
+    -------
+    ndarray, shape (n, len(names))
+        The columns in the order of ``names``.
+    """
     cols = {"B": lambda: s, "C": lambda: s * s, "D": lambda: np.log(s)}
     return np.column_stack([cols[n]() for n in names]) if names else np.empty((s.size, 0))
 
@@ -87,15 +138,20 @@ def within_solve(
     X : ndarray, shape (n, k)
         Shared columns.
     y : ndarray, shape (n,)
+        Response (``x``, length unit).
     gidx : ndarray of int, shape (n,)
         Profile index ``0..G-1`` of each point.
+    G : int
+        Number of profiles.
     w : ndarray, shape (n,)
         Weights ``1/sigma**2``.
 
     Returns
     -------
     beta : ndarray, shape (k,)
+        Shared coefficients.
     A : ndarray, shape (G,)
+        Offset of each profile.
     residuals : ndarray, shape (n,)
         ``y - A_g - X beta``.
 
@@ -138,8 +194,29 @@ def within_cov(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], bool]:
     """Covariance blocks of ``(A_g, beta)`` for ``y ~ A_g + X beta`` with weights ``w``, scaled by ``s2``.
 
-    Returns ``cov_shared (k, k)``, ``cov_os (G, k)``, ``var_o (G,)`` and whether the matrix
-    was well conditioned enough to invert.
+    Parameters
+    ----------
+    X : ndarray, shape (n, k)
+        Shared columns.
+    gidx : ndarray of int, shape (n,)
+        Profile index ``0..G-1`` of each point.
+    G : int
+        Number of profiles.
+    w : ndarray, shape (n,)
+        Weights ``1/sigma**2``.
+    s2 : float
+        Covariance scale (:func:`noise_scale`).
+
+    Returns
+    -------
+    cov_shared : ndarray, shape (k, k)
+        Covariance of ``beta`` (NaN when singular).
+    cov_os : ndarray, shape (G, k)
+        Covariance of each ``A_g`` with ``beta``.
+    var_o : ndarray, shape (G,)
+        Variance of each ``A_g``.
+    ok : bool
+        Whether the matrix was well conditioned enough to invert.
     """
     # numpy's stubs type bincount as integer even with float weights
     Wg = cast("NDArray[np.float64]", np.bincount(gidx, weights=w, minlength=G))
@@ -187,9 +264,11 @@ def within_fast(
     Xt : ndarray, shape (k, n)
         Shared columns, one per row (rows are contiguous: fast sums and dot products).
     y : ndarray, shape (n,)
+        Response (``x``, length unit).
     gidx : ndarray of int, shape (n,), or None
         Profile index of each point (``None``: one profile).
     G : int
+        Number of profiles.
     w : ndarray, shape (n,), or None
         Weights; ``None`` means all equal to 1 (the caller scales the covariance).
     overwrite : bool
@@ -324,9 +403,11 @@ def linear_fit(
     Parameters
     ----------
     s : ndarray, shape (n,)
-        Heights above the origin (``h - h0``), > 0.
+        Heights above the origin (``h - h0``), > 0 (length unit).
     x : ndarray, shape (n,)
+        Distances from the apex axis (length unit).
     gidx : ndarray of int, shape (n,)
+        Profile index ``0..G-1`` of each point.
     G : int
         Number of profiles.
     w : ndarray, shape (n,), or None
@@ -340,6 +421,13 @@ def linear_fit(
     w_const : float, optional
         All weights equal this value (lets the kernel skip the weighting).
 
+    Returns
+    -------
+    CoefFit
+        Coefficients, covariance blocks and residuals.
+
+    Notes
+    -----
     :func:`within_fast` solves the normal equations with refinement; if the scaled Gram
     matrix is ill conditioned the SVD route (:func:`within_solve`, :func:`within_cov`) takes over.
     """
@@ -396,7 +484,26 @@ def linear_fit(
 
 
 def noise_scale(chi2: float, dof: int, absolute_sigma: bool, n: int, p: int, notes: list[str]) -> float:
-    """Covariance scale: 1 for absolute sigma, else chi2/dof (NaN, with a note, when dof <= 0)."""
+    """Covariance scale: 1 for absolute sigma, else chi2/dof (NaN, with a note, when dof <= 0).
+
+    Parameters
+    ----------
+    chi2 : float
+        Weighted sum of squared residuals.
+    dof : int
+        Degrees of freedom.
+    absolute_sigma : bool
+        The weights are absolute (``1/sigma**2`` with a known sigma).
+    n, p : int
+        Number of points and of fitted coefficients (for the note).
+    notes : list of str
+        Appended to (in place) when the scale cannot be estimated.
+
+    Returns
+    -------
+    float
+        The factor applied to the unscaled covariance.
+    """
     if absolute_sigma:
         return 1.0
     if dof > 0:

@@ -49,6 +49,30 @@ def fit_h0_varpro(
     The search runs over ``t = ln(min h - h0)`` (scale free, keeps ``h - h0 > 0``): a coarse
     grid, bounded Brent, then Gauss-Newton steps on ``h0`` with the linear coefficients
     projected out.
+
+    Parameters
+    ----------
+    h : ndarray, shape (n,)
+        Heights above the base (length unit).
+    x : ndarray, shape (n,)
+        Distances from the apex axis (length unit).
+    gidx : ndarray of int, shape (n,)
+        Profile index ``0..G-1`` of each point.
+    G : int
+        Number of profiles (one offset ``A_g`` each).
+    w : ndarray, shape (n,)
+        Weights ``1/sigma**2`` of ``x``.
+    wet : bool
+        Include the ``(h - h0)**2`` term (eq. (6)).
+    B_fixed : float or None
+        ``B = -1/gamma`` held fixed, or ``None`` to fit it.
+    absolute_sigma : bool
+        Take the weights as absolute; otherwise scale the covariance by ``chi2/dof``.
+
+    Returns
+    -------
+    CoefFit
+        Coefficients of ``x = A_g + B s + C s**2 + D ln s`` with their covariance blocks.
     """
     names = _names(wet, B_fixed)
     hlo = float(h.min())
@@ -181,6 +205,30 @@ def fit_odr(
     uses: a ``p x p`` solve per iteration, ``O(n p**2)``). The covariance of the coefficients
     is the coefficient block of ``(J^T J)^-1`` (the same Schur complement), scaled by
     ``chi2/(n - p)`` unless the sigmas are absolute, as in ODRPACK.
+
+    Parameters
+    ----------
+    h : ndarray, shape (n,)
+        Heights above the base (length unit).
+    x : ndarray, shape (n,)
+        Distances from the apex axis (length unit).
+    gidx : ndarray of int, shape (n,)
+        Profile index ``0..G-1`` of each point.
+    G : int
+        Number of profiles (one offset ``A_g`` each).
+    sigma_x, sigma_h : ndarray, shape (n,)
+        Uncertainties of ``x`` and ``h`` (length unit).
+    start : CoefFit
+        Starting point (the linear fit); its fixed coefficients stay fixed.
+    absolute_sigma : bool
+        Take the sigmas as absolute; otherwise scale the covariance by ``chi2/(n - p)``.
+    max_iter : int
+        Most Levenberg-Marquardt iterations.
+
+    Returns
+    -------
+    CoefFit
+        Coefficients of ``x = A_g + B s + C s**2 + D ln s`` with their covariance blocks.
     """
     names, fixed = list(start.shared_names), {k: v for k, v in start.fixed.items() if k != "h0"}
     n = h.size
@@ -272,6 +320,30 @@ def fit_nls(
 
     ``h_model`` is the stable inverse :func:`pileimg.models.h_of_x_coef`. Without ``sigma_h``
     but with ``sigma_x``, ``sigma_h = sigma_x |dh/dx|`` at the starting (linear) fit.
+
+    Parameters
+    ----------
+    h : ndarray, shape (n,)
+        Heights above the base (length unit).
+    x : ndarray, shape (n,)
+        Distances from the apex axis (length unit).
+    gidx : ndarray of int, shape (n,)
+        Profile index ``0..G-1`` of each point.
+    G : int
+        Number of profiles (one offset ``A_g`` each).
+    sigma_h : ndarray, shape (n,), or None
+        Uncertainty of ``h`` (length unit).
+    sigma_x : ndarray, shape (n,), or None
+        Uncertainty of ``x``, used when ``sigma_h`` is not given (length unit).
+    start : CoefFit
+        Starting point (the linear fit); its fixed coefficients stay fixed.
+    absolute_sigma : bool
+        Take the sigmas as absolute; otherwise scale the covariance by ``chi2/dof``.
+
+    Returns
+    -------
+    CoefFit
+        Coefficients of ``x = A_g + B s + C s**2 + D ln s`` with their covariance blocks.
     """
     names, fixed = list(start.shared_names), {k: v for k, v in start.fixed.items() if k != "h0"}
     n = h.size

@@ -72,7 +72,14 @@ class Param:
     budget: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"value", "stderr", "ci95": [lo, hi]}`` (plus ``"fixed": true`` when fixed); NaN -> null."""
+        """The JSON form of the parameter; NaN is written as null.
+
+        Returns
+        -------
+        dict
+            ``{"value", "stderr", "ci95": [lo, hi]}``, plus ``"fixed": true`` when fixed and
+            ``"budget"`` when there is an error budget.
+        """
         d: dict[str, Any] = {
             "value": _num(self.value),
             "stderr": _num(self.stderr),
@@ -86,7 +93,19 @@ class Param:
 
     @classmethod
     def from_dict(cls, name: str, d: dict[str, Any]) -> "Param":
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        name : str
+            Parameter name (``gamma``, ``l_e``, ``h_m[<profile>]`` ...).
+        d : dict
+            As written by :meth:`to_dict` (null for NaN).
+
+        Returns
+        -------
+        Param
+        """
         lo, hi = d.get("ci95", [None, None])
         budget = d.get("budget")
         return cls(name, _unnum(d.get("value")), _unnum(d.get("stderr")), (_unnum(lo), _unnum(hi)),
@@ -128,6 +147,11 @@ class FitResult:
         Unit of each parameter and of ``h``/``x``.
     absolute_sigma : bool
         ``sigma`` was given and taken as the absolute x-uncertainty (covariance not rescaled).
+    n_fitted : int
+        Number of fitted quantities (shared coefficients, one offset per profile, and the noise
+        level when it is estimated); the ``k`` of :attr:`aic` and :attr:`bic`.
+    loglike : float
+        Gaussian log-likelihood of the residuals at the optimum (NaN when not available).
     info : dict
         Options and diagnostics (``gamma_fixed``, ``eta``, ``grain_size``, ``hmin``,
         ``n_dropped``, ``overhang``, ``warnings``, bootstrap settings, ...).
@@ -196,6 +220,11 @@ class FitResult:
             Heights (length unit), ``h > h0``.
         group : str or int, optional
             Profile label (see ``groups``) or index; needed when several profiles were fitted.
+
+        Returns
+        -------
+        ndarray
+            Distances ``x`` from the apex axis (length unit), shape of ``h``.
         """
         if group is None:
             if len(self.groups) != 1:
@@ -214,7 +243,14 @@ class FitResult:
         return x_of_h_coef(s, float(c["A"][gi]), float(c["B"]), float(c["C"]), float(c["D"]))
 
     def residual_table(self) -> pd.DataFrame:
-        """Residuals ``x - x_model`` of the fitted points: columns ``profile, h, residual`` (length unit)."""
+        """Residuals ``x - x_model`` of the fitted points, one row per point.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Columns ``profile`` (label), ``h`` and ``residual`` (length unit), ``n_points`` rows
+            in the order of ``residuals``.
+        """
         n = np.asarray(self.residuals).size
         h = np.full(n, np.nan) if self.fitted_h is None else np.asarray(self.fitted_h, dtype=float)
         g = np.zeros(n, dtype=np.intp) if self.fitted_group is None else np.asarray(self.fitted_group, dtype=np.intp)
@@ -223,7 +259,15 @@ class FitResult:
 
     # --- output ----------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
-        """The ``pileimg fit --json`` document (JSON-ready; NaN written as null)."""
+        """The ``pileimg fit --json`` document (JSON-ready; NaN written as null).
+
+        Returns
+        -------
+        dict
+            ``model``, ``params`` (name -> :meth:`Param.to_dict`), ``units``, ``n_points``,
+            ``n_profiles``, ``profiles``, ``method``, ``runtime_s``, ``chi2``, ``dof``,
+            ``redchi``, ``aic``, ``bic``, ``absolute_sigma``, ``info`` and, when set, ``selection``.
+        """
         return {
             "model": self.model,
             "params": {k: p.to_dict() for k, p in self.params.items()},
@@ -244,7 +288,13 @@ class FitResult:
         }
 
     def report(self) -> str:
-        """A human-readable multi-line report: verdict, parameters rounded to their uncertainty, budget, goodness of fit."""
+        """A human-readable multi-line report: verdict, parameters rounded to their uncertainty, budget, goodness of fit.
+
+        Returns
+        -------
+        str
+            The report, lines separated by ``"\\n"``, in the manner of lmfit's ``fit_report``.
+        """
         from pileimg.fit.rounding import round_to_uncertainty
 
         lines = [f"[[Tail fit: {self.model} model, method {self.method}]]"]
@@ -289,7 +339,13 @@ class FitResult:
         return "\n".join(lines)
 
     def to_json(self) -> str:
-        """Serialise everything needed to rebuild the result (including residuals)."""
+        """Serialise everything needed to rebuild the result (including residuals).
+
+        Returns
+        -------
+        str
+            A JSON document (format ``pileimg-fitresult/1``); :meth:`from_json` reads it back.
+        """
         doc = {
             "format": _FORMAT,
             **self.summary(),
@@ -306,7 +362,22 @@ class FitResult:
 
     @classmethod
     def from_json(cls, text: str) -> "FitResult":
-        """Inverse of :meth:`to_json`."""
+        """Inverse of :meth:`to_json`.
+
+        Parameters
+        ----------
+        text : str
+            The JSON document.
+
+        Returns
+        -------
+        FitResult
+
+        Raises
+        ------
+        InputError
+            Not JSON, or not a FitResult document.
+        """
         try:
             doc = json.loads(text)
         except json.JSONDecodeError as exc:
@@ -335,12 +406,33 @@ class FitResult:
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write :meth:`to_json` to *path* atomically."""
+        """Write :meth:`to_json` to *path* atomically.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            File to write (conventionally ``fit.json``).
+
+        Returns
+        -------
+        pathlib.Path
+            The path written.
+        """
         return write_text_atomic(path, self.to_json() + "\n")
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "FitResult":
-        """Read a result written by :meth:`save`."""
+        """Read a result written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The JSON file.
+
+        Returns
+        -------
+        FitResult
+        """
         return cls.from_json(read_text(path))
 
 
