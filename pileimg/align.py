@@ -58,6 +58,23 @@ def straight_range(profiles: Sequence[tuple[np.ndarray, np.ndarray]], *, band: t
     """Default height range of the straight part: ``band`` times the lowest profile top.
 
     Below ~0.3 of the height the logarithmic tail bends the profile; near the top, the apex rounds it.
+
+    Parameters
+    ----------
+    profiles : sequence of (h, x)
+        One pair of 1-D arrays per profile (any length unit).
+    band : (float, float)
+        Lower and upper fraction of the lowest profile top.
+
+    Returns
+    -------
+    (float, float)
+        Heights ``(lo, hi)`` in the unit of ``h``.
+
+    Raises
+    ------
+    InputError
+        No profile has finite points.
     """
     tops = [float(np.nanmax(h)) for h, _ in profiles if np.size(h) and np.isfinite(np.nanmax(h))]
     if not tops:

@@ -32,6 +32,16 @@ def from_mapping(cls: type[T], values: Mapping[str, Any], *, where: str) -> T:
         Keys and values, e.g. one TOML table.
     where : str
         Name of the section for error messages (e.g. ``"scene.toml [scene]"``).
+
+    Returns
+    -------
+    object
+        An instance of *cls*.
+
+    Raises
+    ------
+    ConfigError
+        An unknown key (named), a value of the wrong type, or one the dataclass refuses.
     """
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = [k for k in values if k not in fields]

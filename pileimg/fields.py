@@ -66,6 +66,7 @@ def field_motion(
     image : ndarray, shape (H, W)
         A whole (interleaved) grey frame.
     heap_brighter : bool
+        The heap is brighter than the background (else darker).
     base_rows : ndarray, shape (W,)
         The plate's row per column (frame rows, px).
     roi : (x0, y0, x1, y1), optional

@@ -77,23 +77,69 @@ class BaseLine:
     stderr_column_px: float = float("nan")
 
     def y_at(self, column: np.ndarray | float) -> np.ndarray | float:
-        """Row of the base at ``column`` (px)."""
+        """Row of the base at ``column``.
+
+        Parameters
+        ----------
+        column : float or ndarray
+            Image column(s) (px).
+
+        Returns
+        -------
+        float or ndarray
+            Row(s) of the base line (px), shape of ``column``.
+        """
         return self.intercept_px + self.slope * np.asarray(column, dtype=float)
 
     def tilt_deg(self, px_per_cm_x: float = 1.0, px_per_cm_y: float = 1.0) -> float:
-        """Tilt of the base in degrees (physical units; positive when it descends to the right in the image)."""
+        """Tilt of the base in degrees (physical units; positive when it descends to the right in the image).
+
+        Parameters
+        ----------
+        px_per_cm_x, px_per_cm_y : float
+            Image scale along columns and rows (px/cm); equal for square pixels.
+
+        Returns
+        -------
+        float
+            ``atan(slope * px_per_cm_x / px_per_cm_y)`` in degrees.
+        """
         return math.degrees(math.atan(self.slope * px_per_cm_x / px_per_cm_y))
 
     def measurably_tilted(
         self, px_per_cm_x: float = 1.0, px_per_cm_y: float = 1.0, *, threshold_deg: float = TILT_THRESHOLD_DEG
     ) -> bool:
-        """Whether the slope's 95% CI excludes zero and ``|tilt| > threshold_deg``."""
+        """Whether the slope's 95% CI excludes zero and ``|tilt| > threshold_deg``.
+
+        Parameters
+        ----------
+        px_per_cm_x, px_per_cm_y : float
+            Image scale along columns and rows (px/cm).
+        threshold_deg : float
+            Smallest tilt worth correcting (degrees).
+
+        Returns
+        -------
+        bool
+            True when tilt correction should run.
+        """
         lo, hi = self.slope_ci
         return (lo > 0 or hi < 0) and abs(self.tilt_deg(px_per_cm_x, px_per_cm_y)) > threshold_deg
 
     @classmethod
     def horizontal(cls, y_px: float) -> "BaseLine":
-        """A horizontal base at row ``y_px``, as given by a scene's ``base_y_px``."""
+        """A horizontal base at row ``y_px``, as given by a scene's ``base_y_px``.
+
+        Parameters
+        ----------
+        y_px : float
+            Row of the plate's surface (px).
+
+        Returns
+        -------
+        BaseLine
+            Slope 0, ``source="scene"``.
+        """
         return cls(intercept_px=float(y_px))
 
 
@@ -114,6 +160,11 @@ def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected
     at_column : float, optional
         Column (px) at which ``stderr_px`` of the result holds (the apex column); default the
         middle of the points.
+
+    Returns
+    -------
+    BaseLine
+        The line (px), its slope interval and the row error ``stderr_px`` at ``at_column``.
 
     Raises
     ------
@@ -168,6 +219,11 @@ def line_stderr(columns: np.ndarray, residuals: np.ndarray, at_column: float) ->
         Columns of the points (px) and their residuals from the line (px).
     at_column : float
         Column (px).
+
+    Returns
+    -------
+    float
+        The standard error of the line's row there (px); NaN for fewer than 3 points.
     """
     c = np.asarray(columns, dtype=float)
     r = np.asarray(residuals, dtype=float)
@@ -237,6 +293,11 @@ def detect_base(
         Random source of RANSAC (fixed by default, so the result is reproducible).
     at_column : float, optional
         Column where the result's ``stderr_px`` holds (the apex); default the points' median.
+
+    Returns
+    -------
+    BaseLine
+        The detected line (``source="detected"``), in px.
 
     Raises
     ------
@@ -501,6 +562,11 @@ def combine_base_lines(lines: list[BaseLine], *, at_column: float) -> BaseLine:
         At least one.
     at_column : float
         Column (px) of the combined ``stderr_px`` (the apex).
+
+    Returns
+    -------
+    BaseLine
+        The combined line (px).
     """
     if not lines:
         raise InputError("combine_base_lines needs at least one base line")

@@ -20,7 +20,13 @@ BACKENDS = ("sequential", "loky", "dask")
 
 
 def available_cores() -> int:
-    """Cores this process may run on (its CPU affinity where the OS tells it)."""
+    """Cores this process may run on (its CPU affinity where the OS tells it).
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux
@@ -28,7 +34,13 @@ def available_cores() -> int:
 
 
 def available_memory() -> int | None:
-    """Bytes of memory available to new allocations (``MemAvailable``, and the cgroup limit), or None."""
+    """Bytes of memory available to new allocations (``MemAvailable``, and the cgroup limit), or None.
+
+    Returns
+    -------
+    int or None
+        Bytes, or None where the OS does not tell.
+    """
     avail: list[int] = []
     try:
         with open("/proc/meminfo", encoding="ascii") as fh:
@@ -55,6 +67,16 @@ _UNITS = {"": 1, "b": 1, "k": 1024, "kb": 1024, "m": 1024**2, "mb": 1024**2, "g"
 
 def parse_bytes(text: str) -> int:
     """``"8G"``, ``"500M"``, ``"123456"`` -> bytes (binary units).
+
+    Parameters
+    ----------
+    text : str
+        A number with an optional unit ``K``, ``M``, ``G``, ``T`` (``B``, ``iB`` suffixes allowed).
+
+    Returns
+    -------
+    int
+        Bytes (``1K = 1024``).
 
     Raises
     ------
@@ -84,6 +106,17 @@ def _human(n: float) -> str:
 def check_memory(need: int, *, what: str, limit: int | None = None, option: str = "--max-memory") -> None:
     """Refuse work that needs more memory than is available (or than *limit*), before allocating it.
 
+    Parameters
+    ----------
+    need : int
+        Estimated bytes the work needs.
+    what : str
+        The work, named in the message.
+    limit : int, optional
+        A user-given ceiling (bytes) that replaces the available memory.
+    option : str
+        The command-line option named in the message.
+
     Raises
     ------
     InputError
@@ -99,6 +132,15 @@ def check_memory(need: int, *, what: str, limit: int | None = None, option: str 
 
 def cap_jobs(jobs: int, tasks: int, *, cores: int | None = None) -> tuple[int, str]:
     """Worker processes worth starting: ``min(jobs, tasks, cores)`` (``jobs = -1``: all cores).
+
+    Parameters
+    ----------
+    jobs : int
+        Workers asked for (``-1``: one per core).
+    tasks : int
+        Independent tasks to run.
+    cores : int, optional
+        Cores to count with (default :func:`available_cores`).
 
     Returns
     -------
@@ -144,7 +186,13 @@ def die_with_parent() -> None:
 
 
 def loky_backend() -> Any:
-    """joblib's loky backend whose workers exit with their parent (:func:`die_with_parent`)."""
+    """joblib's loky backend whose workers exit with their parent (:func:`die_with_parent`).
+
+    Returns
+    -------
+    joblib.parallel.LokyBackend
+        For ``joblib.parallel_backend`` or ``Parallel(backend=...)``.
+    """
     from joblib.parallel import LokyBackend
 
     return LokyBackend(initializer=die_with_parent)
@@ -161,6 +209,11 @@ def dask_cluster(address: str | None = None, *, n_workers: int = -1) -> Iterator
         shut down on exit.
     n_workers : int
         Local workers (``-1``: one per core).
+
+    Yields
+    ------
+    distributed.Client
+        The connected client; closed (with the local cluster) on exit.
 
     Raises
     ------

@@ -33,14 +33,38 @@ __all__ = [
 
 
 def new_axes(*, figsize: tuple[float, float] = (6.0, 4.0)) -> Axes:
-    """A fresh axes on its own Agg figure."""
+    """A fresh axes on its own Agg figure (no pyplot state, nothing shown).
+
+    Parameters
+    ----------
+    figsize : (float, float)
+        Figure width and height (inches).
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes.
+    """
     fig = Figure(figsize=figsize, dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     return fig.add_subplot()
 
 
 def figure_png(ax: Axes, *, dpi: int = 100) -> bytes:
-    """The figure holding *ax* encoded as PNG bytes."""
+    """The figure holding *ax* encoded as PNG bytes.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        Any axes of the figure.
+    dpi : int
+        Resolution (dots per inch).
+
+    Returns
+    -------
+    bytes
+        The PNG file's content.
+    """
     import io
 
     buf = io.BytesIO()
@@ -68,6 +92,13 @@ def plot_frame_surface(
         Surface row (px, sub-pixel) per image column (px).
     valid : ndarray of bool, shape (n,), optional
         Columns flagged unreliable are drawn as crosses.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
     """
     ax = ax or new_axes(figsize=(7.0, 7.0 * image.shape[0] / max(image.shape[1], 1)))
     ax.imshow(image, cmap="gray" if image.ndim == 2 else None, interpolation="nearest")
@@ -97,6 +128,17 @@ def plot_profiles(
     ----------
     data : DataFrame
         A profile table (columns ``sample, time, side, h, x``), in *unit*.
+    unit : str
+        Length unit for the axis labels.
+    title : str, optional
+        Axes title.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
     """
     ax = ax or new_axes()
     groups = list(data.groupby(["sample", "time", "side"], sort=True))
@@ -127,6 +169,17 @@ def plot_deviation(
         Columns ``h, mean, std`` (and ``count``), in *unit*.
     fit_h, fit_delta : ndarray, optional
         The fitted curve δ(h) to draw as a line.
+    unit : str
+        Length unit for the axis labels.
+    label : str
+        Legend label of the data.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
     """
     ax = ax or new_axes()
     d = deviation.sort_values("h")
@@ -146,6 +199,15 @@ def plot_residuals(h: np.ndarray, residuals: np.ndarray, *, unit: str = "cm", ax
     ----------
     h, residuals : ndarray, shape (n,)
         Heights and x residuals (data − model), both in *unit*.
+    unit : str
+        Length unit for the axis labels.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
     """
     ax = ax or new_axes()
     ax.axvline(0.0, color="0.5", lw=0.8)
@@ -171,6 +233,15 @@ def plot_kink_density(
         Heights (lattice units) and kinks per unit height.
     r : float
         Sticking rate of the theory line.
+    rho0 : ndarray, shape (n,), optional
+        Blocked outermost particles per unit height, drawn too.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
     """
     ax = ax or new_axes()
     h = np.asarray(h, float)
@@ -202,6 +273,15 @@ def plot_work_precision(
     table : DataFrame
         Columns ``method``, ``time_s`` and an error column (when *error_column* is not
         given: the first column whose name contains ``err``, else ``ci95_width``).
+    error_column : str, optional
+        Name of the error column.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
     """
     ax = ax or new_axes()
     col = error_column or _error_column(table)
@@ -246,6 +326,15 @@ def plot_overlay_deviation(
     ----------
     curves : mapping of label to DataFrame
         Each with columns ``h, mean, std`` already normalised.
+    xlabel, ylabel : str
+        Axis labels.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
     """
     ax = ax or new_axes()
     for label, d in curves.items():
@@ -273,6 +362,17 @@ def plot_deviation_models(
         Columns ``h, mean, std``, in *unit*.
     curves : mapping of label to (h, delta)
         Each curve as two arrays of shape (n,), in *unit*.
+    unit : str
+        Length unit for the axis labels.
+    label : str
+        Legend label of the data.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
     """
     ax = plot_deviation(deviation, unit=unit, label=label, ax=ax)
     for name, (h, delta) in curves.items():
@@ -300,6 +400,15 @@ def plot_blocked_density(
         Kink density per unit height, drawn too.
     level : float, optional
         A reference level (the paper's saturation ρ0 ≈ 0.28), drawn as a dashed line.
+    label : str
+        Legend label of ``rho0``.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
     """
     ax = ax or new_axes()
     h = np.asarray(h, float)

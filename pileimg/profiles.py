@@ -72,7 +72,13 @@ class ProfileTable:
         return str(self.units.get("h", "unknown"))
 
     def groups(self) -> list[tuple[tuple[str, float, str], pd.DataFrame]]:
-        """The individual profiles, keyed by ``(sample, time, side)``, in sorted order."""
+        """The individual profiles, keyed by ``(sample, time, side)``, in sorted order.
+
+        Returns
+        -------
+        list of ((str, float, str), pandas.DataFrame)
+            Each profile's key and its rows.
+        """
         return [(cast("tuple[str, float, str]", tuple(k)), g) for k, g in self.data.groupby(list(_KEYS), sort=True, observed=True)]
 
     @property
@@ -81,7 +87,23 @@ class ProfileTable:
         return int(len(profile_groups(self.data).categories))  # not a 3-key groupby: 8 bytes a row, not 30
 
     def select(self, **criteria: Any) -> "ProfileTable":
-        """Rows whose columns equal the given values, e.g. ``select(side="right")``."""
+        """Rows whose columns equal the given values, e.g. ``select(side="right")``.
+
+        Parameters
+        ----------
+        **criteria
+            Column name (one of :data:`COLUMNS`) to the value its rows must equal.
+
+        Returns
+        -------
+        ProfileTable
+            The matching rows, with a copy of the metadata.
+
+        Raises
+        ------
+        InputError
+            An unknown column.
+        """
         mask = np.ones(len(self.data), dtype=bool)
         for col, value in criteria.items():
             if col not in COLUMNS:
@@ -123,8 +145,19 @@ def _key(col: pd.Series, *, normalise: bool = False) -> pd.Categorical:
 def validate_profile_frame(df: pd.DataFrame, *, where: str = "profile table") -> pd.DataFrame:
     """Check and normalise a profile DataFrame.
 
-    Returns a new frame with exactly :data:`COLUMNS` in order and canonical dtypes:
-    ``sample`` and ``side`` categorical (strings), ``time``, ``h`` and ``x`` float64.
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        At least the columns :data:`COLUMNS` (``h``, ``x`` in one length unit, ``time`` in s
+        or lattice steps).
+    where : str
+        Name of the table for error messages (e.g. the file name).
+
+    Returns
+    -------
+    pandas.DataFrame
+        A new frame with exactly :data:`COLUMNS` in order and canonical dtypes: ``sample``
+        and ``side`` categorical (strings), ``time``, ``h`` and ``x`` float64.
 
     Raises
     ------
@@ -188,6 +221,11 @@ def make_profile_table(
         Unit of ``time``.
     meta : mapping, optional
         Extra metadata stored with the table.
+
+    Returns
+    -------
+    ProfileTable
+        The validated table, ``meta["units"] = {"h": units, "x": units, "time": time_unit}``.
     """
     h = np.asarray(h, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -211,7 +249,15 @@ def make_profile_table(
 def profile_labels(df: pd.DataFrame) -> np.ndarray:
     """The label ``"sample/time/side"`` of each row's profile (as :func:`pileimg.fit.fit_profiles` names them).
 
-    An object array of str, shape ``(len(df),)``, of :func:`profile_groups` (which takes the same *df*).
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        A profile table's data.
+
+    Returns
+    -------
+    ndarray of object, shape (len(df),)
+        The labels (str), from :func:`profile_groups`.
     """
     return np.asarray(profile_groups(df), dtype=object)
 
@@ -266,5 +312,16 @@ def _codes(col: pd.Series) -> tuple[np.ndarray, Any]:
 
 
 def time_label(t: float) -> str:
-    """Shortest exact label of a time (``100``, ``0.25``, ``1234567``): distinct times never collide."""
+    """Shortest exact label of a time (``100``, ``0.25``, ``1234567``): distinct times never collide.
+
+    Parameters
+    ----------
+    t : float
+        A time (s, or lattice steps).
+
+    Returns
+    -------
+    str
+        ``repr(float(t))`` without a trailing ``.0``.
+    """
     return repr(float(t)).removesuffix(".0")

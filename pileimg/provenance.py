@@ -28,7 +28,18 @@ _LIBRARIES = ("numpy", "scipy", "pandas", "numba", "opencv-python-headless", "sc
 
 
 def git_sha(path: str | os.PathLike[str] | None = None) -> str:
-    """SHA of HEAD of the git checkout holding *path* (default: this package), or ``"unknown"``."""
+    """SHA of HEAD of the git checkout holding *path* (default: this package), or ``"unknown"``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike, optional
+        A directory inside the checkout.
+
+    Returns
+    -------
+    str
+        The 40-hex-digit SHA, or ``"unknown"`` outside a checkout or without git.
+    """
     where = Path(path) if path is not None else Path(__file__).resolve().parent
     try:
         out = subprocess.run(
@@ -41,7 +52,13 @@ def git_sha(path: str | os.PathLike[str] | None = None) -> str:
 
 
 def library_versions() -> dict[str, str]:
-    """Installed versions of the scientific libraries a run depends on."""
+    """Installed versions of the scientific libraries a run depends on.
+
+    Returns
+    -------
+    dict of str to str
+        Python, pileimg and each library (``"not installed"`` where absent).
+    """
     versions = {"python": sys.version.split()[0], "pileimg": _own_version()}
     for name in _LIBRARIES:
         try:
@@ -65,7 +82,18 @@ class Timer:
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
-        """Time the enclosed block and add it to ``timings[name]``."""
+        """Time the enclosed block and add it to ``timings[name]``.
+
+        Parameters
+        ----------
+        name : str
+            Stage name; repeated stages add up.
+
+        Yields
+        ------
+        None
+            Control to the timed block.
+        """
         t0 = time.perf_counter()
         try:
             yield
@@ -85,6 +113,14 @@ class RunRecord:
         All parameters, JSON-serialisable.
     seed : int or None
         The root seed, if the run is random.
+    stages_run, stages_skipped : list of dict
+        ``{"stage", "why"}`` entries, filled by :meth:`ran` and :meth:`skipped`.
+    timer : Timer
+        Stage timings (s).
+    extra : dict
+        Further top-level entries of ``run.json`` (counters, outputs ...).
+    started : str
+        Start time, ISO 8601 in UTC (default: now).
     """
 
     command: str
@@ -97,15 +133,39 @@ class RunRecord:
     started: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
 
     def ran(self, stage: str, why: str) -> None:
-        """Record that *stage* ran, and why the scene or options called for it."""
+        """Record that *stage* ran, and why the scene or options called for it.
+
+        Parameters
+        ----------
+        stage : str
+            Stage name (e.g. ``"deinterlace"``).
+        why : str
+            The reason, for the log and ``run.json``.
+        """
         self.stages_run.append({"stage": stage, "why": why})
 
     def skipped(self, stage: str, why: str) -> None:
-        """Record that *stage* was left out, and why."""
+        """Record that *stage* was left out, and why.
+
+        Parameters
+        ----------
+        stage : str
+            Stage name.
+        why : str
+            Why the scene or options did not need it.
+        """
         self.stages_skipped.append({"stage": stage, "why": why})
 
     def to_dict(self) -> dict[str, Any]:
-        """The record as a JSON-ready dict."""
+        """The record as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+            ``command``, ``version``, ``git_sha``, ``versions``, ``platform``, ``started``,
+            ``finished``, ``parameters``, ``seed``, ``stages_run``, ``stages_skipped``,
+            ``timings_s`` and the ``extra`` entries.
+        """
         return {
             "command": self.command,
             "version": _own_version(),
@@ -123,5 +183,18 @@ class RunRecord:
         }
 
     def write(self, out_dir: str | os.PathLike[str], name: str = "run.json") -> Path:
-        """Write the record to ``out_dir/name`` atomically and return the path."""
+        """Write the record to ``out_dir/name`` atomically.
+
+        Parameters
+        ----------
+        out_dir : str or os.PathLike
+            The run's output directory.
+        name : str
+            File name.
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+        """
         return write_json_atomic(Path(out_dir) / name, self.to_dict())

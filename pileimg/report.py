@@ -80,6 +80,19 @@ def params_table(fit: Mapping[str, Any], *, per_profile: bool = True) -> pd.Data
     stderr, ci95 low, ci95 high.
 
     With ``per_profile=False`` the per-profile entries (``h_m[label]``) are left out.
+
+    Parameters
+    ----------
+    fit : mapping
+        A fit JSON (``FitResult.summary()``, ``fit.json``).
+    per_profile : bool
+        Keep the per-profile ``h_m[label]`` rows.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``parameter``, ``value ± total`` (text with unit), ``value``, ``stderr``,
+        ``ci95 low``, ``ci95 high`` (the parameter's unit).
     """
     from pileimg.fit.rounding import format_measurement
 
@@ -104,7 +117,18 @@ def params_table(fit: Mapping[str, Any], *, per_profile: bool = True) -> pd.Data
 def budget_table(fit: Mapping[str, Any]) -> pd.DataFrame:
     """The error budget of a fit JSON: one row per budgeted parameter, one column per component
     (standard uncertainties, the parameter's unit), then the total and the largest item. Empty when
-    the fit has no budget."""
+    the fit has no budget.
+
+    Parameters
+    ----------
+    fit : mapping
+        A fit JSON (``FitResult.summary()``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``parameter``, one per budget component, ``total``, ``covariance only``, ``largest``.
+    """
     rows = []
     for name, p in (fit.get("params") or {}).items():
         b = p.get("budget") if isinstance(p, Mapping) else None
@@ -137,7 +161,20 @@ def _verdict_sentence(fit: Mapping[str, Any]) -> str:
 
 def summary_box(fit: Mapping[str, Any], *, title: str = "Result") -> str:
     """The answer first: verdict, each main parameter as value +/- total uncertainty with its unit
-    (rounded to two significant digits of the error), the largest budget item, and the flags."""
+    (rounded to two significant digits of the error), the largest budget item, and the flags.
+
+    Parameters
+    ----------
+    fit : mapping
+        A fit JSON (``FitResult.summary()``).
+    title : str
+        Heading of the box (escaped).
+
+    Returns
+    -------
+    str
+        An HTML fragment (``<div class="summary">``).
+    """
     from pileimg.fit.rounding import format_measurement
 
     units = fit.get("units") or {}
@@ -166,7 +203,18 @@ def summary_box(fit: Mapping[str, Any], *, title: str = "Result") -> str:
 
 
 def dry_wet_pairs(runs: Sequence[RunOutputs]) -> list[tuple[RunOutputs, RunOutputs]]:
-    """Pairs of runs of one input (same ``parameters.input``) whose main fits are dry and wet."""
+    """Pairs of runs of one input (same ``parameters.input``) whose main fits are dry and wet.
+
+    Parameters
+    ----------
+    runs : sequence of RunOutputs
+        Loaded run directories.
+
+    Returns
+    -------
+    list of (RunOutputs, RunOutputs)
+        ``(dry run, wet run)`` pairs, in the order of the inputs.
+    """
     by_input: dict[str, dict[str, RunOutputs]] = {}
     for r in runs:
         main = _main_fit(r)
@@ -227,6 +275,12 @@ def fit_deviation_curve(fit: Mapping[str, Any], h: np.ndarray, *, h_m: float) ->
         Heights, in the fit's length unit; must be > 0.
     h_m : float
         The heap height the deviation was computed with.
+
+    Returns
+    -------
+    ndarray, shape (n,), or None
+        The model's δ(h) (fit's length unit); None when the fit lacks ``gamma`` or ``l_e``
+        or ``h_m <= 0``.
     """
     gamma, l_e = _param(fit, "gamma"), _param(fit, "l_e")
     if gamma is None or l_e is None or h_m <= 0:
@@ -424,6 +478,11 @@ def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: s
         Loaded run directories, shown in order.
     title : str
         Page title (escaped).
+
+    Returns
+    -------
+    str
+        The HTML document, figures embedded as data URIs (opens offline).
     """
     from pileimg import __version__
 

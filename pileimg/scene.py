@@ -53,6 +53,33 @@ class SceneSection:
     (frames/s) None: the container's. ``px_per_cm_rel_uncertainty`` is the relative 1-sigma
     uncertainty of the px/cm calibration (both axes), 0 by default; read it as
     ``Scene.scene.px_per_cm_rel_uncertainty``.
+
+    Parameters
+    ----------
+    heap_brightness : {"brighter", "darker"}
+        The pile against the background.
+    px_per_cm : float, optional
+        Scale for square pixels (px/cm); or give both of
+    px_per_cm_x, px_per_cm_y : float, optional
+        Scales along columns and rows (px/cm).
+    base_y_px : float, optional
+        Row of the plate's surface (px); detected when absent.
+    roi : (int, int, int, int), optional
+        ``x0, y0, x1, y1`` of the region analysed (px).
+    background : str, optional
+        Image of the empty cell, relative to the scene file; background correction runs only with it.
+    interlaced : bool, optional
+        Whether the frames are interlaced.
+    field_order : {"top", "bottom"}, optional
+        Field first in time.
+    frame_rate : float, optional
+        Frames per second.
+    px_per_cm_rel_uncertainty : float
+        Relative 1-sigma uncertainty of the px/cm calibration.
+    sides : tuple of {"left", "right"}, optional
+        Sides to process (default the right one).
+    notes : str
+        Free text recorded in ``run.json``.
     """
 
     heap_brightness: str
@@ -107,7 +134,13 @@ class SceneSection:
 
 @dataclass(frozen=True)
 class MaterialSection:
-    """The ``[material]`` table."""
+    """The ``[material]`` table.
+
+    Parameters
+    ----------
+    grain_size_cm : float, optional
+        Grain diameter (cm), > 0.
+    """
 
     grain_size_cm: float | None = None
 
@@ -178,7 +211,14 @@ class Scene:
         return None if g is None else g * self.px_per_cm_x
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (for ``run.json``): only the keys the file set, plus derived scales."""
+        """JSON-ready form (for ``run.json``): only the keys the file set, plus derived scales.
+
+        Returns
+        -------
+        dict
+            The ``[scene]`` keys set, ``px_per_cm_x_effective``, ``px_per_cm_y_effective``
+            (px/cm), ``sides_effective``, and ``grain_size_cm`` and ``base_dir`` when known.
+        """
         out: dict[str, Any] = {
             k: (list(v) if isinstance(v, tuple) else v)
             for k, v in vars(self.scene).items()
@@ -197,6 +237,19 @@ class Scene:
 def scene_from_mapping(values: Mapping[str, Any], *, base_dir: str | os.PathLike[str] | None = None,
                        where: str = "scene") -> Scene:
     """Build a :class:`Scene` from a parsed TOML mapping.
+
+    Parameters
+    ----------
+    values : mapping
+        The tables ``scene`` (required) and ``material``.
+    base_dir : str or os.PathLike, optional
+        Folder that relative paths (``background``) resolve against.
+    where : str
+        Name of the source for error messages (the file name).
+
+    Returns
+    -------
+    Scene
 
     Raises
     ------
@@ -220,6 +273,21 @@ def scene_from_mapping(values: Mapping[str, Any], *, base_dir: str | os.PathLike
 
 
 def load_scene(path: str | os.PathLike[str]) -> Scene:
-    """Read and validate a scene TOML file; relative paths in it resolve against its folder."""
+    """Read and validate a scene TOML file; relative paths in it resolve against its folder.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The scene file.
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    ConfigError
+        A missing or malformed file, an unknown key (named) or a bad value.
+    """
     p = Path(path)
     return scene_from_mapping(read_toml(p), base_dir=p.resolve().parent, where=str(p))

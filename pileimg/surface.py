@@ -380,6 +380,15 @@ def segment_heap(
 def coarse_surface(mask: np.ndarray, scale: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """First heap row per column of a coarse mask, mapped to full-resolution rows.
 
+    Parameters
+    ----------
+    mask : ndarray of bool, shape (H // scale, W // scale)
+        Heap mask of the downscaled frame (:func:`segment_heap`).
+    scale : int
+        Downscaling factor of the mask (full-resolution px per coarse cell).
+    width : int
+        Width ``W`` of the full-resolution frame (px).
+
     Returns
     -------
     y0 : ndarray, shape (width,)

@@ -228,16 +228,55 @@ class HeapScene:
         return self.background_level + sign * self.contrast
 
     def x_of_h(self, h_cm: ArrayLike, *, shift_px: float = 0.0) -> NDArray[np.float64]:
-        """True side profile ``x(h)`` (cm from the apex axis) at heights ``h_cm`` > 0 for a given shift (px)."""
+        """True side profile ``x(h)`` at heights ``h_cm`` > 0 for a given shift.
+
+        Parameters
+        ----------
+        h_cm : array_like
+            Heights above the base (cm), ``> 0``, any shape.
+        shift_px : float
+            Outward shift of the sides (px along the base).
+
+        Returns
+        -------
+        ndarray
+            Distances from the apex axis (cm), shape of ``h_cm``.
+        """
         return self.tail.x_of_h(h_cm) + shift_px / self.px_per_cm_x
 
     def apex_height_cm(self, *, shift_px: float = 0.0) -> float:
-        """Height of the apex above the base (cm) for a given shift (px)."""
+        """Height of the apex above the base for a given shift.
+
+        Parameters
+        ----------
+        shift_px : float
+            Outward shift of the sides (px along the base).
+
+        Returns
+        -------
+        float
+            The apex height (cm): the ``h_m`` of the shifted profile in eq. (3) / (6).
+        """
         return float(self.tail.h_of_x(np.array([-shift_px / self.px_per_cm_x]))[0])
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> HeapScene:
-        """Inverse of :meth:`to_dict` (lists become tuples); unknown keys are an InputError."""
+        """Inverse of :meth:`to_dict` (lists become tuples).
+
+        Parameters
+        ----------
+        values : dict
+            Options by field name.
+
+        Returns
+        -------
+        HeapScene
+
+        Raises
+        ------
+        InputError
+            An unknown key (named) or a bad value.
+        """
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - names)
         if unknown:
@@ -249,7 +288,13 @@ class HeapScene:
         return cls(**kw)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict of all options."""
+        """JSON-ready dict of all options.
+
+        Returns
+        -------
+        dict
+            Field name to value (tuples as lists).
+        """
         d = asdict(self)
         d["illumination_gradient"] = list(self.illumination_gradient)
         if self.cell_x_px is not None:
@@ -292,7 +337,14 @@ class FrameTruth:
     fields: tuple[FrameTruth, FrameTruth] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready summary (scalars; arrays as lists with NaN as None)."""
+        """JSON-ready summary (scalars; arrays as lists with NaN as None).
+
+        Returns
+        -------
+        dict
+            ``apex_x_px``, ``apex_y_px``, ``base_y_px``, ``shift_px``, ``tilt_deg`` (px, degrees)
+            and, for an interlaced frame, the fields' summaries.
+        """
         d: dict[str, Any] = {
             "apex_x_px": self.apex_x_px, "apex_y_px": self.apex_y_px, "base_y_px": self.base_y_px,
             "shift_px": self.shift_px, "tilt_deg": self.tilt_deg,
@@ -309,6 +361,7 @@ def surface_rows(scene: HeapScene, x_px: ArrayLike, *, shift_px: float = 0.0) ->
     Parameters
     ----------
     scene : HeapScene
+        The rendering options (heap lengths in cm, image geometry in px).
     x_px : array_like
         Horizontal positions (px, any shape).
     shift_px : float
@@ -400,7 +453,20 @@ def _column_box(width: int, a: float, b: float) -> NDArray[np.float32]:
 
 
 def frame_truth(scene: HeapScene, shift_px: float = 0.0) -> FrameTruth:
-    """Ground truth of a (non-interlaced) frame at *shift_px* without rendering it (see the module notes)."""
+    """Ground truth of a (non-interlaced) frame at *shift_px* without rendering it (see the module notes).
+
+    Parameters
+    ----------
+    scene : HeapScene
+        The rendering options.
+    shift_px : float
+        Outward shift of the sides (px along the base).
+
+    Returns
+    -------
+    FrameTruth
+        True surface row per column (px) and the apex and base positions.
+    """
     xs = _subcolumns(scene.width, _TRUTH_SAMPLES)
     ys, yb = surface_rows(scene, xs, shift_px=shift_px)
     y_true = ys.mean(axis=1)
@@ -533,6 +599,7 @@ def render_frame(
     Parameters
     ----------
     scene : HeapScene
+        The rendering options (heap lengths in cm, image geometry in px).
     shift_px : float
         Outward shift of both sides (px), of field 0 for interlaced scenes.
     rng : numpy.random.Generator, optional
@@ -605,6 +672,7 @@ def render_sequence(
     Parameters
     ----------
     scene : HeapScene
+        The rendering options (heap lengths in cm, image geometry in px).
     shifts_px : array_like, shape (n,) or (n, 2)
         Shift of each frame (px); for interlaced scenes either (top, bottom)
         pairs, or one value per frame with the bottom field half-way to the
@@ -660,6 +728,7 @@ def write_scene(
     Parameters
     ----------
     scene : HeapScene
+        The rendering options (heap lengths in cm, image geometry in px).
     shifts_px : array_like
         As in :func:`render_sequence`.
     out : str or path
@@ -751,6 +820,7 @@ def scene_from_spec(spec: Mapping[str, Any]) -> tuple[HeapScene, NDArray[np.floa
     Returns
     -------
     scene : HeapScene
+        The rendering options (heap lengths in cm, image geometry in px).
     shifts_px : ndarray, shape (n_frames,)
         Outward shift of the sides per frame (px).
     extra : dict
@@ -787,6 +857,7 @@ class RenderedScene:
     entropy : list of int
         ``(entropy, spawn_key)`` of the root SeedSequence, enough to render it again.
     scene : HeapScene
+        The rendering options (heap lengths in cm, image geometry in px).
     shifts_px : ndarray, shape (n,)
     images : list of ndarray, shape (H, W), uint8
     truths : list of FrameTruth
@@ -806,6 +877,11 @@ class RenderedScene:
         ``base_y_px`` is the true plate row plus the spec's ``base_offset_px``; it is left out
         for a tilted scene (a horizontal base would be wrong: the pipeline detects it).
         ``roi`` keeps the glass walls out when the scene has them.
+
+        Returns
+        -------
+        dict
+            ``{"scene": {...}}`` and, with a grain size, ``{"material": {"grain_size_cm": ...}}``.
         """
         sc = self.scene
         section: dict[str, Any] = {"heap_brightness": sc.heap_brightness,
@@ -825,7 +901,14 @@ class RenderedScene:
         return out
 
     def truth(self) -> dict[str, Any]:
-        """JSON-ready truth: model parameters, the spec, the seed and per-frame geometry."""
+        """JSON-ready truth: model parameters, the spec, the seed and per-frame geometry.
+
+        Returns
+        -------
+        dict
+            ``model``, ``gamma``, ``l_e_cm``, ``c_per_cm``, ``grain_size_cm``, ``spec``, ``seed``,
+            ``entropy`` and ``frames`` (per frame: ``index``, ``h_m_cm`` and :meth:`FrameTruth.to_dict`).
+        """
         sc = self.scene
         return {
             "model": sc.model, "gamma": sc.gamma, "l_e_cm": sc.l_e_cm, "c_per_cm": sc.c_per_cm,
@@ -873,11 +956,17 @@ def render_heaps(spec: Mapping[str, Any], n: int, *, seed: int = 0) -> list[Rend
     Parameters
     ----------
     spec : mapping
+        A scene spec: :class:`HeapScene` options plus :data:`SPEC_KEYS` (see :func:`render_spec`).
     n : int
         Number of heaps.
     seed : int
         Root seed; heap ``i`` renders from ``SeedSequence(seed).spawn(n)[i]``, so heap ``i``
         is the same whatever ``n``.
+
+    Returns
+    -------
+    list of RenderedScene
+        The ``n`` heaps, in order.
     """
     if n < 1:
         raise InputError(f"render_heaps: n must be >= 1, got {n}")

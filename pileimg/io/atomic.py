@@ -23,6 +23,17 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path in the target's directory; rename it onto *path* on success.
 
     A crash mid-write leaves the previous file (if any) intact, never a half-written one.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to (re)write; its directory is created when missing.
+
+    Yields
+    ------
+    pathlib.Path
+        The temporary file to write (renamed onto *path* when the block exits without error,
+        removed otherwise).
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -43,7 +54,18 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
 
 
 def is_stale_temp(path: str | os.PathLike[str]) -> bool:
-    """Whether *path* is a temporary of :func:`atomic_path` whose writer process no longer runs."""
+    """Whether *path* is a temporary of :func:`atomic_path` whose writer process no longer runs.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A file name to test.
+
+    Returns
+    -------
+    bool
+        True for a left-over temporary of a dead process (safe to delete).
+    """
     m = _TMP.match(Path(path).name)
     if m is None:
         return False
@@ -66,19 +88,58 @@ def _umask() -> int:
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write *data* to *path* atomically and return the path."""
+    """Write *data* to *path* atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target file.
+    data : bytes
+        The content.
+
+    Returns
+    -------
+    pathlib.Path
+        *path*.
+    """
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
     return Path(path)
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
-    """Write UTF-8 *text* to *path* atomically and return the path."""
+    """Write UTF-8 *text* to *path* atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target file.
+    text : str
+        The content.
+
+    Returns
+    -------
+    pathlib.Path
+        *path*.
+    """
     return write_bytes_atomic(path, text.encode("utf-8"))
 
 
 def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
-    """Write *obj* as indented JSON (NaN/inf refused) atomically and return the path."""
+    """Write *obj* as indented JSON (NaN/inf refused) atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target file.
+    obj : object
+        JSON-serialisable data; numpy scalars and arrays and paths are converted.
+
+    Returns
+    -------
+    pathlib.Path
+        *path*.
+    """
     return write_text_atomic(path, json.dumps(obj, indent=2, allow_nan=False, default=_jsonable) + "\n")
 
 

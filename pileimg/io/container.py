@@ -109,7 +109,13 @@ class ContainerInfo:
         return n / d
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (for ``run.json``)."""
+        """JSON-ready form (for ``run.json``).
+
+        Returns
+        -------
+        dict
+            Every field by name (the aspect ratio as a list).
+        """
         d = asdict(self)
         d["sample_aspect_ratio"] = None if self.sample_aspect_ratio is None else list(self.sample_aspect_ratio)
         d["interlaced"] = self.interlaced
@@ -227,6 +233,15 @@ def sar_mismatch(px_per_cm_x: float, px_per_cm_y: float, sar: float, *, rel_tol:
 
     Pixels ``sar`` times wider than tall hold ``1 / sar`` times fewer columns per cm than rows:
     the scene should have ``px_per_cm_y / px_per_cm_x == sar``.
+
+    Parameters
+    ----------
+    px_per_cm_x, px_per_cm_y : float
+        The scene's scales along columns and rows (px/cm).
+    sar : float
+        The container's sample aspect ratio (pixel width / height).
+    rel_tol : float
+        Relative disagreement tolerated.
 
     Returns
     -------

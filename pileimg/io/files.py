@@ -35,6 +35,11 @@ def input_fingerprint(path: str | os.PathLike[str]) -> dict[str, Any]:
 
     A checkpoint stores it so that ``--resume`` refuses an input that changed under the same name.
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        An input file or directory.
+
     Returns
     -------
     dict
@@ -56,7 +61,20 @@ def input_fingerprint(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def save_npz(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> Path:
-    """Write *arrays* to a compressed ``.npz`` atomically and return the path."""
+    """Write *arrays* to a compressed ``.npz`` atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target file.
+    arrays : mapping of str to ndarray
+        Arrays by name.
+
+    Returns
+    -------
+    pathlib.Path
+        *path*.
+    """
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             # dict[str, Any]: numpy's stub also lists the keyword allow_pickle (a bool) among the **kwds
@@ -67,6 +85,18 @@ def save_npz(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> 
 
 def load_npz(path: str | os.PathLike[str], *, what: str = "array file") -> dict[str, np.ndarray]:
     """Every array of an ``.npz`` file (no pickles).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``.npz`` file.
+    what : str
+        What the file should be, for the error message.
+
+    Returns
+    -------
+    dict of str to ndarray
+        The arrays by name, loaded into memory.
 
     Raises
     ------
@@ -87,7 +117,23 @@ def load_npz(path: str | os.PathLike[str], *, what: str = "array file") -> dict[
 
 
 def read_text(path: str | os.PathLike[str]) -> str:
-    """A UTF-8 text file's content; a missing or binary file is an :class:`InputError`."""
+    """A UTF-8 text file's content.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    str
+        Its text.
+
+    Raises
+    ------
+    InputError
+        A missing or non-UTF-8 file.
+    """
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such file")
@@ -98,7 +144,23 @@ def read_text(path: str | os.PathLike[str]) -> str:
 
 
 def read_toml(path: str | os.PathLike[str]) -> dict:
-    """Parse a TOML file; a missing or malformed file is a :class:`ConfigError`."""
+    """Parse a TOML file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    dict
+        The parsed tables.
+
+    Raises
+    ------
+    ConfigError
+        A missing, unreadable or malformed file.
+    """
     p = Path(path)
     try:
         with p.open("rb") as fh:

@@ -116,6 +116,11 @@ def field_row_to_frame_row(y: float | np.ndarray, field: int) -> float | np.ndar
         Row in the half-height field (px, sub-pixel allowed).
     field : int
         0 (top field) or 1 (bottom field).
+
+    Returns
+    -------
+    float or ndarray
+        Row in the full frame (px), shape of ``y``.
     """
     if field not in (0, 1):
         raise InputError(f"field must be 0 or 1, got {field!r}")
@@ -487,7 +492,25 @@ def read_frames(
     fields: bool = False,
     gray: bool = True,
 ) -> FrameReader:
-    """Open *source* for reading frames; see :class:`FrameReader` (same parameters)."""
+    """Open *source* for reading frames; see :class:`FrameReader` (same parameters).
+
+    Parameters
+    ----------
+    source : str or os.PathLike
+        A video file, a single image, a multi-page TIFF or a directory of images.
+    start, stop, step : int
+        Frames selected as ``range(start, stop, step)`` over frame indices (``stop=None``: to
+        the end).
+    fields : bool
+        Split each frame into its top then bottom field, each half height (px_per_cm_y / 2).
+    gray : bool
+        Grey (H, W) uint8 frames; else RGB (H, W, 3).
+
+    Returns
+    -------
+    FrameReader
+        A re-iterable reader of :class:`Frame` (decodes again on each ``iter()``).
+    """
     return FrameReader(source, start=start, stop=stop, step=step, fields=fields, gray=gray)
 
 
