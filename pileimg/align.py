@@ -114,6 +114,22 @@ def align_profiles(
     ------
     InputError
         No profiles, a bad reference, or the reference without enough points.
+
+    Examples
+    --------
+    Three frames of a heap growing in steady state: the same profile moved outwards by
+    0.25 cm and 0.6 cm.
+
+    >>> import numpy as np
+    >>> from pileimg.align import align_profiles
+    >>> from pileimg.models import DryTail
+    >>> h = np.linspace(0.1, 4.0, 80)                          # cm
+    >>> x = DryTail(gamma=0.98, l_e=0.15, h_m=5.0).x_of_h(h)    # cm
+    >>> al = align_profiles([(h, x), (h, x + 0.25), (h, x + 0.6)])
+    >>> [round(float(s), 6) for s in al.shift]                 # cm, relative to profile 0
+    [0.0, 0.25, 0.6]
+    >>> al.h_range                                             # the straight part used (cm)
+    (1.2, 3.4)
     """
     k_all = len(profiles)
     if k_all == 0:

@@ -1085,6 +1085,23 @@ def extract_surface(
     ------
     InputError
         Bad image, ROI outside the frame, unknown method, or no heap found.
+
+    Examples
+    --------
+    A noise-free rendered frame of a dry polenta heap at 40 px/cm, whose true surface row of
+    every column is known:
+
+    >>> import numpy as np
+    >>> from pileimg.surface import extract_surface
+    >>> from pileimg.synthetic import HeapScene, render_frame
+    >>> scene = HeapScene(gamma=0.98, l_e_cm=0.15, h_m_cm=3.0, px_per_cm_x=40.0, px_per_cm_y=40.0,
+    ...                   width=320, height=200)
+    >>> image, truth = render_frame(scene)          # uint8, shape (200, 320)
+    >>> surf = extract_surface(image, heap_brighter=True, base_y=truth.base_y_px)
+    >>> ok = surf.valid & np.isfinite(truth.y_true_px[surf.columns])
+    >>> err = np.abs(surf.y[ok] - truth.y_true_px[surf.columns][ok])   # px
+    >>> int(ok.sum()), bool(np.median(err) < 0.05), bool(err.max() < 0.5)
+    (284, True, True)
     """
     if method not in SUBPIXEL_METHODS:
         raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
