@@ -29,7 +29,7 @@ extensions = [
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 templates_path = ["_templates"]
-exclude_patterns = ["_build", "api/generated/*.md"]
+exclude_patterns = ["_build"]
 root_doc = "index"
 
 # Every docstring reference must resolve: nitpicky turns an unresolved one into a warning
@@ -130,6 +130,15 @@ def _waive(app, domain, node):
     return True if node.get("refdoc") in WAIVED_REFERENCE_PAGES else None
 
 
+def _drop_type_docstring(app, what, name, obj, options, lines):
+    """A constant without a ``#:`` comment would show its type's docstring ("int([x]) -> integer")."""
+    doc = type(obj).__doc__
+    if what in ("data", "attribute") and doc:
+        if [ln.strip() for ln in lines if ln.strip()] == [ln.strip() for ln in doc.splitlines() if ln.strip()]:
+            lines.clear()
+
+
 def setup(app):
+    app.connect("autodoc-process-docstring", _drop_type_docstring, priority=100)  # before numpydoc
     app.connect("missing-reference", _resolve_reexport)
     app.connect("warn-missing-reference", _waive)

@@ -90,7 +90,7 @@ def r_from_l_e(l_e: float, grain_size: float = 1.0) -> float:
 
 
 def c_prime_from_c(c: float, *, gamma: float, eta: float, grain_size: float = 1.0) -> float:
-    """c' = 2 c / (gamma l eta), from ``c = gamma l c' eta / 2`` (paper, eq. (6)).
+    """c' = 2 c / (gamma l eta), from ``c = gamma l c' eta / 2`` (the paper's equation 6).
 
     Parameters
     ----------
@@ -112,7 +112,7 @@ def c_prime_from_c(c: float, *, gamma: float, eta: float, grain_size: float = 1.
 
 
 def c_from_c_prime(c_prime: float, *, gamma: float, eta: float, grain_size: float = 1.0) -> float:
-    """c = gamma l c' eta / 2 (paper, eq. (6) in its general form).
+    """c = gamma l c' eta / 2 (the paper's equation 6 in its general form).
 
     Parameters
     ----------
@@ -357,7 +357,7 @@ def _check(name: str, value: float, *, positive: bool = False, nonneg: bool = Fa
 
 @dataclass(frozen=True)
 class WetTail:
-    """Wet tail, eq. (6): ``x = (h_m - h)/gamma (1 - c (h + h_m)) + l_e ln(h_m/h)``.
+    """Wet tail, equation (6): ``x = (h_m - h)/gamma (1 - c (h + h_m)) + l_e ln(h_m/h)``.
 
     Parameters
     ----------
@@ -567,7 +567,7 @@ class WetTail:
 
 @dataclass(frozen=True)
 class DryTail(WetTail):
-    """Dry tail, eq. (3): ``x = (h_m - h)/gamma + l_e ln(h_m/h)``.
+    """Dry tail, equation (3): ``x = (h_m - h)/gamma + l_e ln(h_m/h)``.
 
     Parameters
     ----------

@@ -16,6 +16,7 @@ from pileimg.errors import InputError
 
 __all__ = ["BACKENDS", "available_cores", "available_memory", "check_memory", "parse_bytes", "cap_jobs", "die_with_parent", "loky_backend", "dask_cluster"]
 
+#: Parallel back-ends of batches and ensembles.
 BACKENDS = ("sequential", "loky", "dask")
 
 

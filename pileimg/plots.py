@@ -354,7 +354,7 @@ def plot_deviation_models(
     label: str = "simulated",
     ax: Axes | None = None,
 ) -> Axes:
-    """δ(h) with error bars and several model curves (e.g. eq. (6) at the paper's and the fitted constants).
+    """δ(h) with error bars and several model curves (for example equation 6 at the paper's and the fitted constants).
 
     Parameters
     ----------

@@ -31,7 +31,9 @@ from pileimg.errors import InputError
 
 __all__ = ["COLUMNS", "SIDES", "ProfileTable", "make_profile_table", "profile_groups", "profile_labels", "time_label", "validate_profile_frame"]
 
+#: Columns of a profile table, in order.
 COLUMNS: tuple[str, ...] = ("sample", "time", "side", "h", "x")
+#: Values of the ``side`` column.
 SIDES: tuple[str, ...] = ("left", "right")
 _KEYS: tuple[str, ...] = ("sample", "time", "side")
 

@@ -265,7 +265,7 @@ def _param(fit: Mapping[str, Any], name: str) -> float | None:
 
 
 def fit_deviation_curve(fit: Mapping[str, Any], h: np.ndarray, *, h_m: float) -> np.ndarray | None:
-    """δ(h) = x(h) − (h_m − h)/γ of a fitted model (eq. 3 or 6) on heights *h*, or ``None``.
+    """δ(h) = x(h) − (h_m − h)/γ of a fitted model (equation 3 or 6) on heights *h*, or ``None``.
 
     Parameters
     ----------
@@ -512,7 +512,7 @@ def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: s
 
 
 def simulation_curves(r: RunOutputs) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], float | None]:
-    """δ(h) of eq. (3) (and eq. (6) for η > 0) at the paper's constants and at the run's fitted ones.
+    """δ(h) of equation 3 (and 6 for η > 0) at the paper's constants and at the run's fitted ones.
 
     Parameters
     ----------

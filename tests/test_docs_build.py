@@ -47,6 +47,27 @@ def test_docs_build_without_warnings(tmp_path: Path) -> None:
     assert {"pileimg.fit.api", "pileimg.io.frames", "sim.params"} <= generated
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_docs_build_fails_on_a_broken_reference(tmp_path: Path) -> None:
+    """The same configuration (docs/conf.py) on a one-page project: a public re-exported name
+    resolves, a name that does not exist is an error."""
+    pytest.importorskip("sphinx")
+    pytest.importorskip("numpydoc")
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "conf.py").write_text(f"import runpy\nglobals().update(runpy.run_path({str(DOCS / 'conf.py')!r}))\n")
+    (src / "index.rst").write_text(
+        "Check\n=====\n\n.. autoexception:: pileimg.fit.result.FitWarning\n\n"
+        "Re-exported, resolves: :class:`pileimg.fit.FitWarning`.\n\n"
+        "Missing: :func:`pileimg.fit.no_such_function`.\n"
+    )
+    proc = _sphinx_build(src, tmp_path / "out")
+    warnings = [line for line in proc.stderr.splitlines() if "WARNING" in line or "ERROR" in line]
+    assert proc.returncode != 0
+    assert len(warnings) == 1 and "no_such_function" in warnings[0], proc.stderr[-3000:]
+
+
 def _public_modules() -> set[str]:
     names = set()
     for pkg in ("pileimg", "sim"):

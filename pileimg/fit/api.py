@@ -23,7 +23,9 @@ __all__ = ["fit_tail", "fit_profiles", "METHODS", "MODELS"]
 
 log = logging.getLogger(__name__)
 
+#: Fit methods of :func:`fit_tail`: linear LSQ in ``x(h)``, orthogonal distance, nonlinear LSQ in ``h(x)``.
 METHODS: tuple[str, ...] = ("linear", "odr", "nls")
+#: Tail models: dry (equation 3) and wet (equation 6).
 MODELS: tuple[str, ...] = ("dry", "wet")
 
 
@@ -226,7 +228,7 @@ def fit_tail(
     bootstrap: int = 0,
     rng: np.random.Generator | int | None = None,
 ) -> FitResult:
-    """Fit the dry (eq. 3) or wet (eq. 6) tail model to surface points ``x(h)``.
+    """Fit the dry (equation 3) or wet (equation 6) tail model to surface points ``x(h)``.
 
     The default is weighted linear least squares in ``x(h)`` form: exact on exact
     data and fast. Several profiles (``groups``) are fitted jointly with one offset
