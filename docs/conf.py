@@ -6,6 +6,7 @@ cross-reference or a malformed docstring fails the test suite.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 import sys
@@ -67,37 +68,71 @@ html_theme = "alabaster"
 html_static_path: list[str] = []
 
 
-def _canonical(path: str) -> str | None:
-    """Where the object named by the dotted ``path`` is documented: its defining module and qualname.
+_MISSING = object()
+# Objects that can be told apart by identity (a function, class, module or property is one object
+# wherever it is re-exported); constants are found by name instead (small ints and strings are shared).
+_BY_IDENTITY = (types.FunctionType, type, types.ModuleType, property, functools.cached_property)
 
-    ``pileimg.fit.fit_tail`` (the public, re-exported name) gives ``pileimg.fit.api.fit_tail``.
-    """
+
+def _lookup(path: str) -> object:
+    """The object a dotted ``path`` names, importing its module; ``_MISSING`` if there is none."""
     parts = path.split(".")
     for i in range(len(parts), 0, -1):
         try:
-            obj = importlib.import_module(".".join(parts[:i]))
+            obj: object = importlib.import_module(".".join(parts[:i]))
         except ImportError:
             continue
         break
     else:
-        return None
-    name = obj.__name__
+        return _MISSING
     for part in parts[i:]:
-        obj = getattr(obj, part, None)
+        obj = getattr(obj, part, _MISSING)
+        if obj is _MISSING:
+            return _MISSING
+    return obj.__func__ if isinstance(obj, types.MethodType) else obj  # a classmethod: one function
+
+
+def _defined_name(path: str) -> str:
+    """``path`` with its longest importable prefix replaced by the defining module and qualname."""
+    parts = path.split(".")
+    name = ""
+    obj: object = None
+    for k, part in enumerate(parts):
+        obj = _lookup(".".join(parts[: k + 1]))
         mod, qual = getattr(obj, "__module__", None), getattr(obj, "__qualname__", None)
         if isinstance(obj, types.ModuleType):
             name = obj.__name__
         elif isinstance(mod, str) and isinstance(qual, str) and "<" not in qual and qual.endswith(part):
             name = f"{mod}.{qual}"
         else:
-            name = f"{name}.{part}"
+            name = f"{name}.{part}" if name else part
     return name
 
 
-def _resolve_reexport(app, env, node, contnode):
-    """Resolve a reference to a public re-exported name (or an imported one) to its documentation.
+_documented: dict[tuple[int, int], dict[int, str]] = {}
 
-    A name that exists nowhere, or an object that is not documented, stays unresolved (a warning).
+
+def _documented_by_identity(env) -> dict[int, str]:
+    """``id(object) -> documented name`` for every documented function, class, module and property."""
+    objects = env.get_domain("py").objects
+    key = (id(env), len(objects))
+    if key not in _documented:
+        by_id: dict[int, str] = {}
+        for name in objects:
+            obj = _lookup(name)
+            if isinstance(obj, _BY_IDENTITY):
+                by_id.setdefault(id(obj), name)
+        _documented[key] = by_id
+    return _documented[key]
+
+
+def _resolve_reexport(app, env, node, contnode):
+    """Resolve a reference to an object documented under another name.
+
+    ``pileimg.fit.fit_tail`` (the public, re-exported name) finds ``pileimg.fit.api.fit_tail``
+    (where it is documented), and the other way round; so does a name imported into the module
+    that refers to it. A name that exists nowhere, or an object documented nowhere, stays
+    unresolved (a warning).
     """
     if node.get("refdomain") != "py":
         return None
@@ -108,8 +143,13 @@ def _resolve_reexport(app, env, node, contnode):
         candidates[:0] = [f"{mod}.{cls}.{target}"] * bool(cls) + [f"{mod}.{target}"]
     objects = env.get_domain("py").objects
     for cand in candidates:
-        name = _canonical(cand)
-        if name and name in objects and name != cand:
+        obj = _lookup(cand)
+        if obj is _MISSING:
+            continue
+        name = _documented_by_identity(env).get(id(obj)) if isinstance(obj, _BY_IDENTITY) else None
+        if name is None:
+            name = _defined_name(cand)
+        if name in objects:
             entry = objects[name]
             return make_refnode(app.builder, node["refdoc"], entry.docname, entry.node_id, contnode, name)
     return None

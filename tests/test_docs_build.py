@@ -50,16 +50,19 @@ def test_docs_build_without_warnings(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_docs_build_fails_on_a_broken_reference(tmp_path: Path) -> None:
-    """The same configuration (docs/conf.py) on a one-page project: a public re-exported name
-    resolves, a name that does not exist is an error."""
+    """The same configuration (docs/conf.py) on a one-page project: an object documented under
+    its public name is found under its defining module's name and the other way round; a name
+    that does not exist is an error."""
     pytest.importorskip("sphinx")
     pytest.importorskip("numpydoc")
     src = tmp_path / "src"
     src.mkdir()
     (src / "conf.py").write_text(f"import runpy\nglobals().update(runpy.run_path({str(DOCS / 'conf.py')!r}))\n")
     (src / "index.rst").write_text(
-        "Check\n=====\n\n.. autoexception:: pileimg.fit.result.FitWarning\n\n"
-        "Re-exported, resolves: :class:`pileimg.fit.FitWarning`.\n\n"
+        "Check\n=====\n\n"
+        ".. autoexception:: pileimg.fit.FitWarning\n\n"  # public name (re-exported by pileimg.fit)
+        ".. autoexception:: pileimg.fit.result.UncertaintyWarning\n\n"  # defining module
+        "Resolve: :class:`pileimg.fit.UncertaintyWarning`, :class:`pileimg.fit.result.FitWarning`.\n\n"
         "Missing: :func:`pileimg.fit.no_such_function`.\n"
     )
     proc = _sphinx_build(src, tmp_path / "out")
