@@ -63,7 +63,7 @@ log = logging.getLogger(__name__)
 #: levels measured along the surface; exact for any blur, at the thin foot too).
 SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf", "mass")
 #: The default: ``linear``, for the fit the pipeline makes, which leaves out the foot below
-#: 6 px (:data:`pileimg.pipeline.HMIN_PX`). ``linear`` reads its heap level inside the blurred
+#: 6 px (``HMIN_PX`` of the profile pipeline). ``linear`` reads its heap level inside the blurred
 #: thin foot: with the foot down to 1 px fitted, its l_e is high by 0.6-0.8 % (0.7 px blur, 0.5 and
 #: 2 mm grains) and 5.3 % (1.5 px blur), where ``mass`` is within 0.5 %. Above 6 px that bias is gone
 #: (``linear`` within 0.6 %, ``mass`` 0.3-0.9 %), and ``mass``, which sums the foot's grain texture
@@ -379,6 +379,15 @@ def segment_heap(
 
 def coarse_surface(mask: np.ndarray, scale: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """First heap row per column of a coarse mask, mapped to full-resolution rows.
+
+    Parameters
+    ----------
+    mask : ndarray of bool, shape (H // scale, W // scale)
+        Heap mask of the downscaled frame (:func:`segment_heap`).
+    scale : int
+        Downscaling factor of the mask (full-resolution px per coarse cell).
+    width : int
+        Width ``W`` of the full-resolution frame (px).
 
     Returns
     -------
@@ -1076,6 +1085,23 @@ def extract_surface(
     ------
     InputError
         Bad image, ROI outside the frame, unknown method, or no heap found.
+
+    Examples
+    --------
+    A noise-free rendered frame of a dry polenta heap at 40 px/cm, whose true surface row of
+    every column is known:
+
+    >>> import numpy as np
+    >>> from pileimg.surface import extract_surface
+    >>> from pileimg.synthetic import HeapScene, render_frame
+    >>> scene = HeapScene(gamma=0.98, l_e_cm=0.15, h_m_cm=3.0, px_per_cm_x=40.0, px_per_cm_y=40.0,
+    ...                   width=320, height=200)
+    >>> image, truth = render_frame(scene)          # uint8, shape (200, 320)
+    >>> surf = extract_surface(image, heap_brighter=True, base_y=truth.base_y_px)
+    >>> ok = surf.valid & np.isfinite(truth.y_true_px[surf.columns])
+    >>> err = np.abs(surf.y[ok] - truth.y_true_px[surf.columns][ok])   # px
+    >>> int(ok.sum()), bool(np.median(err) < 0.05), bool(err.max() < 0.5)
+    (284, True, True)
     """
     if method not in SUBPIXEL_METHODS:
         raise InputError(f"unknown sub-pixel method {method!r}; choose one of {', '.join(SUBPIXEL_METHODS)}")
