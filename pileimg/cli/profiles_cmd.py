@@ -115,7 +115,7 @@ def register(subparsers: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from pileimg.batch import process_input, run_batch, unique_out_dirs
+    from pileimg.runs.batch import process_input, run_batch, unique_out_dirs
     from pileimg.cli import show_progress
     from pileimg.io.outdir import staged_output
     from pileimg.parallel import cap_jobs
@@ -138,7 +138,7 @@ def _run(args: argparse.Namespace) -> int:
         if not Path(src).exists():
             raise InputError(f"{src}: no such file or directory")
     opts = {"method": args.method, "h_min_px": args.h_min_px, "start": start, "stop": stop, "step": step}
-    from pileimg.pipeline import ExtractOptions
+    from pileimg.extraction import ExtractOptions
 
     ExtractOptions(**{**opts, "start": max(start, 0), "stop": None if stop is None or stop < 0 else stop})
     kw = dict(command=name, options=opts, model=getattr(args, "model", "auto"), bin_width=bin_width,

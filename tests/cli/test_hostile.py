@@ -112,7 +112,7 @@ def test_unwritable_out_dir_is_exit_2_before_work(where: str, command: str, lab:
     out = {"file": tmp_path / "afile", "proc": Path("/proc/pileimg-hostile/x"), "sys": Path("/sys/pileimg-hostile")}[where]
     if where == "file":
         out.write_text("not a directory")
-    for target in ("pileimg.pipeline.run_profiles", "sim.rundir.simulate_to_dir", "pileimg.demo.run_demo",
+    for target in ("pileimg.runs.profiles.run_profiles", "sim.rundir.simulate_to_dir", "pileimg.demo.run_demo",
                    "pileimg.bench.run_benchmarks", "pileimg.compare.compare_run_dirs"):
         _forbid(monkeypatch, target)
     argv = {
@@ -385,17 +385,17 @@ def test_failed_batch_input_keeps_its_earlier_outputs(lab: Path, tmp_path: Path,
 # --- 7. --resume after the input changed --------------------------------------------------------------------------
 
 def _interrupt_after(monkeypatch: pytest.MonkeyPatch, n: int) -> None:
-    import pileimg.pipeline as pl
+    import pileimg.runs.profiles as pl
 
-    real = pl.iter_frames
+    real = pl.extract_profiles
 
-    def frames(reader: object):  # type: ignore[no-untyped-def]
-        for k, f in enumerate(real(reader)):  # type: ignore[arg-type]
-            if k == n:
+    def results(*a, **k):  # type: ignore[no-untyped-def]
+        for i, r in enumerate(real(*a, **k)):
+            if i == n:
                 raise KeyboardInterrupt
-            yield f
+            yield r
 
-    monkeypatch.setattr(pl, "iter_frames", frames)
+    monkeypatch.setattr(pl, "extract_profiles", results)
 
 
 def test_resume_after_input_changed_is_refused(lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -580,7 +580,7 @@ def test_failed_run_leaves_nothing_like_a_result(scene: str, src: str, extra: li
 
 def test_bad_option_rejected_before_the_extraction(lab: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
-    _forbid(monkeypatch, "pileimg.pipeline.run_profiles")
+    _forbid(monkeypatch, "pileimg.runs.profiles.run_profiles")
     assert _profiles(lab, tmp_path / "bw", "--bin-width", "-1", cmd="analyze") == 2
     assert "--bin-width" in _err_line(capsys)
     _forbid(monkeypatch, "pileimg.demo.run_demo")
@@ -601,7 +601,7 @@ def test_bad_option_rejected_before_the_extraction(lab: Path, tmp_path: Path, mo
 )
 def test_new_scene_keys_are_checked_before_the_work(extra: str, message: str, lab: Path, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
-    _forbid(monkeypatch, "pileimg.pipeline.run_profiles")
+    _forbid(monkeypatch, "pileimg.runs.profiles.run_profiles")
     scene = _scene(tmp_path, extra=extra)
     argv = ["analyze", str(lab / "seq"), "--scene", str(scene), "--model", "auto", "--out", str(tmp_path / "o")]
     assert main(argv) == 2
@@ -767,7 +767,7 @@ def test_stale_temporaries_are_cleaned(lab: Path, tmp_path: Path) -> None:
 
 
 def test_profiles_checkpoint_default_is_by_time(lab: Path, tmp_path: Path) -> None:
-    from pileimg.pipeline import run_profiles
+    from pileimg.runs.profiles import run_profiles
     from pileimg.scene import load_scene
 
     sc = load_scene(lab / "scene.toml")

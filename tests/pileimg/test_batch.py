@@ -7,7 +7,7 @@ import json
 import pandas as pd
 import pytest
 
-from pileimg.batch import run_batch, unique_out_dirs
+from pileimg.runs.batch import run_batch, unique_out_dirs
 from pileimg.errors import InputError
 from pileimg.io.frames import write_frames
 from pileimg.io.tables import read_table

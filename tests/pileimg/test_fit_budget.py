@@ -211,14 +211,14 @@ def test_rounding_to_two_digits_of_the_error(value, err, expect):
 
 
 def test_analyze_table_flags_a_fit_that_scatters_more_than_the_limit():
-    from pileimg.pipeline import analyze_table
+    from pileimg.analysis import analyze
 
     t = _heap_table(np.random.default_rng(12), frames=2)
-    quiet = analyze_table(t, grain_size=0.05, systematics=Systematics(rms_limit=1.0))
-    assert not any("not reliable" in f for f in quiet["fit"].info["flags"])
-    loud = analyze_table(t, grain_size=0.05, systematics=Systematics(rms_limit=1e-4))
-    assert any("not reliable" in f for f in loud["fit"].info["flags"])
-    assert loud["fit"].selection["chosen"] == "dry" and set(loud["fits"]) == {"dry", "wet"}
+    quiet = analyze(t, grain_size=0.05, systematics=Systematics(rms_limit=1.0))
+    assert not any("not reliable" in f for f in quiet.fit.info["flags"])
+    loud = analyze(t, grain_size=0.05, systematics=Systematics(rms_limit=1e-4))
+    assert any("not reliable" in f for f in loud.fit.info["flags"])
+    assert loud.fit.selection["chosen"] == "dry" and set(loud.fits) == {"dry", "wet"}
 
 
 def test_closing_line_names_the_verdict_and_rounds():
@@ -232,7 +232,7 @@ def test_closing_line_names_the_verdict_and_rounds():
 
 
 def test_edge_spread_compares_every_sub_pixel_method_but_threshold():
-    from pileimg.pipeline import EDGE_METHODS
+    from pileimg.analysis import EDGE_METHODS
     from pileimg.surface import SUBPIXEL_METHODS
 
     assert set(EDGE_METHODS) == set(SUBPIXEL_METHODS) - {"threshold"}

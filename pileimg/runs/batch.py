@@ -143,7 +143,7 @@ def process_input(
         Output directory of this input.
     command : {"profiles", "analyze"}
     options : mapping, optional
-        :class:`pileimg.pipeline.ExtractOptions` fields.
+        :class:`pileimg.extraction.ExtractOptions` fields.
     model, bin_width
         For ``analyze``: tail model and δ(h) bin width (cm).
     resume : bool
@@ -162,7 +162,9 @@ def process_input(
     dict
         ``input, out, ok`` and either ``error`` or the frame counts (and ``gamma``, ``l_e``).
     """
-    from pileimg.pipeline import ExtractOptions, run_analyze, run_profiles
+    from pileimg.extraction import ExtractOptions
+    from pileimg.runs.analyze import run_analyze
+    from pileimg.runs.profiles import run_profiles
     from pileimg.scene import load_scene
 
     if log_level is not None:
@@ -186,11 +188,11 @@ def process_input(
         if command == "analyze":
             res = run_analyze(source, scene, out, options=opts, model=model, bin_width=bin_width, progress=progress,
                               resume=resume, **ck)
-            pr = res["profiles_run"]
+            pr = res.profiles_run
             from pileimg.fit.rounding import closing_line
 
-            extra = {"gamma": float(res["fit"].params["gamma"].value), "l_e": float(res["fit"].params["l_e"].value),
-                     "closing": closing_line(res["fit"])}
+            extra = {"gamma": float(res.fit.params["gamma"].value), "l_e": float(res.fit.params["l_e"].value),
+                     "closing": closing_line(res.fit)}
         else:
             pr = run_profiles(source, scene, out, options=opts, progress=progress, resume=resume, **ck)
     except PileimgError as exc:

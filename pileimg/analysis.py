@@ -1,0 +1,405 @@
+"""From a profile table to the fitted tail, its error budget and the deviation profile: :func:`analyze`.
+
+The data flow
+-------------
+One sample's profiles are used in one way, the same for experiment and simulation:
+
+1. **Outliers** (points more than :data:`pileimg.fit.budget.OUTLIER_MADS` robust sigma from the
+   wet fit: stray edges) are dropped.
+2. **The fit is the alignment.** The table is fitted *as measured* (x from each frame's own apex
+   axis), with the shape parameters (gamma, l_e, ...) shared by all profiles and one free
+   offset h_m per profile (:func:`pileimg.fit.fit_profiles`). The model is
+   ``x(h) = (h_m - h) / gamma + tail(h)``: the tail depends on h only, so an offset of h_m
+   by ``gamma * s`` *is* a shift of the profile by s along x. Fitting one h_m per profile
+   therefore superposes the profiles by shifts, with the shifts fitted jointly with the shape
+   (``s_i = (h_m,i - h_m,ref) / gamma``, :meth:`Analysis.fit_shifts`); nothing is shifted first.
+3. **The deviation profile** δ(h) = x - (h_m - h)/gamma (:func:`pileimg.average.deviation_profile`)
+   is averaged over the profiles with the fitted gamma and each profile's own h_m: the
+   same superposition as the fit's.
+4. **The alignment diagnostic** (:func:`pileimg.align.align_profiles`, joint least squares on the
+   straight part, x measured from the median apex of all frames when the apexes are given)
+   reports how well the profiles superpose by shifts alone, and writes the shifted profiles
+   (``alignment``, ``aligned``). Being a diagnostic, it does not feed the fit: its shifts
+   agree with :meth:`Analysis.fit_shifts` to the alignment's residual (the straight part has
+   the slope gamma), and a frame whose apex is misplaced moves neither.
+
+The simulator's growth check (``sim.measure``) and ``compare`` use the same fit (one h_m per
+profile) and :func:`pileimg.average.deviation_profile`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import warnings
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any, cast
+
+import numpy as np
+import pandas as pd
+
+from pileimg.align import align_profiles
+from pileimg.average import deviation_profile
+from pileimg.calibration import Stage, log_stage
+from pileimg.errors import InputError
+from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
+from pileimg.fit.result import FitResult
+from pileimg.profiles import ProfileTable
+from pileimg.scene import Scene
+
+__all__ = ["Analysis", "analyze", "analysis_systematics", "edge_method_spread", "SCENE_BASE_SIGMA_PX", "HMIN_PX",
+           "HMIN_ALTERNATIVES_PX", "RMS_LIMIT_PX", "EDGE_METHODS", "EDGE_FRAMES", "ALIGNMENT_COLUMNS"]
+
+log = logging.getLogger(__name__)
+
+#: Standard uncertainty assumed for a base row typed into the scene (``base_y_px``), px.
+SCENE_BASE_SIGMA_PX = 0.3
+#: Lower end of the fitted h-window above the base, px: the lowest few px, where blur mixes heap and
+#: plate, bias the edge (l_e by up to 20 % on blurred scenes of benchmarks/calibration.py).
+HMIN_PX = 6.0
+#: Other lower ends tried for the budget's h-window sensitivity, px.
+HMIN_ALTERNATIVES_PX = (9.0, 12.0)
+#: Residual RMS (px) above which a fit is flagged as unreliable (edge noise is a fraction of a px).
+RMS_LIMIT_PX = 1.5
+#: Sub-pixel methods compared with the run's own for the budget's edge-method spread: every one of
+#: :data:`pileimg.surface.SUBPIXEL_METHODS` but ``threshold`` (integer crossings, not a sub-pixel
+#: estimate). ``mass`` is in: it is the method for fits that use the foot, and the median over the
+#: others keeps one method that fails on a scene from blowing the spread up.
+EDGE_METHODS = ("linear", "area", "parabola", "erf", "mass")
+#: Frames re-extracted with each method for the spread.
+EDGE_FRAMES = 3
+#: Columns of :attr:`Analysis.alignment` (``alignment.csv``).
+ALIGNMENT_COLUMNS = ("frame", "sample", "time", "side", "shift_cm", "residual_rms_cm", "n_points")
+
+
+@dataclass(frozen=True, eq=False)
+class Analysis:
+    """What :func:`analyze` found for one sample.
+
+    Attributes
+    ----------
+    fit : FitResult
+        The chosen model (``auto``: by :func:`pileimg.fit.select.select_model`), ci95 = total budget.
+    fits : mapping
+        ``{"dry": ..., "wet": ...}`` with ``model="auto"``, else the one model asked for.
+    alignment : DataFrame
+        The alignment diagnostic: frame, sample, time, side, shift_cm, residual_rms_cm, n_points
+        (shifts in the table's length unit, positive away from the axis).
+    aligned : ProfileTable
+        The profiles shifted by the diagnostic's shifts (x from the common axis when apexes were given).
+    deviation : DataFrame
+        δ(h) per side: side, h, mean, std, count (length unit).
+    fit_warnings : tuple of str
+        Warnings the fit raised (``Category: message``).
+    n_outliers : int
+        Points dropped as stray edges before the fit.
+    stages : tuple of Stage
+        The stages that ran or were skipped, in order.
+    """
+
+    fit: FitResult
+    fits: Mapping[str, FitResult]
+    alignment: pd.DataFrame
+    aligned: ProfileTable
+    deviation: pd.DataFrame
+    fit_warnings: tuple[str, ...] = ()
+    n_outliers: int = 0
+    stages: tuple[Stage, ...] = ()
+
+    @property
+    def selection(self) -> dict[str, Any] | None:
+        """The dry/wet verdict of the chosen fit (``FitResult.selection``)."""
+        return self.fit.selection
+
+    @property
+    def budget(self) -> dict[str, Any]:
+        """The chosen fit's error budget (``FitResult.info["budget"]``; empty without systematics)."""
+        return dict(self.fit.info.get("budget", {}))
+
+    def fit_shifts(self) -> pd.DataFrame:
+        """The shifts the fit's per-profile h_m imply: ``(h_m - h_m of the side's first profile) / gamma``.
+
+        Returns
+        -------
+        DataFrame
+            label, side, h_m, shift (length unit; positive away from the axis, as in :attr:`alignment`).
+        """
+        gamma = float(self.fit.params["gamma"].value)
+        rows = [{"label": k, "side": k.rsplit("/", 1)[-1], "h_m": float(v)} for k, v in self.fit.h_m.items()]
+        df = pd.DataFrame(rows, columns=["label", "side", "h_m"])
+        ref = df.groupby("side")["h_m"].transform("first")
+        return df.assign(shift=(df["h_m"] - ref) / gamma)
+
+
+def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systematics:
+    """The systematic uncertainties of one run, for the error budget (cm).
+
+    Parameters
+    ----------
+    scene : Scene
+        ``[scene] px_per_cm_rel_uncertainty`` (when the scene has it) is the calibration's.
+    base : dict or None
+        ``run.json``'s ``base`` block: a detected base uses its ``stderr_px`` (else
+        ``residual_rms_px / sqrt(n_points)``); a base from the scene :data:`SCENE_BASE_SIGMA_PX`.
+        The value used is written back into the block as ``sigma_px_used``.
+    """
+    ppy = scene.px_per_cm_y
+    sigma_px, note = 0.0, "no base line"
+    if base is not None:
+        if base.get("source") == "scene":
+            sigma_px, note = SCENE_BASE_SIGMA_PX, f"base_y_px typed in the scene, taken as known to {SCENE_BASE_SIGMA_PX} px"
+        elif base.get("stderr_px") is not None and math.isfinite(float(base["stderr_px"])):
+            sigma_px, note = float(base["stderr_px"]), "detected base line, its stderr_px"
+        else:
+            rms, n = base.get("residual_rms_px"), int(base.get("n_points") or 0)
+            if rms is not None and n > 0 and math.isfinite(float(rms)):
+                sigma_px, note = float(rms) / math.sqrt(n), f"detected base line, residual rms / sqrt({n} points)"
+            else:
+                sigma_px, note = SCENE_BASE_SIGMA_PX, "detected base line without a residual: assumed"
+        base["sigma_px_used"] = sigma_px
+    rel = getattr(scene.scene, "px_per_cm_rel_uncertainty", None)
+    return Systematics(
+        base_sigma=sigma_px / ppy, base_note=f"{note}; {sigma_px:.3g} px", scale_rel=float(rel or 0.0),
+        hmin=HMIN_PX / ppy, rms_limit=RMS_LIMIT_PX / ppy,
+        hmin_alternatives=tuple(s / ppy for s in HMIN_ALTERNATIVES_PX),
+    )
+
+
+def edge_method_spread(tables: Mapping[str, ProfileTable], systematics: Systematics, *, reference: str,
+                       grain_size: float | None = None) -> tuple[dict[str, dict[str, float]], str]:
+    """The spread of the fit between sub-pixel edge methods, for the budget's ``edge_method`` term.
+
+    Parameters
+    ----------
+    tables : mapping
+        Method -> profile table of the same frames extracted with it (at least two methods).
+    systematics : Systematics
+        Its ``hmin`` is the fitted window's lower end (length unit).
+    reference : str
+        The run's own method; the spread is the median |change| when it is replaced by the others.
+    grain_size : float, optional
+        Grain diameter (length unit), for ``r = grain / l_e``.
+
+    Returns
+    -------
+    (spread, methods)
+        ``spread[model][param]`` (the parameter's unit) for ``dry`` and ``wet``; the other methods, named.
+    """
+    from pileimg.fit import fit_profiles
+
+    kw: dict[str, Any] = {"hmin": systematics.hmin}
+    if grain_size is not None:
+        kw["grain_size"] = grain_size
+    ref = reference if reference in tables else next(iter(tables))
+    spread: dict[str, dict[str, float]] = {}
+    for model in ("dry", "wet"):
+        vals: dict[str, dict[str, float]] = {}
+        for method, t in tables.items():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    f = fit_profiles(drop_outliers(t, **kw)[0], model=model, **kw)
+                except InputError:
+                    continue
+            for name, p in f.params.items():
+                if "[" not in name and name != "h_m":
+                    vals.setdefault(name, {})[method] = p.value
+        # median distance from the run's own method: one method that fails on a scene cannot blow it up
+        spread[model] = {k: float(np.median([abs(x - v[ref]) for m, x in v.items() if m != ref]))
+                         for k, v in vals.items() if ref in v and len(v) >= 2}
+    return spread, f"{ref} is replaced by {', '.join(m for m in tables if m != ref)}"
+
+
+def _common_axis(df: pd.DataFrame, apex: pd.DataFrame | None, unit: str) -> tuple[pd.DataFrame, list[Stage]]:
+    """x measured from the median apex of all frames (the source, hence the axis, is fixed)."""
+    aligned = df.copy()
+    if apex is None:
+        return aligned, []
+    ap = apex[np.isfinite(apex["apex_u_cm"].to_numpy(dtype=float))]
+    if not len(ap):
+        return aligned, []
+    u_axis = float(np.median(ap["apex_u_cm"]))
+    off = aligned["time"].map(dict(zip(ap["time"], ap["apex_u_cm"] - u_axis))).fillna(0.0).to_numpy(float)
+    sign = np.where(aligned["side"].to_numpy() == "right", 1.0, -1.0)
+    aligned["x"] = aligned["x"].to_numpy(float) + sign * off
+    return aligned, [log_stage("common-axis", True, f"x measured from the median apex of {len(ap)} frames "
+                                                    f"(u = {u_axis:.4g} {unit})")]
+
+
+def _align(aligned: pd.DataFrame, h_range: tuple[float, float] | None,
+           unit: str) -> tuple[pd.DataFrame, pd.DataFrame, list[Stage]]:
+    """The alignment diagnostic per side: the shifts table, the shifted profiles and the stages."""
+    src = aligned.copy()
+    rows: list[dict[str, Any]] = []
+    stages: list[Stage] = []
+    for side, sub in src.groupby("side", sort=True):
+        keys = sorted(cast("Iterable[tuple[str, float]]", sub.groupby(["sample", "time"]).groups.keys()))
+        profiles = []
+        for key in keys:
+            g = sub[(sub["sample"] == key[0]) & (sub["time"] == key[1])]
+            profiles.append((g["h"].to_numpy(), g["x"].to_numpy()))
+        if len(profiles) < 2:
+            stages.append(log_stage(f"align:{side}", False, "a single frame: nothing to align"))
+            for key in keys:
+                rows.append({"frame": int(math.floor(key[1])), "sample": key[0], "time": key[1], "side": side,
+                             "shift_cm": 0.0, "residual_rms_cm": float("nan"), "n_points": len(sub)})
+            continue
+        al = align_profiles(profiles, h_range=h_range)
+        stages.append(log_stage(f"align:{side}", True, f"{len(profiles)} frames, least squares on h in "
+                                                       f"[{al.h_range[0]:.3g}, {al.h_range[1]:.3g}] {unit}"))
+        for key, s, r, n in zip(keys, al.shift, al.residual_rms, al.n_points):
+            rows.append({"frame": int(math.floor(key[1])), "sample": key[0], "time": key[1], "side": side,
+                         "shift_cm": float(s), "residual_rms_cm": float(r), "n_points": int(n)})
+            if np.isfinite(s):
+                m = (aligned["side"] == side) & (aligned["sample"] == key[0]) & (aligned["time"] == key[1])
+                aligned.loc[m, "x"] = aligned.loc[m, "x"] - s
+    return pd.DataFrame(rows, columns=list(ALIGNMENT_COLUMNS)), aligned, stages
+
+
+def _fit(table: ProfileTable, model: str, kw: dict[str, Any],
+         systematics: Systematics | None) -> tuple[FitResult, dict[str, FitResult], tuple[str, ...], int, list[Stage]]:
+    """Outliers dropped, both models fitted and one chosen; the warnings the fit raised."""
+    from pileimg.fit.select import select_model
+
+    stages: list[Stage] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        clean, n_out = drop_outliers(table, **kw)
+        if n_out:
+            stages.append(log_stage("outliers", True, f"{n_out} point(s) more than {OUTLIER_MADS:g} robust sigma "
+                                                      "from the wet fit dropped (stray edges)"))
+        else:
+            stages.append(log_stage("outliers", False, f"no point more than {OUTLIER_MADS:g} robust sigma from "
+                                                       "the wet fit"))
+        fit, fits = select_model(clean, systematics=systematics, **kw)
+        if model != "auto":
+            fit = fits[model]
+            fits = {model: fit}
+    fit_warnings = tuple(sorted({f"{w.category.__name__}: {w.message}" for w in caught}))
+    for msg in fit_warnings:
+        log.warning("fit: %s", msg)
+    return fit, dict(fits), fit_warnings, int(n_out), stages
+
+
+def _flag_scatter(fit: FitResult, fits: dict[str, FitResult], systematics: Systematics | None,
+                  unit: str) -> tuple[FitResult, dict[str, FitResult]]:
+    """Flag the fits when the profiles scatter about the curve by more than ``systematics.rms_limit``."""
+    if systematics is None or systematics.rms_limit is None:
+        return fit, fits
+    rms = float(np.sqrt(np.mean(np.square(fit.residuals)))) if fit.n_points else math.nan
+    if not rms > systematics.rms_limit:
+        return fit, fits
+    msg = (f"the profiles scatter about the fitted curve by {rms:.3g} {unit} RMS, more than "
+           f"{systematics.rms_limit:.3g} {unit} (about {RMS_LIMIT_PX:g} px): the surface extraction has "
+           "probably gone wrong (tilt, stray edges); these numbers are not reliable")
+    log.warning(msg)
+    fits = {k: dataclasses.replace(f, info={**f.info, "flags": [*f.info.get("flags", []), msg]})
+            for k, f in fits.items()}
+    return (fits[fit.model] if fit.model in fits else fit), fits
+
+
+def _deviation(df: pd.DataFrame, fit: FitResult, bin_width: float, unit: str) -> tuple[pd.DataFrame, Stage]:
+    """δ(h) per side with the fitted gamma and each profile's own h_m."""
+    gamma = float(fit.params["gamma"].value)
+    # TODO(lead): deviation_from_fit -- this label copy uses f"{t:g}" (pileimg.average.deviation_from_fit
+    # builds the labels with pileimg.profiles.profile_labels); call that once it is merged
+    labels = (df["sample"].astype(str) + "/" + df["time"].map(lambda t: f"{float(t):g}") + "/"
+              + df["side"].astype(str))
+    hm = labels.map(fit.h_m).to_numpy(dtype=float)
+    devs = []
+    for side in sorted(df["side"].unique()):
+        m = (df["side"] == side).to_numpy() & np.isfinite(hm)
+        d = deviation_profile(df["h"].to_numpy()[m], df["x"].to_numpy()[m], gamma=gamma, h_m=hm[m],
+                              bin_width=bin_width)
+        d.insert(0, "side", side)
+        devs.append(d)
+    return pd.concat(devs, ignore_index=True), log_stage(
+        "average", True, f"delta(h) = x - (h_m - h)/gamma with the fitted gamma = {gamma:.4g} and per-frame h_m, "
+                         f"bins of {bin_width:.3g} {unit}")
+
+
+def analyze(
+    table: ProfileTable,
+    *,
+    model: str = "auto",
+    bin_width: float | None = None,
+    h_range: tuple[float, float] | None = None,
+    grain_size: float | None = None,
+    apex: pd.DataFrame | None = None,
+    systematics: Systematics | None = None,
+) -> Analysis:
+    """Fit with its error budget, deviation profile and alignment diagnostic of one sample's profiles.
+
+    See the module's docstring for the data flow.
+
+    Parameters
+    ----------
+    table : ProfileTable
+        Profiles of one sample (columns sample, time, side, h, x; length unit cm or lattice units).
+    model : {"auto", "dry", "wet"}
+        ``auto`` fits both and chooses (:func:`pileimg.fit.select.select_model`); ``wet`` is the
+        wet fit held at the physical bound ``c >= 0``.
+    bin_width : float, optional
+        Bin width of δ(h) (length unit); default ``grain_size / 2``, else 1/50 of the tallest profile.
+    h_range : (float, float), optional
+        Straight part used for the alignment diagnostic (default :func:`pileimg.align.straight_range`).
+    grain_size : float, optional
+        Grain diameter (length unit), for ``r = grain / l_e`` in the fit.
+    apex : DataFrame, optional
+        Per-frame apex positions (columns ``time``, ``apex_u_cm``, as in ``frames.csv``). When
+        given, the alignment diagnostic measures x from one common axis, the median apex.
+    systematics : Systematics, optional
+        Systematic uncertainties of the measurement chain for the error budget
+        (:func:`pileimg.fit.budget.fit_with_budget`); its ``hmin`` is the fit window's lower end.
+
+    Returns
+    -------
+    Analysis
+
+    Raises
+    ------
+    InputError
+        An empty table or an unknown model.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from pileimg.models import DryTail
+    >>> from pileimg.profiles import make_profile_table
+    >>> h = np.linspace(0.02, 2.9, 150)  # cm
+    >>> x = np.concatenate([DryTail(0.98, 0.15, 3.0).x_of_h(h) + 0.01 * t for t in range(3)])  # grown by shifts
+    >>> table = make_profile_table(np.tile(h, 3), x, time=np.repeat([0.0, 1.0, 2.0], h.size))
+    >>> res = analyze(table, model="dry", grain_size=0.05)
+    >>> round(res.fit.params["gamma"].value, 3), round(res.fit.params["l_e"].value, 3)
+    (0.98, 0.15)
+    >>> [round(s, 4) for s in res.alignment["shift_cm"]]
+    [0.0, 0.01, 0.02]
+    """
+    df = table.data
+    if len(df) == 0:
+        raise InputError("no profile points to analyse")
+    if model not in ("auto", "dry", "wet"):
+        raise InputError(f"model must be 'auto', 'dry' or 'wet', got {model!r}")
+    unit = table.length_unit
+    shifted, stages = _common_axis(df, apex, unit)
+    alignment, shifted, st = _align(shifted, h_range, unit)
+    kw: dict[str, Any] = {}
+    if systematics is not None and systematics.hmin is not None:
+        kw["hmin"] = systematics.hmin
+    if grain_size is not None:
+        kw["grain_size"] = grain_size
+    fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, kw, systematics)
+    fit, fits = _flag_scatter(fit, fits, systematics, unit)
+    sel = fit.selection or {}
+    stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")
+    done = log_stage("fit", True, f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s); verdict "
+                                  f"{sel.get('chosen')} ({sel.get('reasons', '')}); ci95 = total error budget, "
+                                  f"statistical part: {stat}")
+    if bin_width is None:
+        bin_width = grain_size / 2 if grain_size is not None else float(df["h"].max()) / 50.0
+    deviation, avg = _deviation(df, fit, bin_width, unit)
+    return Analysis(fit=fit, fits=fits, alignment=alignment, aligned=ProfileTable(shifted.reset_index(drop=True),
+                    dict(table.meta)), deviation=deviation, fit_warnings=fit_warnings, n_outliers=n_out,
+                    stages=(*stages, *st, *fit_st, done, avg))

@@ -1,0 +1,189 @@
+"""The ``analyze`` run: a ``profiles`` run, then :func:`pileimg.analysis.analyze`, written out.
+
+Adds to the ``profiles`` outputs ``alignment.csv``, ``profiles_aligned.csv``, ``fit.json``
+(``FitResult.summary()``: the chosen model, ci95 = total budget, ``selection``),
+``fit_dry.json`` and ``fit_wet.json`` (``auto``), ``deviation.csv`` and ``residuals.csv``.
+Stages, besides those of :mod:`pileimg.runs.profiles`:
+
+============  =====================================================================
+stage         runs when
+============  =====================================================================
+common-axis   x measured from the median apex of all frames for the alignment diagnostic
+align         at least 2 frames
+average       always (after the fit, which gives gamma and h_m)
+edge-spread   up to 3 frames extracted again with the other sub-pixel methods, with the run's
+              calibration (error budget)
+outliers      points lie more than 10 robust sigma from the wet fit (dropped)
+fit           both models with error budgets and the dry/wet verdict (``--model auto``)
+============  =====================================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pileimg.analysis import EDGE_FRAMES, EDGE_METHODS, Analysis, analysis_systematics, analyze, edge_method_spread
+from pileimg.errors import InputError
+from pileimg.extraction import ExtractOptions, extract_profiles
+from pileimg.fit.budget import Systematics
+from pileimg.io.atomic import write_json_atomic
+from pileimg.io.frames import FrameReader
+from pileimg.io.tables import write_profiles, write_table
+from pileimg.profiles import ProfileTable
+from pileimg.provenance import RunRecord
+from pileimg.runs.profiles import ProfilesRun, profile_rows, record_stages, run_profiles
+from pileimg.scene import Scene
+
+__all__ = ["AnalyzeRun", "run_analyze", "with_edge_spread", "edge_frames"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class AnalyzeRun:
+    """What :func:`run_analyze` did: the analysis and the profiles run it analysed.
+
+    ``run["fit"]`` and the other keys of the dict this used to be (``fits``, ``alignment``,
+    ``aligned``, ``deviation``, ``fit_warnings``, ``profiles_run``) still read.
+    """
+
+    analysis: Analysis
+    profiles_run: ProfilesRun
+
+    @property
+    def fit(self) -> Any:
+        """The chosen fit (:attr:`pileimg.analysis.Analysis.fit`)."""
+        return self.analysis.fit
+
+    def __getitem__(self, key: str) -> Any:
+        if key == "profiles_run":
+            return self.profiles_run
+        if key == "fit_warnings":
+            return list(self.analysis.fit_warnings)
+        if key in ("fit", "fits", "alignment", "aligned", "deviation"):
+            return getattr(self.analysis, key)
+        raise KeyError(key)
+
+
+def edge_frames(frames: pd.DataFrame, n: int = EDGE_FRAMES) -> list[int]:
+    """Up to *n* analysed frames, spread evenly over the run (``frames.csv``'s ok rows)."""
+    ok = sorted({int(f) for f in frames[frames["status"] == "ok"]["frame"]})
+    if not ok:
+        return []
+    return sorted({ok[int(round(i))] for i in np.linspace(0, len(ok) - 1, min(n, len(ok)))})
+
+
+def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, pr: ProfilesRun,
+                     systematics: Systematics, record: RunRecord) -> Systematics:
+    """Add the spread between sub-pixel edge methods to the systematics.
+
+    A few frames (:func:`edge_frames`) are read once and extracted with each of
+    :data:`pileimg.analysis.EDGE_METHODS` with the run's own calibration (``pr.calibration``:
+    the same base, tilt and fields for all methods), then fitted with each
+    (:func:`pileimg.analysis.edge_method_spread`).
+    """
+    pick = edge_frames(pr.frames)
+    if not pick or pr.table is None or pr.calibration is None:
+        record.skipped("edge-spread", "no analysed frame")
+        return systematics
+    t0 = _time.perf_counter()
+    cal = pr.calibration
+    reader = FrameReader(source, start=pick[0], stop=pick[-1] + 1, fields=cal.fields, gray=True)
+    frames = [f for f in reader if f.index in set(pick)]
+    tables: dict[str, ProfileTable] = {}
+    for method in EDGE_METHODS:
+        opts = dataclasses.replace(options, method=method)
+        rows = [df for res in extract_profiles(frames, scene, cal, options=opts) if res.ok
+                for df in profile_rows(res, pr.sample)]
+        if rows:
+            tables[method] = ProfileTable(pd.concat(rows, ignore_index=True), pr.table.meta)
+        else:
+            log.info("edge spread: %s gave no profiles on frame(s) %s", method, pick)
+    if len(tables) < 2:
+        record.skipped("edge-spread", "fewer than two sub-pixel methods gave profiles")
+        return systematics
+    spread, methods = edge_method_spread(tables, systematics, reference=options.method,
+                                         grain_size=scene.material.grain_size_cm)
+    note = f"median |change| of the fit when the sub-pixel method {methods}, on frame(s) {', '.join(map(str, pick))}"
+    record.ran("edge-spread", f"{note} ({_time.perf_counter() - t0:.2g} s)")
+    return dataclasses.replace(systematics, edge_method=spread, edge_note=note)
+
+
+def _write_analysis(res: Analysis, out: Path, model: str, record: RunRecord) -> None:
+    """The analysis's tables and fits into *out*, listed in the record."""
+    write_table(res.alignment, out / "alignment.csv", meta={"units": {"shift_cm": "cm", "residual_rms_cm": "cm"},
+                                                            "sign": "shift = displacement from the reference "
+                                                                    "(first) frame, positive away from the axis"})
+    write_profiles(res.aligned, out / "profiles_aligned.csv")
+    write_table(res.deviation, out / "deviation.csv", meta={"units": {"h": "cm", "mean": "cm", "std": "cm"}})
+    write_json_atomic(out / "fit.json", res.fit.summary())
+    fit_files = ["fit.json"]
+    if model == "auto":
+        for name, f in res.fits.items():
+            write_json_atomic(out / f"fit_{name}.json", f.summary())
+            fit_files.append(f"fit_{name}.json")
+    record.extra["selection"] = res.selection
+    write_table(res.fit.residual_table(), out / "residuals.csv", meta={"units": {"h": "cm", "residual": "cm"}})
+    record.extra["fit_warnings"] = list(res.fit_warnings)
+    record.extra["outputs"] = sorted({*record.extra.get("outputs", []), "alignment.csv", "profiles_aligned.csv",
+                                      "deviation.csv", *fit_files, "residuals.csv"})
+
+
+def run_analyze(
+    source: str | Path,
+    scene: Scene,
+    out_dir: str | Path,
+    *,
+    options: ExtractOptions | None = None,
+    model: str = "auto",
+    bin_width: float | None = None,
+    progress: Callable[[int], None] | None = None,
+    resume: bool = False,
+    checkpoint_every: int | None = None,
+) -> AnalyzeRun:
+    """:func:`~pileimg.runs.profiles.run_profiles` plus :func:`pileimg.analysis.analyze`, written to *out_dir*.
+
+    The budget's systematics come from the run (:func:`pileimg.analysis.analysis_systematics`):
+    the base line's uncertainty, the scene's ``px_per_cm_rel_uncertainty``, the h-window's lower
+    end (fitted from :data:`pileimg.analysis.HMIN_PX` above the base; 9 and 12 px tried) and the
+    spread between sub-pixel methods (:func:`with_edge_spread`).
+
+    Parameters
+    ----------
+    source, scene, out_dir, options, progress, resume, checkpoint_every
+        As for :func:`~pileimg.runs.profiles.run_profiles`.
+    model : {"auto", "dry", "wet"}
+    bin_width : float, optional
+        Bin width of δ(h) (cm).
+
+    Returns
+    -------
+    AnalyzeRun
+    """
+    record = RunRecord(command="analyze", parameters={"model": model, "bin_width": bin_width})
+    pr = run_profiles(source, scene, out_dir, options=options, command="analyze", keep_table=True,
+                      progress=progress, record=record, write_record=False, resume=resume,
+                      checkpoint_every=checkpoint_every)
+    out = Path(out_dir)
+    if pr.table is None:
+        raise InputError(f"{source}: no profile points above h_min in any frame")
+    with record.timer.stage("analyze"):
+        apex = pr.frames[pr.frames["status"] == "ok"][["time", "apex_u_cm"]]
+        systematics = analysis_systematics(scene, record.extra.get("base"))
+        systematics = with_edge_spread(source, scene, options or ExtractOptions(), pr, systematics, record)
+        record.extra.setdefault("budget", {})["systematics"] = systematics.to_dict()
+        res = analyze(pr.table, model=model, bin_width=bin_width, grain_size=scene.material.grain_size_cm,
+                      apex=apex, systematics=systematics)
+        record_stages(record, res.stages)
+    _write_analysis(res, out, model, record)
+    record.write(out)
+    return AnalyzeRun(res, pr)
