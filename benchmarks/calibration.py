@@ -2,7 +2,7 @@
 
 Every scene is rendered by :mod:`pileimg.synthetic`, written as a PNG still or a video
 (MJPG ``.avi``, MPEG-4 ``.mp4``, MPEG-2 ``.mpg``), read back through the pipeline
-(:func:`pileimg.pipeline.run_profiles`) and fitted three ways:
+(:func:`pileimg.runs.profiles.run_profiles`) and fitted three ways:
 
 ``covariance``
     :func:`pileimg.fit.fit_profiles` with the true model: the fitter's covariance (independent residuals).
@@ -10,7 +10,7 @@ Every scene is rendered by :mod:`pileimg.synthetic`, written as a PNG still or a
     the same with 200 resamples of whole profiles (``bootstrap=200``).
 ``budget``
     what ``pileimg analyze --model auto`` does: :func:`pileimg.fit.select.select_model` with the
-    run's systematics (:func:`pileimg.pipeline.analysis_systematics`); gamma and l_e from the
+    run's systematics (:func:`pileimg.analysis.analysis_systematics`); gamma and l_e from the
     chosen model, c from the wet fit (held at c >= 0).
 
 It prints, per method and parameter: coverage of the ci95, median relative half-width, and the
@@ -52,7 +52,10 @@ import pandas as pd
 from pileimg.fit import fit_profiles
 from pileimg.fit.budget import drop_outliers
 from pileimg.fit.select import select_model
-from pileimg.pipeline import ExtractOptions, analysis_systematics, run_profiles, with_edge_spread
+from pileimg.analysis import analysis_systematics
+from pileimg.extraction import ExtractOptions
+from pileimg.runs.analyze import with_edge_spread
+from pileimg.runs.profiles import run_profiles
 from pileimg.profiles import ProfileTable
 from pileimg.scene import scene_from_mapping
 from pileimg.synthetic import HeapScene, write_scene

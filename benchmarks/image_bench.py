@@ -51,7 +51,9 @@ import pandas as pd
 
 from pileimg.geometry import BaseLine, detect_base, detect_plate, find_apex, split_sides, to_base_frame
 from pileimg.io.frames import Frame, FrameReader, write_video
-from pileimg.pipeline import ExtractOptions, ProfileExtractor
+from pileimg.calibration import calibrate, detect_base_on
+from pileimg.extraction import extract_frame
+from pileimg.geometry import combine_base_lines
 from pileimg.scene import scene_from_mapping
 from pileimg.surface import SUBPIXEL_METHODS, as_heap_bright, coarse_surface, extract_surface, refine_surface, segment_heap
 from pileimg.synthetic import HeapScene, render_sequence
@@ -181,11 +183,11 @@ def run(quick: bool = False, formats: bool | None = None) -> dict[str, pd.DataFr
     rows.append({"method": "extraction total (surface, default)", "time_s": t_ext, "surface_error_rms_px": err})
     sc = scene_from_mapping({"scene": {"px_per_cm": 40.0, "heap_brightness": "brighter", "base_y_px": BASE_Y,
                                        "sides": ["left", "right"]}, "material": {"grain_size_cm": 0.2}})
-    ex = ProfileExtractor(sc, ExtractOptions())
+    cal = calibrate(imgs[:1], sc)
 
     def per_frame() -> None:
         i = k[0] % n_frames
-        ex.process(Frame(index=i, image=imgs[i], field=None, source="bench"))
+        extract_frame(Frame(index=i, image=imgs[i], field=None, source="bench"), sc, cal)
         k[0] += 1
 
     t_all = _time(per_frame, reps * n_frames)
@@ -252,24 +254,22 @@ def _base_table(scenes: dict, frames: list, textured: HeapScene, n_frames: int) 
                 errs.append(float("nan") if b is None else float(b.y_at(tr.apex_x_px)) - tr.base_y_px)
                 ses.append(float("nan") if b is None else b.stderr_px)
             rows.append(_base_row(name, det, errs, ses, times))
-        # the pipeline: both detectors per frame (ProfileExtractor.detect_on), combined over 5 frames
+        # the pipeline: both detectors per frame (pileimg.calibration.detect_base_on), combined over 5 frames
         sc = scene_from_mapping({"scene": {"px_per_cm": 40.0, "heap_brightness": "brighter"},
                                  "material": {"grain_size_cm": hs.grain_size_cm} if hs.grain_size_cm else {}})
         errs, ses, times = [], [], []
         gs = min(5, len(fr))
         for g0 in range(0, len(fr) - gs + 1, gs):
-            ex = ProfileExtractor(sc, ExtractOptions())
             t0 = time.process_time()
             found = []
             for k in range(g0, g0 + gs):
-                b, how, apex = ex.detect_on(fr[k][0])
+                b, how, apex = detect_base_on(fr[k][0], sc)
                 if b is not None:
-                    found.append((b, k, how, apex))
-            ex.keep_base(found)
+                    found.append((b, apex))
+            base = combine_base_lines([f[0] for f in found], at_column=float(np.median([f[1] for f in found])))
             times.append((time.process_time() - t0) / gs)
-            assert ex.base is not None
-            errs.append(float(ex.base.y_at(fr[g0][1].apex_x_px)) - fr[g0][1].base_y_px)
-            ses.append(ex.base.stderr_px)
+            errs.append(float(base.y_at(fr[g0][1].apex_x_px)) - fr[g0][1].base_y_px)
+            ses.append(base.stderr_px)
         rows.append(_base_row(name, f"pipeline ({gs} frames combined)", errs, ses, times))
     return pd.DataFrame(rows)
 
@@ -290,7 +290,7 @@ def _formats_table(quick: bool) -> pd.DataFrame:
         from tests.pileimg.video_renders import FORMATS, encode
     except ImportError:  # imageio-ffmpeg missing, or run outside the repository
         return pd.DataFrame()
-    from pileimg.pipeline import run_analyze
+    from pileimg.runs.analyze import run_analyze
 
     n = 6 if quick else 16
     rows = []

@@ -7,21 +7,23 @@ One sample's profiles are used in one way, the same for experiment and simulatio
 1. **Outliers** (points more than :data:`pileimg.fit.budget.OUTLIER_MADS` robust sigma from the
    wet fit: stray edges) are dropped.
 2. **The fit is the alignment.** The table is fitted *as measured* (x from each frame's own apex
-   axis), with the shape parameters (gamma, l_e, ...) shared by all profiles and one free
-   offset h_m per profile (:func:`pileimg.fit.fit_profiles`). The model is
-   ``x(h) = (h_m - h) / gamma + tail(h)``: the tail depends on h only, so an offset of h_m
-   by ``gamma * s`` *is* a shift of the profile by s along x. Fitting one h_m per profile
-   therefore superposes the profiles by shifts, with the shifts fitted jointly with the shape
-   (``s_i = (h_m,i - h_m,ref) / gamma``, :meth:`Analysis.fit_shifts`); nothing is shifted first.
+   axis), with the shape (gamma, l_e, c) shared by all profiles and one free offset per
+   profile (:func:`pileimg.fit.fit_profiles`): the fitted model is
+   ``x = A_g + B s + C s**2 + D ln s`` (``s = h - h0``), whose profiles differ by their
+   offsets ``A_g`` only, that is by shifts along x. The fit therefore superposes the profiles
+   by shifts, fitted jointly with the shape over the whole tail (:meth:`Analysis.fit_shifts`);
+   each profile's h_m is derived from its offset. Nothing is shifted before the fit.
 3. **The deviation profile** δ(h) = x - (h_m - h)/gamma (:func:`pileimg.average.deviation_profile`)
-   is averaged over the profiles with the fitted gamma and each profile's own h_m: the
-   same superposition as the fit's.
+   is averaged over the profiles with the fitted gamma and each profile's own h_m, the height
+   at which its fitted curve meets its apex axis (x = 0): δ is measured from the straight
+   line through each frame's apex.
 4. **The alignment diagnostic** (:func:`pileimg.align.align_profiles`, joint least squares on the
    straight part, x measured from the median apex of all frames when the apexes are given)
    reports how well the profiles superpose by shifts alone, and writes the shifted profiles
-   (``alignment``, ``aligned``). Being a diagnostic, it does not feed the fit: its shifts
-   agree with :meth:`Analysis.fit_shifts` to the alignment's residual (the straight part has
-   the slope gamma), and a frame whose apex is misplaced moves neither.
+   (``alignment``, ``aligned``). It uses the straight part only, with no model, so it checks
+   the fit's superposition independently; being a diagnostic, it does not feed the fit. Its
+   shifts agree with :meth:`Analysis.fit_shifts` to about 0.1 px on synthetic heaps
+   (tests/pileimg/test_analysis.py).
 
 The simulator's growth check (``sim.measure``) and ``compare`` use the same fit (one h_m per
 profile) and :func:`pileimg.average.deviation_profile`.
@@ -119,18 +121,20 @@ class Analysis:
         return dict(self.fit.info.get("budget", {}))
 
     def fit_shifts(self) -> pd.DataFrame:
-        """The shifts the fit's per-profile h_m imply: ``(h_m - h_m of the side's first profile) / gamma``.
+        """The shifts the fit made: each profile's offset ``A_g`` less that of its side's first profile.
+
+        The fitted model is ``x = A_g + B s + C s**2 + D ln s`` with one offset ``A_g`` per
+        profile (:class:`pileimg.fit.result.FitResult`), so profiles differ by shifts along x only.
 
         Returns
         -------
         DataFrame
-            label, side, h_m, shift (length unit; positive away from the axis, as in :attr:`alignment`).
+            label, side, offset, shift (length unit; positive away from the axis, as in :attr:`alignment`).
         """
-        gamma = float(self.fit.params["gamma"].value)
-        rows = [{"label": k, "side": k.rsplit("/", 1)[-1], "h_m": float(v)} for k, v in self.fit.h_m.items()]
-        df = pd.DataFrame(rows, columns=["label", "side", "h_m"])
-        ref = df.groupby("side")["h_m"].transform("first")
-        return df.assign(shift=(df["h_m"] - ref) / gamma)
+        a = np.atleast_1d(np.asarray(self.fit.coef["A"], dtype=float))
+        df = pd.DataFrame({"label": list(self.fit.groups), "offset": a})
+        df.insert(1, "side", df["label"].str.rsplit("/", n=1).str[-1])
+        return df.assign(shift=df["offset"] - df.groupby("side")["offset"].transform("first"))
 
 
 def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systematics:
@@ -258,10 +262,16 @@ def _align(aligned: pd.DataFrame, h_range: tuple[float, float] | None,
     return pd.DataFrame(rows, columns=list(ALIGNMENT_COLUMNS)), aligned, stages
 
 
-def _fit(table: ProfileTable, model: str, kw: dict[str, Any],
+def _fit(table: ProfileTable, model: str, grain_size: float | None,
          systematics: Systematics | None) -> tuple[FitResult, dict[str, FitResult], tuple[str, ...], int, list[Stage]]:
     """Outliers dropped, both models fitted and one chosen; the warnings the fit raised."""
     from pileimg.fit.select import select_model
+
+    kw: dict[str, Any] = {}
+    if systematics is not None and systematics.hmin is not None:
+        kw["hmin"] = systematics.hmin
+    if grain_size is not None:
+        kw["grain_size"] = grain_size
 
     stages: list[Stage] = []
     with warnings.catch_warnings(record=True) as caught:
@@ -385,12 +395,7 @@ def analyze(
     unit = table.length_unit
     shifted, stages = _common_axis(df, apex, unit)
     alignment, shifted, st = _align(shifted, h_range, unit)
-    kw: dict[str, Any] = {}
-    if systematics is not None and systematics.hmin is not None:
-        kw["hmin"] = systematics.hmin
-    if grain_size is not None:
-        kw["grain_size"] = grain_size
-    fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, kw, systematics)
+    fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics)
     fit, fits = _flag_scatter(fit, fits, systematics, unit)
     sel = fit.selection or {}
     stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")

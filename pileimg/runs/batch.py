@@ -163,8 +163,6 @@ def process_input(
         ``input, out, ok`` and either ``error`` or the frame counts (and ``gamma``, ``l_e``).
     """
     from pileimg.extraction import ExtractOptions
-    from pileimg.runs.analyze import run_analyze
-    from pileimg.runs.profiles import run_profiles
     from pileimg.scene import load_scene
 
     if log_level is not None:
@@ -183,18 +181,8 @@ def process_input(
         opts = ExtractOptions(**o)
         if check_first:
             preflight(source, scene, opts)
-        extra: dict[str, Any] = {}
-        ck: dict[str, Any] = {} if checkpoint_every is None else {"checkpoint_every": checkpoint_every}
-        if command == "analyze":
-            res = run_analyze(source, scene, out, options=opts, model=model, bin_width=bin_width, progress=progress,
-                              resume=resume, **ck)
-            pr = res.profiles_run
-            from pileimg.fit.rounding import closing_line
-
-            extra = {"gamma": float(res.fit.params["gamma"].value), "l_e": float(res.fit.params["l_e"].value),
-                     "closing": closing_line(res.fit)}
-        else:
-            pr = run_profiles(source, scene, out, options=opts, progress=progress, resume=resume, **ck)
+        pr, extra = _run_one(command, source, scene, out, opts, model=model, bin_width=bin_width, progress=progress,
+                             resume=resume, checkpoint_every=checkpoint_every)
     except PileimgError as exc:
         msg = str(exc)
         if "no heap" in msg and scene is not None and opts is not None:
@@ -203,6 +191,25 @@ def process_input(
     return {"input": source, "out": out, "ok": True, "frames": pr.n_frames, "analysed": pr.n_ok,
             "skipped": pr.n_skipped, "touching_roi_edge": pr.n_touching, "truncated": pr.truncated,
             "last_good_index": pr.last_good_index, **extra}
+
+
+def _run_one(command: str, source: str, scene: Any, out: str, opts: Any, *, model: str, bin_width: float | None,
+             progress: Callable[[int], None] | None, resume: bool,
+             checkpoint_every: int | None) -> tuple[Any, dict[str, Any]]:
+    """One ``profiles`` or ``analyze`` run: its :class:`~pileimg.runs.profiles.ProfilesRun` and, for
+    ``analyze``, the fit's gamma, l_e and closing line."""
+    from pileimg.runs.analyze import run_analyze
+    from pileimg.runs.profiles import run_profiles
+
+    ck: dict[str, Any] = {} if checkpoint_every is None else {"checkpoint_every": checkpoint_every}
+    if command != "analyze":
+        return run_profiles(source, scene, out, options=opts, progress=progress, resume=resume, **ck), {}
+    res = run_analyze(source, scene, out, options=opts, model=model, bin_width=bin_width, progress=progress,
+                      resume=resume, **ck)
+    from pileimg.fit.rounding import closing_line
+
+    return res.profiles_run, {"gamma": float(res.fit.params["gamma"].value),
+                              "l_e": float(res.fit.params["l_e"].value), "closing": closing_line(res.fit)}
 
 
 def unique_out_dirs(inputs: Sequence[str | os.PathLike[str]], out_dir: str | os.PathLike[str]) -> list[Path]:
@@ -217,6 +224,33 @@ def unique_out_dirs(inputs: Sequence[str | os.PathLike[str]], out_dir: str | os.
         seen.add(cand)
         outs.append(Path(out_dir) / cand)
     return outs
+
+
+def _dispatch(jobs_in: list[tuple[Any, Path]], scene_path: Any, kw: dict[str, Any], *, jobs: int, backend: str,
+              client: Any, on_result: Callable[[dict[str, Any]], None] | None) -> list[dict[str, Any]]:
+    """:func:`process_input` on each ``(input, out)``, in this process or through joblib; results in input order."""
+    import joblib
+
+    from pileimg.parallel import loky_backend
+
+    results: list[dict[str, Any]] = []
+
+    def collect(stream: Any) -> None:
+        for r in stream:
+            results.append(r)
+            if on_result is not None:
+                on_result(r)
+
+    if jobs == 1 or backend == "sequential":
+        collect(process_input(s, scene_path, o, **kw) for s, o in jobs_in)
+    else:
+        tasks = [joblib.delayed(process_input)(s, scene_path, o, **kw) for s, o in jobs_in]
+        if backend == "dask":
+            with joblib.parallel_config(backend="dask", client=client):
+                collect(joblib.Parallel(n_jobs=jobs, return_as="generator")(tasks))
+        else:  # workers that exit with a killed parent
+            collect(joblib.Parallel(n_jobs=jobs, backend=loky_backend(), return_as="generator")(tasks))
+    return results
 
 
 def run_batch(
@@ -255,11 +289,8 @@ def run_batch(
     list of dict
         One result per input, in input order.
     """
-    import joblib
-
+    from pileimg.parallel import cap_jobs
     from pileimg.provenance import RunRecord
-
-    from pileimg.parallel import cap_jobs, loky_backend
 
     if jobs < 1:
         raise InputError(f"jobs (--jobs) must be >= 1, got {jobs}")
@@ -277,24 +308,9 @@ def run_batch(
                                                     "jobs": jobs, "backend": backend})
     kw: dict[str, Any] = dict(command=command, options=dict(options or {}), model=model, bin_width=bin_width, resume=resume,
                               log_level=level, checkpoint_every=checkpoint_every)
-    results: list[dict[str, Any]] = []
-
-    def collect(stream: Any) -> None:
-        for r in stream:
-            results.append(r)
-            if on_result is not None:
-                on_result(r)
-
     with record.timer.stage("batch"):
-        if jobs == 1 or backend == "sequential":
-            collect(process_input(s, scene_path, o, **kw) for s, o in zip(inputs, outs))
-        else:
-            tasks = [joblib.delayed(process_input)(s, scene_path, o, **kw) for s, o in zip(inputs, outs)]
-            if backend == "dask":
-                with joblib.parallel_config(backend="dask", client=client):
-                    collect(joblib.Parallel(n_jobs=jobs, return_as="generator")(tasks))
-            else:  # workers that exit with a killed parent
-                collect(joblib.Parallel(n_jobs=jobs, backend=loky_backend(), return_as="generator")(tasks))
+        results = _dispatch([(s, o) for s, o in zip(inputs, outs)], scene_path, kw, jobs=jobs, backend=backend,
+                            client=client, on_result=on_result)
     record.ran("batch", f"{len(outs)} inputs, {jobs} job(s), {backend} backend")
     # sub-directory names, not paths: the directory may be staged and moved (pileimg.io.outdir)
     record.extra["results"] = [{**r, "out": Path(r["out"]).name} for r in results]

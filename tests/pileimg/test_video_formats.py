@@ -18,7 +18,8 @@ import pytest
 
 from pileimg.errors import InputError
 from pileimg.io.container import probe_container
-from pileimg.pipeline import run_analyze, run_profiles
+from pileimg.runs.analyze import run_analyze
+from pileimg.runs.profiles import run_profiles
 from pileimg.scene import scene_from_mapping
 from pileimg.synthetic import HeapScene
 from tests.pileimg.video_renders import FORMATS, VideoCase, encode
