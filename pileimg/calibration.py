@@ -63,7 +63,19 @@ class Stage:
 
 
 def log_stage(name: str, ran: bool, why: str) -> Stage:
-    """Log a stage decision at INFO (as ``stage NAME: ran (why)``) and return it."""
+    """Log a stage decision at INFO (as ``stage NAME: ran (why)``) and return it.
+
+    Parameters
+    ----------
+    name : str
+    ran : bool
+        Whether it ran (else it was skipped).
+    why : str
+
+    Returns
+    -------
+    Stage
+    """
     log.info("stage %s: %s (%s)", name, "ran" if ran else "skipped", why)
     return Stage(name, ran, why)
 
@@ -114,7 +126,20 @@ class Calibration:
                   tilt_threshold_deg: float = ExtractOptions.tilt_threshold_deg) -> Calibration:
         """This calibration with another base (e.g. restored from a checkpoint), the tilt decided again.
 
-        The ``base`` and ``tilt`` entries of :attr:`stages` are replaced in place.
+        Parameters
+        ----------
+        base : BaseLine
+        why : str
+            Where the base came from (the ``base`` stage's reason).
+        scene : Scene
+            Its scale converts the slope to degrees.
+        tilt_threshold_deg : float
+            Smallest tilt corrected (degrees).
+
+        Returns
+        -------
+        Calibration
+            The ``base`` and ``tilt`` entries of :attr:`stages` replaced in place.
         """
         got = _base_stages(base, why, scene, tilt_threshold_deg)
         correct, new = got[0], {s.name: s for s in got[1:]}
@@ -122,7 +147,19 @@ class Calibration:
         return dataclasses.replace(self, base=base, base_why=why, correct_tilt=correct, stages=stages)
 
     def base_record(self, scene: Scene) -> dict[str, Any]:
-        """``run.json``'s ``base`` block (px; tilt in degrees)."""
+        """``run.json``'s ``base`` block.
+
+        Parameters
+        ----------
+        scene : Scene
+            Its scale converts the slope to degrees.
+
+        Returns
+        -------
+        dict
+            intercept_px, slope, slope_ci95, source, n_points, tilt_deg, residual_rms_px,
+            stderr_px, stderr_column_px (px; None where unknown), tilt_corrected.
+        """
         b = self.base
 
         def num(v: float) -> float | None:
@@ -166,7 +203,16 @@ def _static_stages(scene: Scene, background: np.ndarray | None) -> list[Stage]:
 
 
 def load_background(scene: Scene) -> np.ndarray | None:
-    """The scene's empty-cell image (grey, shape (H, W)), or None when it names none.
+    """The scene's empty-cell image.
+
+    Parameters
+    ----------
+    scene : Scene
+
+    Returns
+    -------
+    ndarray of uint8, shape (H, W), or None
+        Grey pixels; None when the scene names no ``background``.
 
     Raises
     ------

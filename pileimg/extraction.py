@@ -30,7 +30,8 @@ from pileimg.surface import DEFAULT_METHOD, SUBPIXEL_METHODS, Surface, extract_s
 if TYPE_CHECKING:
     from pileimg.calibration import Calibration
 
-__all__ = ["ExtractOptions", "FrameResult", "extract_profiles", "extract_frame", "frame_surface", "as_frames"]
+__all__ = ["ExtractOptions", "FrameResult", "extract_profiles", "extract_frame", "frame_surface", "as_frames",
+           "clipped_roi"]
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,14 @@ class FrameResult:
         return self.status == "ok"
 
     def row(self) -> dict[str, Any]:
-        """The frame's line of ``frames.csv``."""
+        """The frame's line of ``frames.csv``.
+
+        Returns
+        -------
+        dict
+            frame, field (-1 for a whole frame), time, status, reason, n_valid, apex_u_cm,
+            h_apex_cm (cm), touches_edge.
+        """
         s = self.surface
         return {
             "frame": self.frame, "field": -1 if self.field is None else self.field, "time": self.time,
@@ -137,7 +145,19 @@ def _field_roi(roi: tuple[int, int, int, int] | None, field_: int, shape: tuple[
 
 
 def clipped_roi(scene: Scene, shape: tuple[int, ...]) -> tuple[int, int, int, int] | None:
-    """The scene's region of interest clipped to frames of *shape* ``(H, W, ...)`` (px), or None."""
+    """The scene's region of interest clipped to frames of one size.
+
+    Parameters
+    ----------
+    scene : Scene
+    shape : tuple of int
+        ``(H, W, ...)`` of the frames (px).
+
+    Returns
+    -------
+    (x0, y0, x1, y1) or None
+        Columns ``x0:x1`` and rows ``y0:y1`` (px); None when the scene gives no roi.
+    """
     roi = scene.scene.roi
     if roi is None:
         return None
@@ -254,10 +274,19 @@ def extract_frame(frame: Frame, scene: Scene, calibration: Calibration, *,
 
 
 def as_frames(frames: Iterable[Frame | np.ndarray], *, fields: bool = False) -> Iterator[Frame]:
-    """Frames of an iterable of arrays or :class:`Frame` objects; whole frames split into fields if *fields*.
+    """Frames of an iterable of arrays or :class:`Frame` objects.
 
-    An array gets its position in *frames* as its index. A :class:`Frame` that already is a
-    field is passed on as it is.
+    Parameters
+    ----------
+    frames : iterable of ndarray of shape (H, W), or of Frame
+        An array gets its position in *frames* as its index.
+    fields : bool
+        Split whole frames into their two fields (rows ``0::2`` then ``1::2``); a
+        :class:`Frame` that already is a field is passed on as it is.
+
+    Yields
+    ------
+    Frame
     """
     for k, fr in enumerate(frames):
         frame = fr if isinstance(fr, Frame) else Frame(index=k, image=np.asarray(fr), field=None, source="")

@@ -75,7 +75,19 @@ class AnalyzeRun:
 
 
 def edge_frames(frames: pd.DataFrame, n: int = EDGE_FRAMES) -> list[int]:
-    """Up to *n* analysed frames, spread evenly over the run (``frames.csv``'s ok rows)."""
+    """Up to *n* analysed frames, spread evenly over the run.
+
+    Parameters
+    ----------
+    frames : DataFrame
+        ``frames.csv`` (columns frame, status).
+    n : int
+
+    Returns
+    -------
+    list of int
+        Frame indices, ascending.
+    """
     ok = sorted({int(f) for f in frames[frames["status"] == "ok"]["frame"]})
     if not ok:
         return []
@@ -90,6 +102,24 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
     :data:`pileimg.analysis.EDGE_METHODS` with the run's own calibration (``pr.calibration``:
     the same base, tilt and fields for all methods), then fitted with each
     (:func:`pileimg.analysis.edge_method_spread`).
+
+    Parameters
+    ----------
+    source : str or path
+        The run's input.
+    scene : Scene
+    options : ExtractOptions
+        The run's options (its ``method`` is the reference).
+    pr : ProfilesRun
+        The run (its frames table, profile table and calibration).
+    systematics : Systematics
+    record : RunRecord
+        Gets the ``edge-spread`` stage.
+
+    Returns
+    -------
+    Systematics
+        With ``edge_method`` and ``edge_note`` set (unchanged when fewer than two methods gave profiles).
     """
     pick = edge_frames(pr.frames)
     if not pick or pr.table is None or pr.calibration is None:

@@ -70,7 +70,25 @@ _RESTORED = " (restored from the checkpoint)"
 
 @dataclass
 class ProfilesRun:
-    """Summary of :func:`run_profiles`."""
+    """Summary of :func:`run_profiles`.
+
+    Attributes
+    ----------
+    out_dir : Path
+    sample : str
+        The input's name (stem), the profile table's ``sample``.
+    n_frames, n_ok, n_skipped, n_touching : int
+        Frames (fields) selected, giving profiles, skipped, with the heap at the roi's edge.
+    table : ProfileTable or None
+        The profiles (cm) with ``keep_table``.
+    frames : DataFrame
+        ``frames.csv``.
+    record : RunRecord
+    truncated : bool
+        The video ended early (damaged); ``last_good_index`` is its last decoded frame.
+    calibration : Calibration
+        The run's base, tilt, pivot and fields.
+    """
 
     out_dir: Path
     sample: str
@@ -87,7 +105,13 @@ class ProfilesRun:
 
 
 def record_stages(record: RunRecord, stages: Iterable[Stage]) -> None:
-    """Copy stage decisions into *record* (they were logged when decided)."""
+    """Copy stage decisions into *record* (they were logged when decided).
+
+    Parameters
+    ----------
+    record : RunRecord
+    stages : iterable of Stage
+    """
     for s in stages:
         (record.ran if s.ran else record.skipped)(s.name, s.why)
 
@@ -95,7 +119,18 @@ def record_stages(record: RunRecord, stages: Iterable[Stage]) -> None:
 def calibrate_input(source: str | Path, scene: Scene, options: ExtractOptions) -> Calibration:
     """:func:`~pileimg.calibration.calibrate` on the selected whole frames of *source*, with its container's facts.
 
-    ``Calibration.info`` starts with the input's ``kind``.
+    Parameters
+    ----------
+    source : str or path
+        Video, image, image directory or multi-page TIFF.
+    scene : Scene
+    options : ExtractOptions
+        Its frame selection picks the frames read.
+
+    Returns
+    -------
+    Calibration
+        ``info`` starts with the input's ``kind``.
     """
     from pileimg.io.container import probe_container
 
@@ -112,7 +147,18 @@ def calibrate_input(source: str | Path, scene: Scene, options: ExtractOptions) -
 
 
 def profile_rows(res: FrameResult, sample: str) -> list[pd.DataFrame]:
-    """The profile-table rows (cm) of one frame's result, one DataFrame per side with points."""
+    """The profile-table rows of one frame's result.
+
+    Parameters
+    ----------
+    res : FrameResult
+    sample : str
+
+    Returns
+    -------
+    list of DataFrame
+        One per side with points: sample, time, side, h, x (cm).
+    """
     return [pd.DataFrame({"sample": sample, "time": res.time, "side": side, "h": hh, "x": xx})
             for side, (hh, xx) in res.profiles.items() if hh.size]
 
@@ -265,6 +311,13 @@ class _FirstImage:
 
 def drop_summary(frames_df: pd.DataFrame, reader: FrameReader) -> dict[str, Any]:
     """Frames (fields) that gave no profiles, counted by reason, and frames lost to damage.
+
+    Parameters
+    ----------
+    frames_df : DataFrame
+        ``frames.csv``.
+    reader : FrameReader
+        The run's reader, after reading (whether the video was truncated).
 
     Returns
     -------
