@@ -344,13 +344,14 @@ def _container_facts(scene: Scene, cinfo: ContainerInfo | None, source: str) -> 
     info: dict[str, Any] = {}
     if cinfo is not None:
         info["container"] = cinfo.to_dict()
-        bad = None if cinfo.sar is None else sar_mismatch(scene.px_per_cm_x, scene.px_per_cm_y, cinfo.sar)
-        if bad is not None:
+        sar = cinfo.sar
+        bad = None if sar is None else sar_mismatch(scene.px_per_cm_x, scene.px_per_cm_y, sar)
+        if sar is not None and bad is not None:
             n, d = cinfo.sample_aspect_ratio  # type: ignore[misc]
             msg = (f"the scene's px_per_cm_y / px_per_cm_x = {scene.px_per_cm_y:g} / {scene.px_per_cm_x:g} = "
                    f"{scene.px_per_cm_y / scene.px_per_cm_x:.4f} contradicts the container's sample aspect "
-                   f"ratio {n}:{d} = {cinfo.sar:.4f}: for these pixels px_per_cm_x should be "
-                   f"{scene.px_per_cm_y / cinfo.sar:.4g} if px_per_cm_y = {scene.px_per_cm_y:g} is right; slopes "
+                   f"ratio {n}:{d} = {sar:.4f}: for these pixels px_per_cm_x should be "
+                   f"{scene.px_per_cm_y / sar:.4g} if px_per_cm_y = {scene.px_per_cm_y:g} is right; slopes "
                    f"(gamma) will be off by about {100 * (1 / (1 + bad) - 1):+.1f} %")
             log.warning("%s: %s", source, msg)
             info["sar_warning"] = msg

@@ -14,16 +14,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pandas as pd
 
 from pileimg.errors import InputError
 from pileimg.fields import field_time
 from pileimg.geometry import TILT_THRESHOLD_DEG, find_apex, split_sides, to_base_frame
 from pileimg.io.frames import Frame
+from pileimg.profiles import ProfileTable
 from pileimg.scene import Scene
 from pileimg.surface import DEFAULT_METHOD, SUBPIXEL_METHODS, Surface, extract_surface, subtract_background
 
@@ -31,7 +33,7 @@ if TYPE_CHECKING:
     from pileimg.calibration import Calibration
 
 __all__ = ["ExtractOptions", "FrameResult", "extract_profiles", "extract_frame", "frame_surface", "as_frames",
-           "clipped_roi"]
+           "clipped_roi", "profile_table"]
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,21 @@ class FrameResult:
     apex_u_cm: float = float("nan")
     h_apex_cm: float = float("nan")
     image: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    def profile_rows(self, sample: str) -> list[pd.DataFrame]:
+        """The frame's rows of a profile table.
+
+        Parameters
+        ----------
+        sample : str
+
+        Returns
+        -------
+        list of DataFrame
+            One per side with points: sample, time, side, h, x (cm).
+        """
+        return [pd.DataFrame({"sample": sample, "time": self.time, "side": side, "h": hh, "x": xx})
+                for side, (hh, xx) in self.profiles.items() if hh.size]
 
     @property
     def ok(self) -> bool:
@@ -199,6 +216,7 @@ def frame_surface(image: np.ndarray, scene: Scene, *, method: str = DEFAULT_METH
         img = subtract_background(image, bg, heap_brighter=heap_brighter)
         heap_brighter = True
     base_f = base_rows
+    roi: tuple[int, int, int, int] | None
     if field is not None:
         roi = _field_roi(scene.scene.roi, field, img.shape[:2])
         if base_rows is not None:
@@ -334,6 +352,35 @@ def extract_profiles(frames: Iterable[Frame | np.ndarray], scene: Scene, calibra
     >>> h, x = results[0].profiles["right"]
     >>> bool(abs(h.max() - 3.0) < 0.1)  # cm: the apex height
     True
+    >>> from pileimg.analysis import analyze
+    >>> res = analyze(profile_table(results), model="dry")
+    >>> round(res.fit.params["gamma"].value, 2)  # HeapScene's default: the polenta heap
+    0.98
     """
     for frame in as_frames(frames, fields=calibration.fields):
         yield extract_frame(frame, scene, calibration, options=options)
+
+
+def profile_table(results: Iterable[FrameResult], *, sample: str = "0",
+                  meta: Mapping[str, Any] | None = None) -> ProfileTable | None:
+    """The profiles of frame results as one table (cm; time in frames), for :func:`pileimg.analysis.analyze`.
+
+    Parameters
+    ----------
+    results : iterable of FrameResult
+        Skipped frames add nothing.
+    sample : str
+        The table's ``sample``.
+    meta : mapping, optional
+        Table metadata; default the units (h, x in cm, time in frames).
+
+    Returns
+    -------
+    ProfileTable or None
+        None when no frame gave profile points.
+    """
+    rows = [df for r in results if r.ok for df in r.profile_rows(sample)]
+    if not rows:
+        return None
+    return ProfileTable(pd.concat(rows, ignore_index=True),
+                        dict(meta) if meta is not None else {"units": {"h": "cm", "x": "cm", "time": "frame"}})

@@ -33,14 +33,14 @@ import pandas as pd
 
 from pileimg.analysis import EDGE_FRAMES, EDGE_METHODS, Analysis, analysis_systematics, analyze, edge_method_spread
 from pileimg.errors import InputError
-from pileimg.extraction import ExtractOptions, extract_profiles
+from pileimg.extraction import ExtractOptions, extract_profiles, profile_table
 from pileimg.fit.budget import Systematics
 from pileimg.io.atomic import write_json_atomic
 from pileimg.io.frames import FrameReader
 from pileimg.io.tables import write_profiles, write_table
 from pileimg.profiles import ProfileTable
 from pileimg.provenance import RunRecord
-from pileimg.runs.profiles import ProfilesRun, profile_rows, record_stages, run_profiles
+from pileimg.runs.profiles import ProfilesRun, record_stages, run_profiles
 from pileimg.scene import Scene
 
 __all__ = ["AnalyzeRun", "run_analyze", "with_edge_spread", "edge_frames"]
@@ -132,10 +132,9 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
     tables: dict[str, ProfileTable] = {}
     for method in EDGE_METHODS:
         opts = dataclasses.replace(options, method=method)
-        rows = [df for res in extract_profiles(frames, scene, cal, options=opts) if res.ok
-                for df in profile_rows(res, pr.sample)]
-        if rows:
-            tables[method] = ProfileTable(pd.concat(rows, ignore_index=True), pr.table.meta)
+        t = profile_table(extract_profiles(frames, scene, cal, options=opts), sample=pr.sample, meta=pr.table.meta)
+        if t is not None:
+            tables[method] = t
         else:
             log.info("edge spread: %s gave no profiles on frame(s) %s", method, pick)
     if len(tables) < 2:

@@ -57,7 +57,7 @@ from pileimg.profiles import COLUMNS, ProfileTable
 from pileimg.provenance import RunRecord
 from pileimg.scene import Scene
 
-__all__ = ["ProfilesRun", "run_profiles", "calibrate_input", "record_stages", "drop_summary", "profile_rows",
+__all__ = ["ProfilesRun", "run_profiles", "calibrate_input", "record_stages", "drop_summary",
            "SURFACE_COLUMNS", "FRAME_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -146,23 +146,6 @@ def calibrate_input(source: str | Path, scene: Scene, options: ExtractOptions) -
     return dataclasses.replace(cal, info={"kind": reader.kind, **cal.info})
 
 
-def profile_rows(res: FrameResult, sample: str) -> list[pd.DataFrame]:
-    """The profile-table rows of one frame's result.
-
-    Parameters
-    ----------
-    res : FrameResult
-    sample : str
-
-    Returns
-    -------
-    list of DataFrame
-        One per side with points: sample, time, side, h, x (cm).
-    """
-    return [pd.DataFrame({"sample": sample, "time": res.time, "side": side, "h": hh, "x": xx})
-            for side, (hh, xx) in res.profiles.items() if hh.size]
-
-
 def _surface_rows(res: FrameResult, interlaced: bool) -> pd.DataFrame:
     s = res.surface
     assert s is not None
@@ -182,7 +165,7 @@ def _base_state(base: BaseLine, why: str) -> dict[str, Any]:
 def _base_of_state(b: dict[str, Any]) -> BaseLine:
     """The base back from :func:`_base_state` (all its fields, its stderr too)."""
     names = {f.name for f in dataclasses.fields(BaseLine)}
-    kw = {k: (float("nan") if v is None else v) for k, v in b.items() if k in names}
+    kw: dict[str, Any] = {k: (float("nan") if v is None else v) for k, v in b.items() if k in names}
     return BaseLine(**{**kw, "slope_ci": tuple(b["slope_ci"])})
 
 
@@ -218,7 +201,7 @@ class _Checkpoint:
             raise InputError(f"{parts}: the checkpoint is for another input, scene or options "
                              "(run without --resume to start again)")
         self.n_parts = int(state["n_parts"])
-        self.done_key = tuple(state["done"]) if state["done"] is not None else None  # type: ignore[assignment]
+        self.done_key = (int(state["done"][0]), int(state["done"][1])) if state["done"] is not None else None
         self.first_image = bool(state["first_image"])
         if state["base"] is not None:
             b = state["base"]
@@ -240,7 +223,7 @@ class _Checkpoint:
         self.f_buf.append(res.row())
         if res.ok:
             self.s_buf.append(_surface_rows(res, interlaced))
-            self.p_buf.extend(profile_rows(res, sample))
+            self.p_buf.extend(res.profile_rows(sample))
 
     def flush(self, last_key: tuple[int, int], cal: Calibration) -> None:
         """Write the buffered results as the next part, then the state."""
