@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from pileimg.bench import BENCHMARKS, run_benchmarks
+    from pileimg.runs.bench import BENCHMARKS, run_benchmarks
     from pileimg.io.outdir import staged_output
 
     names = args.only or list(BENCHMARKS)

@@ -41,7 +41,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from pileimg.compare import compare_run_dirs
+    from pileimg.runs.compare import compare_run_dirs
     from pileimg.io.outdir import staged_output
     from pileimg.io.rundir import read_run_json
 

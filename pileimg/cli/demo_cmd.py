@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from pileimg.demo import DEMO_STAGES, run_demo
+    from pileimg.runs.demo import DEMO_STAGES, run_demo
     from pileimg.io.outdir import staged_output
 
     if not 0 <= args.seed < 2**64:

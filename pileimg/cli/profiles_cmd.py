@@ -118,10 +118,10 @@ def register(subparsers: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from pileimg.batch import process_input, run_batch, unique_out_dirs
+    from pileimg.runs.batch import process_input, run_batch, unique_out_dirs
     from pileimg.io.outdir import staged_output
     from pileimg.parallel import cap_jobs
-    from pileimg.pipeline import ExtractOptions
+    from pileimg.extraction import ExtractOptions
     from pileimg.scene import load_scene
 
     name = args.command_name

@@ -31,7 +31,7 @@ def test_import_and_help_load_no_heavy_library() -> None:
 
 
 def test_written_out_choices_agree_with_the_library() -> None:
-    from pileimg.bench import BENCHMARKS
+    from pileimg.runs.bench import BENCHMARKS
     from pileimg.cli import build_parser, profiles_cmd, simulate_cmd
     from pileimg.surface import DEFAULT_METHOD, SUBPIXEL_METHODS
     from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES, WET_BLOCKING_RULES
