@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 from pileimg.align import align_profiles
-from pileimg.average import deviation_profile
+from pileimg.average import deviation_from_fit
 from pileimg.calibration import Stage, log_stage
 from pileimg.errors import InputError
 from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
@@ -310,22 +310,11 @@ def _flag_scatter(fit: FitResult, fits: dict[str, FitResult], systematics: Syste
     return (fits[fit.model] if fit.model in fits else fit), fits
 
 
-def _deviation(df: pd.DataFrame, fit: FitResult, bin_width: float, unit: str) -> tuple[pd.DataFrame, Stage]:
+def _deviation(table: ProfileTable, fit: FitResult, bin_width: float, unit: str) -> tuple[pd.DataFrame, Stage]:
     """δ(h) per side with the fitted gamma and each profile's own h_m."""
     gamma = float(fit.params["gamma"].value)
-    # TODO(lead): deviation_from_fit -- this label copy uses f"{t:g}" (pileimg.average.deviation_from_fit
-    # builds the labels with pileimg.profiles.profile_labels); call that once it is merged
-    labels = (df["sample"].astype(str) + "/" + df["time"].map(lambda t: f"{float(t):g}") + "/"
-              + df["side"].astype(str))
-    hm = labels.map(fit.h_m).to_numpy(dtype=float)
-    devs = []
-    for side in sorted(df["side"].unique()):
-        m = (df["side"] == side).to_numpy() & np.isfinite(hm)
-        d = deviation_profile(df["h"].to_numpy()[m], df["x"].to_numpy()[m], gamma=gamma, h_m=hm[m],
-                              bin_width=bin_width)
-        d.insert(0, "side", side)
-        devs.append(d)
-    return pd.concat(devs, ignore_index=True), log_stage(
+    deviation = deviation_from_fit(table, fit, bin_width=bin_width, by="side")
+    return deviation, log_stage(
         "average", True, f"delta(h) = x - (h_m - h)/gamma with the fitted gamma = {gamma:.4g} and per-frame h_m, "
                          f"bins of {bin_width:.3g} {unit}")
 
@@ -404,7 +393,7 @@ def analyze(
                                   f"statistical part: {stat}")
     if bin_width is None:
         bin_width = grain_size / 2 if grain_size is not None else float(df["h"].max()) / 50.0
-    deviation, avg = _deviation(df, fit, bin_width, unit)
+    deviation, avg = _deviation(table, fit, bin_width, unit)
     return Analysis(fit=fit, fits=fits, alignment=alignment, aligned=ProfileTable(shifted.reset_index(drop=True),
                     dict(table.meta)), deviation=deviation, fit_warnings=fit_warnings, n_outliers=n_out,
                     stages=(*stages, *st, *fit_st, done, avg))

@@ -21,7 +21,7 @@ A scene is a TOML file such as::
     grain_size_cm = 0.2
 
 Every key a stage depends on is optional except the two required ones, and a
-stage whose key is absent does not run (see :mod:`pileimg.pipeline`).  Unknown
+stage whose key is absent does not run (see :mod:`pileimg.calibration` and :mod:`pileimg.extraction`).  Unknown
 keys are a :class:`~pileimg.errors.ConfigError` that names them.
 """
 

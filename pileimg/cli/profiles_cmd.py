@@ -54,7 +54,7 @@ def parse_frames(text: str | None) -> tuple[int, int | None, int]:
     """Parse ``START:STOP:STEP`` (parts optional, like a Python slice; ``N`` alone is frame N).
 
     START and STOP may be negative, counted from the end as in Python (``-5:`` is the last five
-    frames); :func:`pileimg.batch.resolve_frames` resolves them against the input's frame count.
+    frames); :func:`pileimg.runs.batch.resolve_frames` resolves them against the input's frame count.
     """
     if text is None or text.strip() == "":
         return 0, None, 1

@@ -30,7 +30,7 @@ from pileimg.fit.rounding import closing_line
 from pileimg.io.atomic import write_text_atomic
 from pileimg.io.rundir import RunOutputs, load_run_dir
 from pileimg.io.tables import write_table
-from pileimg.pipeline import run_analyze
+from pileimg.runs.analyze import run_analyze
 from pileimg.provenance import RunRecord
 from pileimg.report import render_report
 from pileimg.runs.bench import load_benchmark

@@ -171,7 +171,7 @@ def test_analyze_deviation_csv_keeps_the_profile_at_time_123456_5(tmp_path, monk
     """End to end: the second field of frame 123456 (time 123456.5) is averaged into deviation.csv."""
     from pileimg.io.frames import write_frames
     from pileimg.io.tables import read_profiles, read_table
-    from pileimg.pipeline import run_analyze
+    from pileimg.runs.analyze import run_analyze
     from pileimg.scene import scene_from_mapping
     from pileimg.synthetic import HeapScene, render_sequence
 
@@ -180,7 +180,7 @@ def test_analyze_deviation_csv_keeps_the_profile_at_time_123456_5(tmp_path, monk
     scene = scene_from_mapping({"scene": {"px_per_cm": 40.0, "heap_brightness": "brighter", "base_y_px": 270.0}},
                                base_dir=tmp_path)
     # frame 2 becomes the second field of frame 123456 of a long interlaced video
-    monkeypatch.setattr("pileimg.pipeline.field_time", lambda index, field, order="tff": 123456.5 if index == 2 else float(index))
+    monkeypatch.setattr("pileimg.extraction.field_time", lambda index, field, order="tff": 123456.5 if index == 2 else float(index))
     run_analyze(tmp_path / "seq", scene, tmp_path / "out", model="dry")
     prof = read_profiles(tmp_path / "out" / "profiles.csv").data
     assert 123456.5 in set(prof["time"]) and (prof["time"] == 123456.5).sum() > 50
