@@ -7,6 +7,10 @@ from .fit import FitResult, fit_profiles, fit_tail
 from .scene import Scene, load_scene
 from .average import deviation_profile
 from .align import Alignment, align_profiles
+from .average import deviation_from_fit
+from .calibration import Calibration, calibrate
+from .extraction import ExtractOptions, FrameResult, extract_profiles, profile_table
+from .analysis import Analysis, analyze
 
 __version__: str
 
@@ -31,4 +35,13 @@ __all__ = [
     "deviation_profile",
     "Alignment",
     "align_profiles",
+    "deviation_from_fit",
+    "Calibration",
+    "calibrate",
+    "ExtractOptions",
+    "FrameResult",
+    "extract_profiles",
+    "profile_table",
+    "Analysis",
+    "analyze",
 ]
