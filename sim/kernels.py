@@ -20,7 +20,7 @@ lists from the state, so the state stays plain arrays.
 ``_free_collide``, ``_wet_contact``, ``_plate``, ``_release``, ``_supported``,
 ``_propagate``). They share three tuples: ``KernelParams`` (the resolved options), the
 read-only ``KernelTables`` (geometry, collision table) and ``Work`` (the lists and their
-sizes ``ns``). Neighbours are computed from a one-byte code per site (row parity and which
+sizes ``ns``); they are inlined into ``_run`` (``sim._jit.JIT_PHASE``). Neighbours are computed from a one-byte code per site (row parity and which
 directions leave the box) and 12 offsets, not read from an (L*L, 6) table: that table does
 not fit in the cache at L = 512, and the movers' neighbour look-ups were the kernel's main cost.
 """
@@ -57,7 +57,7 @@ from sim._bits import (
     STATUS_MAX_HOPS,
     STATUS_OK,
 )
-from sim._jit import JIT, JIT_INNER
+from sim._jit import JIT, JIT_INNER, JIT_PHASE
 
 __all__ = [
     "rng_uniform",
@@ -327,7 +327,7 @@ def _is_done(c, f, w, tab):
     return True
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _inject(c, f, counters, scalars, t, w, prm, tab):
     """1. Injection at the source, or a wait if it is occupied."""
     if counters[_C_INJECTED] < prm.n_particles and t >= scalars[1]:
@@ -341,7 +341,7 @@ def _inject(c, f, counters, scalars, t, w, prm, tab):
             counters[_C_WAITS] += 1
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _gravity(c, f, counters, key, w, prm, tab):
     """2. Gravity on rest particles: decide on the snapshot, then apply."""
     g_half = 0.5 * prm.g
@@ -429,7 +429,7 @@ def _steer_general(cell, key, s, s_steer, g_up):
     return cell
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _steer_collide(c, f, counters, key, w, prm, tab):
     """3. Free-flight steering, 4. heap collisions and, where no later sub-step acts on the site, 9. propagation.
 
@@ -507,7 +507,7 @@ def _steer_collide(c, f, counters, key, w, prm, tab):
     ns[_NN] = mn_n
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _free_collide(c, f, counters, key, w, tab):
     """5. Free collisions from the collision table (sites collected by ``_steer_collide``)."""
     for idx in range(w.ns[_NC]):
@@ -528,7 +528,7 @@ def _free_collide(c, f, counters, key, w, tab):
             _touch(s, c, f, w, tab)
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _wet_contact(c, f, counters, key, w, prm, tab):
     """5b. Wet rules acting on a mover above a heap particle (decide on the lattice, then apply).
 
@@ -569,7 +569,7 @@ def _wet_contact(c, f, counters, key, w, prm, tab):
                     _touch(q, c, f, w, tab)
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _plate(c, f, counters, key, w, prm, tab):
     """7. Bottom plate: a mover along k = 4, 5 in row 0 stops with probability p."""
     for idx in range(w.ns[_NP]):
@@ -648,7 +648,7 @@ def _walk(c, f, counters, key, origin, e, kind, w, prm, tab):
         cur = w.in_nb[min(int(u * n_in), n_in - 1)]
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _release(c, f, counters, key, w, prm, tab):
     """6. Redistribution of the extra rest particles, in increasing site index; False on max_hops."""
     xlist = w.xlist
@@ -684,7 +684,7 @@ def _release(c, f, counters, key, w, prm, tab):
     return True
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _supported(c, f, w, tab, L):
     """11. Supported free rest particles join the heap."""
     kept = 0
@@ -709,7 +709,7 @@ def _supported(c, f, w, tab, L):
     w.ns[_NF] = kept
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _propagate(c, counters, w, tab):
     """9. Propagation of the deferred sites, then the movers land; M becomes their sites."""
     mn_n = w.ns[_NN]
