@@ -41,6 +41,7 @@ import time
 import numpy as np
 import pandas as pd
 
+from pileimg.runs.simulation import profile_table
 from sim.checkpoint import run_resumable
 from sim.ensembles import run_ensemble, sample_seeds
 from sim.lattice import SimState
@@ -236,7 +237,7 @@ def l_e_ci(quick: bool) -> pd.DataFrame:
     for n in ns:
         params = SimParams(L=512, particles=n, inject_every=8)
         ens = run_ensemble(params, n_samples=max(ms), seed=11, backend="sequential")
-        table = ens.final_profiles()
+        table = profile_table(ens.final_profiles())
         for m in ms:
             keep = [str(k) for k in range(m)]
             sub = type(table)(table.data[table.data["sample"].isin(keep)].reset_index(drop=True), table.meta)

@@ -38,6 +38,7 @@ from sim_physics import SQRT3, _quiet_fit, _student_ci, analyse, write_csv_table
 from sim_variants import kink_state, kink_trials  # noqa: E402
 
 from pileimg.profiles import ProfileTable  # noqa: E402
+from pileimg.runs.simulation import profile_table  # noqa: E402
 from sim import lattice as lat  # noqa: E402
 from sim.engine import advance, prepare  # noqa: E402
 from sim.ensembles import run_ensemble  # noqa: E402
@@ -124,7 +125,7 @@ def run(quick: bool = False, n_jobs: int = 2, trials: int = 600) -> dict[str, pd
         print(f"{name}: l_e = {row['l_e']:.3f} ± {row['l_e_ci95_samples'] / 2:.3f}, theta {row['theta_free_deg']:.2f}, "
               f"shift {row.get('shift_rms_residual_max', math.nan):.3f}", flush=True)
         if k == 0:  # the fit conventions, on the default heaps: no foot, no apex
-            final = ens.final_profiles()
+            final = profile_table(ens.final_profiles())
             for label, table, extra in (("default, fit h >= 10 (no foot)", final, {"hmin": 10.0}),
                                         ("default, fit without the top 40 rows (no apex)", _trim_apex(final, 40), {}),
                                         ("default, fit h >= 10 and without the top 40 rows", _trim_apex(final, 40), {"hmin": 10.0})):

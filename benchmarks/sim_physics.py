@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from pileimg.profiles import ProfileTable
+from pileimg.runs.simulation import profile_table
 from sim.ensembles import EnsembleResult, run_ensemble
 from sim.measure import shift_collapse
 from sim.params import SimParams
@@ -94,8 +95,8 @@ def _apex_column_offset(ens: EnsembleResult) -> float:
 def analyse(name: str, ens: EnsembleResult) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
     """Summary row, kink table and shift table of one ensemble."""
     params = ens.params
-    final = ens.final_profiles()
-    full = ens.profiles()
+    final = profile_table(ens.final_profiles())
+    full = profile_table(ens.profiles())
     cpu = float(sum(s.wall_s for s in ens.samples))
     h_m = float(final.data.groupby(["sample", "side"])["h"].max().min())
     row: dict = {"method": name, "time_s": cpu, "L": params.L, "N": params.particles, "M": len(ens.samples),

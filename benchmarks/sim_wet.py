@@ -39,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from sim_physics import SQRT3, _quiet_fit, _student_ci, analyse, write_csv_tables  # noqa: E402
 
 from pileimg.errors import InputError  # noqa: E402
+from pileimg.runs.simulation import profile_table  # noqa: E402
 from sim.ensembles import EnsembleResult, run_ensemble  # noqa: E402
 from sim.measure import ROW_HEIGHT  # noqa: E402
 from sim.params import SimParams  # noqa: E402
@@ -58,7 +59,7 @@ def _ensemble(params: SimParams, m: int, seed: int, n_jobs: int, snaps: tuple[in
 def wet_c_prime(ens: EnsembleResult) -> float:
     """c' of the joint eq.-(6) fit (gamma = sqrt 3) of the final profiles; nan if the fit fails."""
     try:
-        fit, _ = _quiet_fit(ens.final_profiles(), model="wet", gamma=SQRT3, eta=ens.params.eta)
+        fit, _ = _quiet_fit(profile_table(ens.final_profiles()), model="wet", gamma=SQRT3, eta=ens.params.eta)
     except Exception:  # an overhanging heap has no eq.-(6) profile
         return math.nan
     return float(fit.params["c_prime"].value)
@@ -91,7 +92,7 @@ def calibrate(rule: str, *, L: int, N: int, m: int, n_jobs: int, seed: int, star
         cp = wet_c_prime(ens)
         theta = math.nan
         try:
-            theta = float(_quiet_fit(ens.final_profiles(), model="dry")[0].params["theta_deg"].value)
+            theta = float(_quiet_fit(profile_table(ens.final_profiles()), model="dry")[0].params["theta_deg"].value)
         except Exception:
             pass
         done = bool(ens.counters()["completed"].all())
@@ -176,8 +177,8 @@ def _delta_curves(ens: EnsembleResult, fit_c: float, fit_r: float) -> tuple[pd.D
     from pileimg.average import deviation_profile
     from pileimg.profiles import profile_labels
 
-    final = ens.final_profiles()
-    dry, _ = _quiet_fit(final, model="dry", gamma=SQRT3)  # h_m per profile as in `pileimg simulate` (sim/rundir.py)
+    final = profile_table(ens.final_profiles())
+    dry, _ = _quiet_fit(final, model="dry", gamma=SQRT3)  # h_m per profile as in `pileimg simulate` (pileimg/runs/simulation.py)
     df = final.data
     h_m = np.array([dry.h_m.get(label, math.nan) for label in profile_labels(df)])
     ok = np.isfinite(h_m)

@@ -114,7 +114,7 @@ def run_demo(
     from pileimg.provenance import RunRecord
     from pileimg.report import render_report
     from pileimg.scene import load_scene
-    from sim.rundir import simulate_to_dir
+    from pileimg.runs.simulation import simulate_to_dir
     from sim.params import SimParams
 
     out = Path(out_dir)

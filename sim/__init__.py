@@ -1,65 +1,73 @@
 """sim: the lattice-gas automaton for 2-D granular heaps (Alonso & Herrmann 1996; Peng & Herrmann 1994).
 
-The specification is ``MODEL.md`` (see ``docs/simulator.md``).
+The specification is ``MODEL.md`` (see ``docs/simulator.md``). ``sim`` imports nothing from
+``pileimg``; the run directory of ``pileimg simulate`` is ``pileimg.runs.simulation``.
+
+The names below are loaded on first use (module ``__getattr__``), so ``import sim.rng`` or
+``import sim.params`` does not pull in pandas, numba or the kernels.
 """
 
 from __future__ import annotations
 
+import importlib
 import logging
+from typing import Any
 
 logging.getLogger("sim").addHandler(logging.NullHandler())
 
-__all__: list[str] = []
+#: Public name -> the module that defines it.
+_WHERE = {
+    # measurements, checkpoints, ensembles
+    "LatticeSurface": "sim.measure",
+    "surface": "sim.measure",
+    "surface_table": "sim.measure",
+    "kink_density": "sim.measure",
+    "shift_collapse": "sim.measure",
+    "run_resumable": "sim.checkpoint",
+    "save_checkpoint": "sim.checkpoint",
+    "load_checkpoint": "sim.checkpoint",
+    "run_ensemble": "sim.ensembles",
+    "run_sample": "sim.ensembles",
+    "sample_seeds": "sim.ensembles",
+    "SampleResult": "sim.ensembles",
+    "EnsembleResult": "sim.ensembles",
+    # parameters, lattice state, rules, the driver
+    "SimParams": "sim.params",
+    "SimState": "sim.lattice",
+    "Snapshot": "sim.lattice",
+    "REST": "sim.lattice",
+    "MOVING_MASK": "sim.lattice",
+    "HEAP": "sim.lattice",
+    "BLOCKED": "sim.lattice",
+    "BOTTOM": "sim.lattice",
+    "COUNTERS": "sim.lattice",
+    "site_xy": "sim.lattice",
+    "source_site": "sim.lattice",
+    "source_x": "sim.lattice",
+    "COLLISION_TABLES": "sim.rules",
+    "REDISTRIBUTION_RULES": "sim.rules",
+    "advance": "sim.engine",
+    "is_done": "sim.engine",
+    "simulate": "sim.engine",
+    "SimResult": "sim.engine",
+    # errors
+    "SimError": "sim.errors",
+    "InputError": "sim.errors",
+    "ConfigError": "sim.errors",
+}
 
-# sim-ensembles: measurements, checkpoints, ensembles
-from sim.measure import Surface, kink_density, shift_collapse, surface, surface_table  # noqa: E402
-from sim.checkpoint import load_checkpoint, run_resumable, save_checkpoint  # noqa: E402
-from sim.ensembles import EnsembleResult, SampleResult, run_ensemble, run_sample, sample_seeds  # noqa: E402
+__all__ = sorted(_WHERE)
 
-__all__ += [
-    "Surface",
-    "surface",
-    "surface_table",
-    "kink_density",
-    "shift_collapse",
-    "run_resumable",
-    "save_checkpoint",
-    "load_checkpoint",
-    "run_ensemble",
-    "run_sample",
-    "sample_seeds",
-    "SampleResult",
-    "EnsembleResult",
-]
 
-# sim-core: parameters, lattice state, rules, counter-based RNG, kernels' driver
-from sim.params import SimParams  # noqa: E402
-from sim.lattice import BLOCKED, BOTTOM, COUNTERS, HEAP, MOVING_MASK, REST, SimState, site_xy, source_site, source_x  # noqa: E402
-from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES  # noqa: E402
-from sim.engine import SimResult, Snapshot, advance, is_done, simulate  # noqa: E402
+def __getattr__(name: str) -> Any:
+    try:
+        module = _WHERE[name]
+    except KeyError:
+        raise AttributeError(f"module 'sim' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
 
-__all__ += [
-    "SimParams",
-    "SimState",
-    "REST",
-    "MOVING_MASK",
-    "HEAP",
-    "BLOCKED",
-    "BOTTOM",
-    "COUNTERS",
-    "site_xy",
-    "source_site",
-    "source_x",
-    "COLLISION_TABLES",
-    "REDISTRIBUTION_RULES",
-    "advance",
-    "is_done",
-    "simulate",
-    "SimResult",
-    "Snapshot",
-]
 
-# an ensemble written to an output directory (pileimg simulate)
-from sim.rundir import simulate_to_dir, write_lattice  # noqa: E402
-
-__all__ += ["simulate_to_dir", "write_lattice"]
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

@@ -11,6 +11,9 @@ __all__ = [
     "P_GRAVITY", "P_STEER", "P_COLLIDE", "P_PLATE", "P_REDIST", "P_BLOCK", "P_STICK", "P_EVENT",
     "COUNTERS", "C_INJECTED", "C_REMOVED", "C_WAITS", "C_HOPS", "C_HEAPCOLL", "C_FREESTOP",
     "C_PLATESTOP", "C_BLOCKED", "C_GRAVITY", "STATUS_OK", "STATUS_MAX_HOPS",
+    "K_HEAPCOLL", "K_FREE", "K_PLATE",
+    "R_UNIFORM_FREE", "R_FREE_NOT_UP", "R_FREE_NOT_DOWN", "R_BLIND_WALK",
+    "W_LANDING", "W_CONTACT", "W_COLLISION", "W_CONTACT_MARK", "W_HOP",
 ]
 
 # cell bits: 0..5 a particle moving along k, 6 a rest particle
@@ -48,3 +51,12 @@ C_INJECTED, C_REMOVED, C_WAITS, C_HOPS, C_HEAPCOLL, C_FREESTOP, C_PLATESTOP, C_B
 
 STATUS_OK = 0
 STATUS_MAX_HOPS = -1
+
+# what made an extra rest particle (redistributed in step 6)
+K_HEAPCOLL, K_FREE, K_PLATE = 0, 1, 2
+
+# redistribution target rules (codes of sim.rules.REDISTRIBUTION_RULES)
+R_UNIFORM_FREE, R_FREE_NOT_UP, R_FREE_NOT_DOWN, R_BLIND_WALK = 0, 1, 2, 3
+
+# wet blocking rules (codes of sim.rules.WET_BLOCKING_RULES)
+W_LANDING, W_CONTACT, W_COLLISION, W_CONTACT_MARK, W_HOP = 0, 1, 2, 3, 4

@@ -3,7 +3,7 @@
 A checkpoint is a compressed ``.npz`` holding the whole :class:`sim.lattice.SimState`
 (``SimState.to_arrays``), the parameters (JSON), the seed, the kernel, the particle counts at
 which snapshots are wanted and the snapshots already taken. It is written atomically
-(``pileimg.io.atomic``), so a run killed at any moment leaves either the previous checkpoint
+(``sim._files.write_npz``), so a run killed at any moment leaves either the previous checkpoint
 or the new one, never a broken file. Because the random numbers are a pure function of
 (seed, step, site, purpose), a run resumed from a checkpoint is bit-identical to an
 uninterrupted one.
@@ -24,37 +24,18 @@ from pathlib import Path
 
 import numpy as np
 
-from pileimg.errors import ConfigError, InputError
-from pileimg.io.files import load_npz, save_npz
-from sim.lattice import SimState
+from sim.errors import ConfigError, InputError
+from sim._files import read_npz, write_npz
+from sim.engine import SimResult, simulate
+from sim.lattice import SimState, Snapshot
 from sim.params import SimParams
 
-__all__ = ["Snapshot", "RunOutcome", "save_checkpoint", "load_checkpoint", "Checkpoint", "run_resumable"]
+__all__ = ["save_checkpoint", "load_checkpoint", "Checkpoint", "run_resumable"]
 
 log = logging.getLogger(__name__)
 
 _FORMAT = 1
 _STATE_KEYS = ("cells", "flags", "step", "next_injection", "counters", "counter_names")
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    """The lattice right after the step in which particle ``n_injected`` was injected.
-
-    Attributes
-    ----------
-    n_injected : int
-        Particles injected so far.
-    step : int
-        Steps done.
-    cells, flags : ndarray of uint8, shape (L, L)
-        Copies of the lattice arrays.
-    """
-
-    n_injected: int
-    step: int
-    cells: np.ndarray
-    flags: np.ndarray
 
 
 @dataclass
@@ -69,36 +50,21 @@ class Checkpoint:
     snapshots: list[Snapshot] = field(default_factory=list)
 
 
-@dataclass
-class RunOutcome:
-    """Result of :func:`run_resumable`.
-
-    Attributes
-    ----------
-    state : SimState
-        The final state.
-    completed : bool
-        Whether the run reached ``sim.engine.is_done`` (False: stopped by ``max_steps``).
-    snapshots : list of Snapshot
-        In increasing particle count.
-    resumed_from_step : int or None
-        Step of the checkpoint the run resumed from, None for a fresh start.
-    n_checkpoints : int
-        Checkpoints written by this call.
-    wall_s : float
-        Wall-clock time of this call (s).
-    """
-
-    state: SimState
-    completed: bool
-    snapshots: list[Snapshot]
-    resumed_from_step: int | None
-    n_checkpoints: int
-    wall_s: float
-
-
 def save_checkpoint(path: str | os.PathLike[str], ckpt: Checkpoint) -> Path:
-    """Write *ckpt* to *path* (``.npz``) atomically and return the path."""
+    """Write *ckpt* to *path* (``.npz``) atomically and return the path.
+
+    Parameters
+    ----------
+    path : path
+        Target ``.npz``.
+    ckpt : Checkpoint
+        State, parameters, seed, kernel and snapshots.
+
+    Returns
+    -------
+    Path
+        *path*.
+    """
     arrays: dict[str, np.ndarray] = dict(ckpt.state.to_arrays())
     arrays["format"] = np.array(_FORMAT, dtype=np.int64)
     arrays["params_json"] = np.array(json.dumps(ckpt.params.to_dict(), sort_keys=True))
@@ -110,7 +76,7 @@ def save_checkpoint(path: str | os.PathLike[str], ckpt: Checkpoint) -> Path:
     arrays["snap_step"] = np.array([s.step for s in ckpt.snapshots], dtype=np.int64)
     arrays["snap_cells"] = np.array([s.cells for s in ckpt.snapshots], dtype=np.uint8).reshape(-1, L, L)
     arrays["snap_flags"] = np.array([s.flags for s in ckpt.snapshots], dtype=np.uint8).reshape(-1, L, L)
-    return save_npz(path, arrays)
+    return write_npz(path, arrays)
 
 
 def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
@@ -120,10 +86,19 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
     ------
     InputError
         Missing, unreadable or foreign file.
+
+    Parameters
+    ----------
+    path : path
+        A file written by :func:`save_checkpoint`.
+
+    Returns
+    -------
+    Checkpoint
     """
     p = Path(path)
     try:
-        d = load_npz(p, what="checkpoint")
+        d = read_npz(p, what="checkpoint")
     except InputError as exc:
         if not p.exists():
             raise
@@ -189,8 +164,8 @@ def run_resumable(
     chunk_steps: int = 65536,
     on_checkpoint: Callable[[SimState], None] | None = None,
     on_progress: Callable[[SimState], None] | None = None,
-) -> RunOutcome:
-    """Run one sample to completion, checkpointing every ``checkpoint_every`` steps.
+) -> SimResult:
+    """Run one sample to completion (:func:`sim.engine.simulate`), checkpointing every ``checkpoint_every`` steps.
 
     Parameters
     ----------
@@ -219,10 +194,9 @@ def run_resumable(
 
     Returns
     -------
-    RunOutcome
+    SimResult
+        With ``resumed_from_step`` and ``n_checkpoints`` set.
     """
-    from sim.engine import advance, is_done
-
     t0 = time.perf_counter()
     snaps_wanted = _normalise_snapshots(snapshot_at, params.particles)
     path = Path(checkpoint_path) if checkpoint_path is not None else None
@@ -244,44 +218,23 @@ def run_resumable(
         _check_compatible(ckpt, params, int(seed), snaps_wanted, path)
         state, snapshots, resumed_from = ckpt.state, list(ckpt.snapshots), ckpt.state.step
         log.info("resuming %s at step %d", path, resumed_from)
-    if state is None:
-        state = SimState.new(params.L)
-    if state.L != params.L:
+    if state is not None and state.L != params.L:
         raise InputError(f"state is {state.L} x {state.L}, params.L = {params.L}")
 
-    max_steps = params.max_steps_value
-    n_ckpt = 0
-    next_ckpt = None if checkpoint_every is None else (state.step // checkpoint_every + 1) * checkpoint_every
-    pending = [n for n in snaps_wanted if n > (snapshots[-1].n_injected if snapshots else 0)]
-
-    def write_ckpt() -> None:
-        nonlocal n_ckpt
+    def write_ckpt(st: SimState, taken: list[Snapshot]) -> None:
         assert path is not None
-        save_checkpoint(path, Checkpoint(state, params, int(seed), kernel, snaps_wanted, snapshots))
-        n_ckpt += 1
+        save_checkpoint(path, Checkpoint(st, params, int(seed), kernel, snaps_wanted, taken))
         if on_checkpoint is not None:
-            on_checkpoint(state)
+            on_checkpoint(st)
 
-    done = is_done(state, params)
-    while not done and state.step < max_steps:
-        limit = min(int(chunk_steps), max_steps - state.step)
-        if next_ckpt is not None:
-            limit = min(limit, next_ckpt - state.step)
-        # advance stops right after the step that injects particle pending[0]
-        advance(state, params, limit, seed=seed, kernel=kernel, stop_when_done=True, stop_at_injected=pending[0] if pending else 0)
-        if on_progress is not None:
-            on_progress(state)
-        if pending and state.counter("injected") >= pending[0]:
-            if state.counter("injected") != pending[0]:  # one injection per step at most: cannot happen
-                raise RuntimeError(f"snapshot at {pending[0]} particles was stepped over")
-            snapshots.append(Snapshot(pending[0], state.step, state.cells.copy(), state.flags.copy()))
-            pending.pop(0)
-        done = is_done(state, params)
-        if next_ckpt is not None and state.step >= next_ckpt:
-            write_ckpt()
-            next_ckpt += int(checkpoint_every)  # type: ignore[arg-type]
+    out = simulate(
+        params, seed=seed, kernel=kernel, snapshot_at=snaps_wanted, callback=on_progress, chunk_steps=int(chunk_steps),
+        state=state, snapshots=snapshots, checkpoint_every=None if checkpoint_every is None else int(checkpoint_every),
+        on_checkpoint=write_ckpt if path is not None else None,
+    )
     if path is not None and checkpoint_every is not None:
-        write_ckpt()  # the final state, so a --resume of a finished run does nothing
-    if not done:
-        log.warning("run stopped at the step cap %d before it settled (%d of %d injected)", max_steps, state.counter("injected"), params.particles)
-    return RunOutcome(state, bool(done), snapshots, resumed_from, n_ckpt, time.perf_counter() - t0)
+        write_ckpt(out.state, out.snapshots)  # the final state, so a --resume of a finished run does nothing
+        out.n_checkpoints += 1
+    out.resumed_from_step = resumed_from
+    out.timings["total"] = time.perf_counter() - t0
+    return out

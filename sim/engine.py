@@ -12,48 +12,29 @@ from __future__ import annotations
 import functools
 import logging
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from pileimg.errors import InputError
+from sim.errors import InputError
 from sim import lattice as lat
 from sim import reference
-from sim.lattice import SimState
+from sim.reference import Prepared
+from sim.lattice import SimState, Snapshot
 from sim.params import SimParams
 from sim.rng import check_seed
 from sim.rules import (
     REDISTRIBUTION_RULES,
     WET_BLOCKING_RULES,
-    CompiledTable,
     compile_table,
 )
 
-__all__ = ["Prepared", "prepare", "advance", "is_done", "simulate", "SimResult", "Snapshot", "KERNELS"]
+__all__ = ["Prepared", "prepare", "advance", "is_done", "simulate", "SimResult", "KERNELS"]
 
 log = logging.getLogger(__name__)
 
 KERNELS = ("fast", "dense")
-
-
-@dataclass(frozen=True)
-class Prepared:
-    """Tables derived from the parameters, shared by both kernels (read-only arrays)."""
-
-    params: SimParams
-    L: int
-    nbr: np.ndarray  # int32 (6, L*L), -1 outside
-    inbox: np.ndarray  # bool (6, L*L)
-    safe_nbr: np.ndarray  # int32 (6, L*L), outside -> 0 (masked by inbox)
-    refl: np.ndarray  # int8 (6, L*L)
-    sites: np.ndarray  # int64 (L*L,)
-    source: int
-    table: CompiledTable
-    redist_rule: int
-    wet_rule: int
-    g_up: float
-    eta_event: float  # wet_kappa * eta, the wet rule's event probability
 
 
 @functools.lru_cache(maxsize=8)
@@ -72,7 +53,18 @@ def _geometry(L: int, side_walls: str) -> tuple[np.ndarray, ...]:
 
 @functools.lru_cache(maxsize=8)
 def prepare(params: SimParams) -> Prepared:
-    """Neighbour and reflection tables, the compiled collision table and resolved options."""
+    """Neighbour and reflection tables, the compiled collision table and resolved options.
+
+    Parameters
+    ----------
+    params : SimParams
+        The options (cached per distinct value).
+
+    Returns
+    -------
+    Prepared
+        Read-only tables for both kernels.
+    """
     nbr, refl, inbox, safe, _geo, _offs = _geometry(params.L, params.side_walls)
     j, i = lat.source_site(params.L)
     j -= params.source_drop
@@ -137,7 +129,19 @@ def _check_kernel(kernel: str) -> None:
 
 
 def is_done(state: SimState, params: SimParams) -> bool:
-    """True when all particles are injected and the state can no longer change."""
+    """True when all particles are injected and the state can no longer change.
+
+    Parameters
+    ----------
+    state : SimState
+        The lattice (``state.L`` must equal ``params.L``).
+    params : SimParams
+        The options.
+
+    Returns
+    -------
+    bool
+    """
     _check_state(state, params)
     return reference.dense_is_done(
         state.cells.reshape(-1), state.flags.reshape(-1), state.counter("injected"), prepare(params)
@@ -229,30 +233,30 @@ def advance(
     return runner(state, prep, int(n_steps), seed, stop_when_done, int(stop_at_injected))
 
 
-@dataclass(frozen=True)
-class Snapshot:
-    """The lattice right after the step in which the ``n_injected``-th particle was injected."""
-
-    n_injected: int
-    step: int
-    cells: np.ndarray  # uint8 (L, L)
-    flags: np.ndarray  # uint8 (L, L)
-
-
 @dataclass
 class SimResult:
-    """Outcome of :func:`simulate`.
+    """Outcome of one sample (:func:`simulate`, and :func:`sim.checkpoint.run_resumable`).
 
     Attributes
     ----------
     state : SimState
         The final state.
+    params : SimParams
+        The options of the run.
+    seed : int
+        The sample's root seed.
+    kernel : str
+        The kernel that ran the steps.
     completed : bool
         True if the run ended done (all injected, all at rest); False if it hit ``max_steps``.
     snapshots : list of Snapshot
         Lattices at the requested injected counts (in increasing order).
     timings : dict
         Wall-clock seconds: ``"kernel"`` (time inside ``advance``) and ``"total"``.
+    resumed_from_step : int or None
+        Step of the checkpoint the run resumed from; None for a fresh start.
+    n_checkpoints : int
+        Checkpoints written during the run.
     """
 
     state: SimState
@@ -262,11 +266,34 @@ class SimResult:
     completed: bool
     snapshots: list[Snapshot] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+    resumed_from_step: int | None = None
+    n_checkpoints: int = 0
 
     @property
     def counters(self) -> dict[str, int]:
-        """Counters of the final state, plus ``steps``."""
+        """Counters of the final state, plus ``steps``.
+
+        Returns
+        -------
+        dict of str to int
+        """
         return self.state.counters_dict()
+
+    @property
+    def wall_s(self) -> float:
+        """Wall-clock time of the run (s), ``timings["total"]``.
+
+        Returns
+        -------
+        float
+        """
+        return float(self.timings.get("total", 0.0))
+
+
+def _positive_int(value: object, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise InputError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
 
 
 def simulate(
@@ -278,8 +305,14 @@ def simulate(
     callback: Callable[[SimState], None] | None = None,
     chunk_steps: int = 65536,
     state: SimState | None = None,
+    snapshots: Sequence[Snapshot] = (),
+    checkpoint_every: int | None = None,
+    on_checkpoint: Callable[[SimState, list[Snapshot]], None] | None = None,
 ) -> SimResult:
     """Grow one heap: inject ``params.particles`` and run until everything is at rest.
+
+    The one driver of a sample: :func:`sim.checkpoint.run_resumable` is this function with
+    ``on_checkpoint`` writing a file.
 
     Parameters
     ----------
@@ -292,21 +325,28 @@ def simulate(
     snapshot_at : iterable of int
         Injected-particle counts (1..N) at which to copy the lattice.
     callback : callable, optional
-        ``callback(state)`` is called between chunks (progress, checkpoints).
+        ``callback(state)`` is called after each chunk of steps (progress).
     chunk_steps : int
         Steps per chunk between callbacks.
     state : SimState, optional
         Resume from this state (e.g. a checkpoint) instead of an empty box; snapshots whose
         count is already reached are not taken.
+    snapshots : sequence of Snapshot
+        Snapshots taken before *state* (a resumed run); the result's list starts with them.
+    checkpoint_every : int, optional
+        Call ``on_checkpoint`` every this many steps (counted from step 0).
+    on_checkpoint : callable, optional
+        ``on_checkpoint(state, snapshots)``, e.g. to save a checkpoint.
 
     Returns
     -------
     SimResult
+        Bit-identical for every ``kernel``, ``chunk_steps`` and checkpoint schedule.
     """
     _check_kernel(kernel)
     seed = check_seed(seed)
-    if isinstance(chunk_steps, bool) or not isinstance(chunk_steps, (int, np.integer)) or chunk_steps < 1:
-        raise InputError(f"chunk_steps must be a positive integer, got {chunk_steps!r}")
+    chunk = _positive_int(chunk_steps, "chunk_steps")
+    every = None if checkpoint_every is None else _positive_int(checkpoint_every, "checkpoint_every")
     targets = sorted({int(n) for n in snapshot_at})
     for n in targets:
         if not 1 <= n <= params.particles:
@@ -315,33 +355,43 @@ def simulate(
     if state is None:
         state = SimState.new(params.L)
     _check_state(state, params)
-    targets = [n for n in targets if n > state.counter("injected")]
-    snapshots: list[Snapshot] = []
+    pending = [n for n in targets if n > state.counter("injected")]
+    taken = list(snapshots)
     kernel_s = 0.0
+    n_ckpt = 0
     max_steps = params.max_steps_value
-    while state.step < max_steps:
-        if is_done(state, params):
-            break
-        n = min(int(chunk_steps), max_steps - state.step)
+    next_ckpt = None if every is None else (state.step // every + 1) * every
+    done = is_done(state, params)
+    while not done and state.step < max_steps:
+        n = min(chunk, max_steps - state.step)
+        if next_ckpt is not None:
+            n = min(n, next_ckpt - state.step)
         t1 = time.perf_counter()
-        advance(
-            state, params, n, seed=seed, kernel=kernel, stop_when_done=True,
-            stop_at_injected=targets[0] if targets else 0,
-        )
+        # advance stops right after the step that injects particle pending[0]
+        advance(state, params, n, seed=seed, kernel=kernel, stop_when_done=True, stop_at_injected=pending[0] if pending else 0)
         kernel_s += time.perf_counter() - t1
-        while targets and state.counter("injected") >= targets[0]:
-            snapshots.append(Snapshot(targets.pop(0), state.step, state.cells.copy(), state.flags.copy()))
+        if pending and state.counter("injected") >= pending[0]:
+            if state.counter("injected") != pending[0]:  # one injection per step at most: cannot happen
+                raise RuntimeError(f"snapshot at {pending[0]} particles was stepped over")
+            taken.append(Snapshot(pending.pop(0), state.step, state.cells.copy(), state.flags.copy()))
         if callback is not None:
             callback(state)
-    completed = is_done(state, params)
-    if not completed:
-        log.warning("run stopped at max_steps = %d before all particles came to rest", max_steps)
+        done = is_done(state, params)
+        if next_ckpt is not None and every is not None and state.step >= next_ckpt:
+            if on_checkpoint is not None:
+                on_checkpoint(state, taken)
+            n_ckpt += 1
+            next_ckpt += every
+    if not done:
+        log.warning("run stopped at the step cap %d before it settled (%d of %d injected)",
+                    max_steps, state.counter("injected"), params.particles)
     return SimResult(
         state=state,
         params=params,
         seed=seed,
         kernel=kernel,
-        completed=completed,
-        snapshots=snapshots,
+        completed=bool(done),
+        snapshots=taken,
         timings={"kernel": kernel_s, "total": time.perf_counter() - t0},
+        n_checkpoints=n_ckpt,
     )

@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pileimg.errors import ConfigError, InputError
-from pileimg.profiles import ProfileTable
-from sim.checkpoint import RunOutcome, Snapshot, run_resumable
-from sim.lattice import BLOCKED, HEAP, REST, SimState, source_x
-from sim.measure import DEFAULT_H_OFFSET, Surface, kink_density, surface, surface_table
+from sim.errors import ConfigError, InputError
+from sim.checkpoint import run_resumable
+from sim.engine import SimResult
+from sim.lattice import BLOCKED, HEAP, REST, SimState, Snapshot, source_x
+from sim.measure import DEFAULT_H_OFFSET, LatticeSurface, kink_density, surface, surface_table
 from sim.params import SimParams
 
 __all__ = ["BACKENDS", "SampleResult", "EnsembleResult", "sample_seeds", "run_sample", "run_ensemble", "lattice_surface"]
@@ -36,10 +36,21 @@ log = logging.getLogger(__name__)
 BACKENDS = ("sequential", "loky", "dask")
 
 
-def lattice_surface(cells: np.ndarray, flags: np.ndarray, *, h_offset: float = DEFAULT_H_OFFSET) -> Surface:
+def lattice_surface(cells: np.ndarray, flags: np.ndarray, *, h_offset: float = DEFAULT_H_OFFSET) -> LatticeSurface:
     """:func:`sim.measure.surface` of a simulator lattice (``cells``, ``flags`` uint8 (L, L)).
 
     Heap particles are rest particles with the ``HEAP`` flag; blocked ones also carry ``BLOCKED``.
+
+    Parameters
+    ----------
+    cells, flags : ndarray of uint8, shape (L, L)
+        A simulator lattice.
+    h_offset : float
+        Height of row 0 above the plate (lattice units).
+
+    Returns
+    -------
+    LatticeSurface
     """
     rest = (np.asarray(cells) & REST) != 0
     flags = np.asarray(flags)
@@ -49,7 +60,20 @@ def lattice_surface(cells: np.ndarray, flags: np.ndarray, *, h_offset: float = D
 
 
 def sample_seeds(seed: int, n_samples: int) -> list[int]:
-    """Seeds of the samples: ``SeedSequence(seed).spawn(n_samples)``, each as a 64-bit int."""
+    """Seeds of the samples: ``SeedSequence(seed).spawn(n_samples)``, each as a 64-bit int.
+
+    Parameters
+    ----------
+    seed : int
+        Root seed (>= 0).
+    n_samples : int
+        Number of samples (>= 1).
+
+    Returns
+    -------
+    list of int
+        One seed per sample, in index order.
+    """
     from sim.rng import seed_from_sequence
 
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or int(seed) < 0:
@@ -100,16 +124,31 @@ class SampleResult:
     resumed_from_step: int | None = None
     next_injection: int = 0
 
-    def surface(self, *, h_offset: float = DEFAULT_H_OFFSET) -> Surface:
-        """Surface of the final lattice."""
+    def surface(self, *, h_offset: float = DEFAULT_H_OFFSET) -> LatticeSurface:
+        """LatticeSurface of the final lattice.
+
+        Parameters
+        ----------
+        h_offset : float
+            Height of row 0 above the plate (lattice units).
+
+        Returns
+        -------
+        LatticeSurface
+        """
         return lattice_surface(self.cells, self.flags, h_offset=h_offset)
 
     def n_particles(self) -> int:
-        """Particles on the final lattice."""
+        """Particles on the final lattice.
+
+        Returns
+        -------
+        int
+        """
         return SimState(self.cells, self.flags).n_particles()
 
 
-def _from_outcome(index: int, seed: int, out: RunOutcome) -> SampleResult:
+def _from_outcome(index: int, seed: int, out: SimResult) -> SampleResult:
     st = out.state
     return SampleResult(
         index=index,
@@ -142,6 +181,31 @@ def run_sample(
 
     With ``checkpoint_dir`` the checkpoint file is ``checkpoint_dir/checkpoint_<index>.npz``;
     ``on_progress(state)`` is called after each chunk of steps.
+
+    Parameters
+    ----------
+    params : SimParams
+        The model.
+    index : int
+        Position of the sample in its ensemble.
+    seed : int
+        The sample's own seed.
+    kernel : {"fast", "dense"}
+        Same lattices either way.
+    snapshot_at : sequence of int
+        Particle counts at which to keep a lattice.
+    checkpoint_dir : path, optional
+        Folder of the sample's checkpoint.
+    checkpoint_every : int, optional
+        Steps between checkpoints.
+    resume : bool
+        Continue from the checkpoint if there is one.
+    on_progress : callable, optional
+        ``on_progress(state)`` after each chunk.
+
+    Returns
+    -------
+    SampleResult
     """
     path = None if checkpoint_dir is None else Path(checkpoint_dir) / f"checkpoint_{index}.npz"
     out = run_resumable(
@@ -180,17 +244,39 @@ class EnsembleResult:
     backend: str = "sequential"
     wall_s: float = 0.0
 
-    def surfaces(self, *, h_offset: float = DEFAULT_H_OFFSET) -> list[Surface]:
-        """Final surface of every sample."""
+    def surfaces(self, *, h_offset: float = DEFAULT_H_OFFSET) -> list[LatticeSurface]:
+        """Final surface of every sample.
+
+        Parameters
+        ----------
+        h_offset : float
+            Height of row 0 above the plate (lattice units).
+
+        Returns
+        -------
+        list of LatticeSurface
+            One per sample, in index order.
+        """
         return [s.surface(h_offset=h_offset) for s in self.samples]
 
-    def profiles(self, *, h_offset: float = DEFAULT_H_OFFSET, snapshots: bool = True) -> ProfileTable:
+    def profiles(self, *, h_offset: float = DEFAULT_H_OFFSET, snapshots: bool = True) -> pd.DataFrame:
         """Right and left x(h) of every sample (lattice units), final and, optionally, at the snapshots.
 
-        ``time`` is the step count; the meta records the particle count of each time under
-        ``n_injected`` (``{"<sample>/<step>": n}``).
+        Parameters
+        ----------
+        h_offset : float
+            Height of row 0 above the plate (lattice units).
+        snapshots : bool
+            Include the snapshots' profiles.
+
+        Returns
+        -------
+        pandas.DataFrame
+            :func:`sim.measure.surface_table`'s columns; ``time`` is the step count. ``attrs``
+            records the particle count of each time under ``n_injected``
+            (``{"<sample>/<step>": n}``), the parameters, seed and kernel.
         """
-        items: list[tuple[str, float, Surface]] = []
+        items: list[tuple[str, float, LatticeSurface]] = []
         n_inj: dict[str, int] = {}
         for s in self.samples:
             if snapshots:
@@ -203,16 +289,48 @@ class EnsembleResult:
         meta = {"params": self.params.to_dict(), "seed": self.seed, "kernel": self.kernel, "n_injected": n_inj, "h_offset": h_offset}
         return surface_table(items, meta=meta)
 
-    def final_profiles(self, *, h_offset: float = DEFAULT_H_OFFSET) -> ProfileTable:
-        """Only the final profiles (one time per sample)."""
+    def final_profiles(self, *, h_offset: float = DEFAULT_H_OFFSET) -> pd.DataFrame:
+        """Only the final profiles (one time per sample).
+
+        Parameters
+        ----------
+        h_offset : float
+            Height of row 0 above the plate (lattice units).
+
+        Returns
+        -------
+        pandas.DataFrame
+            As :meth:`profiles` with ``snapshots=False``.
+        """
         return self.profiles(h_offset=h_offset, snapshots=False)
 
     def kinks(self, *, bin_width: float = 4.0, h_offset: float = DEFAULT_H_OFFSET, h_max: float | None = None) -> pd.DataFrame:
-        """Kink density rho(h) and blocked density rho_0(h) of the final surfaces (see :func:`sim.measure.kink_density`)."""
+        """Kink density rho(h) and blocked density rho_0(h) of the final surfaces (see :func:`sim.measure.kink_density`).
+
+        Parameters
+        ----------
+        bin_width : float
+            Height bin (lattice units).
+        h_offset : float
+            Height of row 0 above the plate (lattice units).
+        h_max : float, optional
+            Ignore rows above this height.
+
+        Returns
+        -------
+        pandas.DataFrame
+            :func:`sim.measure.kink_density`'s columns.
+        """
         return kink_density(self.surfaces(h_offset=h_offset), bin_width=bin_width, h_max=h_max)
 
     def counters(self) -> pd.DataFrame:
-        """One row per sample: seed, counters, steps, particles on the lattice, completed, wall time."""
+        """One row per sample: seed, counters, steps, particles on the lattice, completed, wall time.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Columns ``sample``, ``seed``, the counters, ``on_lattice``, ``completed``, ``wall_s``.
+        """
         rows = []
         for s in self.samples:
             rows.append(
@@ -221,7 +339,13 @@ class EnsembleResult:
         return pd.DataFrame(rows)
 
     def conservation_errors(self) -> list[str]:
-        """Samples breaking injected = on the lattice + removed (empty when all conserve)."""
+        """Samples breaking injected = on the lattice + removed (empty when all conserve).
+
+        Returns
+        -------
+        list of str
+            One message per sample that breaks conservation.
+        """
         bad = []
         for s in self.samples:
             on = s.n_particles()
@@ -256,6 +380,7 @@ def run_ensemble(
     checkpoint_every: int | None = None,
     resume: bool = False,
     client: Any = None,
+    loky_backend: Any = None,
     on_sample: Callable[[SampleResult], None] | None = None,
     on_progress: Callable[[int, SimState], None] | None = None,
 ) -> EnsembleResult:
@@ -281,6 +406,9 @@ def run_ensemble(
         Per-sample checkpoints ``checkpoint_dir/checkpoint_<k>.npz`` (see :func:`sim.checkpoint.run_resumable`).
     client : dask.distributed.Client, optional
         The cluster for ``"dask"`` (default: the current client).
+    loky_backend : joblib backend, optional
+        What ``"loky"`` runs on: a joblib backend name or instance (default ``"loky"``), e.g.
+        one whose workers exit with their parent (``pileimg.parallel.loky_backend()``).
     on_sample : callable, optional
         Called with each :class:`SampleResult` as it arrives (in index order), e.g. a progress bar.
     on_progress : callable, optional
@@ -291,6 +419,20 @@ def run_ensemble(
     -------
     EnsembleResult
         Identical for every backend and worker count.
+
+    Examples
+    --------
+    Two small dry heaps, one after the other in this process:
+
+    >>> from sim.params import SimParams
+    >>> ens = run_ensemble(SimParams(L=32, particles=60, inject_every=4), n_samples=2, seed=1, backend="sequential")
+    >>> [s.completed for s in ens.samples], ens.conservation_errors()
+    ([True, True], [])
+    >>> [s.counters["injected"] for s in ens.samples]
+    [60, 60]
+    >>> final = ens.final_profiles()  # x(h) of both sides of every final heap, lattice units
+    >>> list(final.columns), sorted(final["sample"].unique())
+    (['sample', 'time', 'side', 'h', 'x'], ['0', '1'])
     """
     import joblib
 
@@ -317,9 +459,7 @@ def run_ensemble(
 
         samples = collect(run_sample(params, index=k, seed=sd, on_progress=progress(k), **kw) for k, sd in enumerate(seeds))  # type: ignore[arg-type]
     elif backend == "loky":
-        from pileimg.parallel import loky_backend  # workers that exit with a killed parent
-
-        with joblib.Parallel(n_jobs=n_jobs, backend=loky_backend(), return_as="generator") as par:
+        with joblib.Parallel(n_jobs=n_jobs, backend="loky" if loky_backend is None else loky_backend, return_as="generator") as par:
             samples = collect(par(tasks))
     else:
         dask_client = _dask_client(client)

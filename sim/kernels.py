@@ -45,6 +45,9 @@ from sim._bits import (
     C_REMOVED as _C_REMOVED,
     C_WAITS as _C_WAITS,
     HEAP as _HEAP,
+    K_FREE as _K_FREE,
+    K_HEAPCOLL as _K_HEAPCOLL,
+    K_PLATE as _K_PLATE,
     P_BLOCK as _P_BLOCK,
     P_COLLIDE as _P_COLLIDE,
     P_EVENT as _P_EVENT,
@@ -53,9 +56,16 @@ from sim._bits import (
     P_REDIST as _P_REDIST,
     P_STEER as _P_STEER,
     P_STICK as _P_STICK,
+    R_BLIND_WALK as _R_BLIND_WALK,
+    R_FREE_NOT_DOWN as _R_FREE_NOT_DOWN,
+    R_FREE_NOT_UP as _R_FREE_NOT_UP,
     REST as _REST,
     STATUS_MAX_HOPS,
     STATUS_OK,
+    W_COLLISION as _W_COLLISION,
+    W_CONTACT as _W_CONTACT,
+    W_CONTACT_MARK as _W_CONTACT_MARK,
+    W_HOP as _W_HOP,
 )
 from sim._jit import JIT, JIT_INNER, JIT_PHASE
 
@@ -69,10 +79,6 @@ __all__ = [
     "STATUS_MAX_HOPS",
 ]
 
-# kinds of extra rest particles
-_K_HEAPCOLL, _K_FREE, _K_PLATE = 0, 1, 2
-# wet rule codes (sim.rules.WET_BLOCKING_RULES)
-_W_CONTACT, _W_COLLISION, _W_CONTACT_MARK, _W_HOP = 1, 2, 3, 4
 # index of the lowest set bit of a 6-bit mask
 _LOWK = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], dtype=np.int64)
 # slots of Work.ns (list sizes)
@@ -194,7 +200,23 @@ def _uniform_keyed(key, site, purpose):
 
 @jit(**JIT)
 def rng_uniform(seed, step, site, purpose):
-    """Uniform double in [0, 1) for (seed, step, site, purpose); numba twin of ``sim.rng.uniform``."""
+    """Uniform double in [0, 1) for (seed, step, site, purpose); numba twin of ``sim.rng.uniform``.
+
+    Parameters
+    ----------
+    seed : uint64
+        Root seed.
+    step : int64
+        Step number.
+    site : int64
+        Flat site index.
+    purpose : int64
+        Purpose code (``sim._bits.P_*``, with any extra index above bit 8).
+
+    Returns
+    -------
+    float64
+    """
     return _uniform_keyed(_step_key(seed, step), site, purpose)
 
 
@@ -609,14 +631,14 @@ def _walk(c, f, counters, key, origin, e, kind, w, prm, tab):
                 w.free_nb[n_free] = q
                 n_free += 1
                 # preferred: not up (rule 1) or not down (rule 2)
-                if (rule == 1 and k != 1 and k != 2) or (rule == 2 and k < 4):
+                if (rule == _R_FREE_NOT_UP and k != 1 and k != 2) or (rule == _R_FREE_NOT_DOWN and k < 4):
                     w.pref_nb[n_pref] = q
                     n_pref += 1
         hop += 1
         if hop > prm.max_hops:
             return False
         q = -1
-        if rule == 3:  # blind walk: hop anywhere, stop where there is no rest particle
+        if rule == _R_BLIND_WALK:  # blind walk: hop anywhere, stop where there is no rest particle
             nxt = w.in_nb[min(int(u * n_in), n_in - 1)]
             if (c[nxt] & _REST) == 0:
                 q = nxt

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pileimg.errors import InputError
-from pileimg.io.files import load_npz, save_npz
+from sim.errors import InputError
+from sim._files import read_npz, write_npz
 from sim._bits import (  # one definition, shared with the kernels
     BLOCKED,
     BOTTOM,
@@ -49,6 +49,7 @@ __all__ = [
     "BOTTOM",
     "COUNTERS",
     "SimState",
+    "Snapshot",
     "source_site",
     "source_x",
     "site_xy",
@@ -72,24 +73,76 @@ popcount7 = np.array([bin(c).count("1") for c in range(128)], dtype=np.int64)
 
 
 def source_site(L: int) -> tuple[int, int]:
-    """(row, column) of the injection site: the top row, column ``L // 2``."""
+    """(row, column) of the injection site: the top row, column ``L // 2``.
+
+    Parameters
+    ----------
+    L : int
+        Lattice size.
+
+    Returns
+    -------
+    tuple of int
+        ``(L - 1, L // 2)``.
+    """
     return L - 1, L // 2
 
 
-def source_x(L: int) -> float:
-    """x (lattice units) of the source column: the origin of the x(h) profiles."""
+def source_x(L: int, *, source_row: int | None = None, source_col: int | None = None) -> float:
+    """x (lattice units) of the source column: the origin of the x(h) profiles.
+
+    Parameters
+    ----------
+    L : int
+        Lattice size.
+    source_row, source_col : int, optional
+        The injection site if it differs from :func:`source_site` (top row, column ``L // 2``).
+
+    Returns
+    -------
+    float
+        ``i + (j % 2) / 2`` of the injection site ``(j, i)``.
+    """
     j, i = source_site(L)
-    return i + 0.5 * (j % 2)
+    j = j if source_row is None else int(source_row)
+    i = i if source_col is None else int(source_col)
+    return float(i + 0.5 * (j % 2))
 
 
 def site_xy(L: int) -> tuple[np.ndarray, np.ndarray]:
-    """Positions of all sites in lattice units: ``(x, y)``, each float64 (L, L)."""
+    """Positions of all sites in lattice units: ``(x, y)``, each float64 (L, L).
+
+    Parameters
+    ----------
+    L : int
+        Lattice size.
+
+    Returns
+    -------
+    x, y : ndarray of float64, shape (L, L)
+        ``x = i + (j % 2) / 2`` and ``y = j * sqrt(3) / 2`` of site ``[j, i]`` (lattice units).
+    """
     j, i = np.mgrid[0:L, 0:L]
     return i + 0.5 * (j % 2), j * (np.sqrt(3.0) / 2.0)
 
 
 def neighbour(j: int, i: int, k: int, L: int) -> tuple[int, int]:
-    """(row, column) of the neighbour of (j, i) along direction k; may lie outside the box."""
+    """(row, column) of the neighbour of (j, i) along direction k; may lie outside the box.
+
+    Parameters
+    ----------
+    j, i : int
+        Row and column of the site.
+    k : int
+        Direction, 0..5 (60° * k).
+    L : int
+        Lattice size (unused by the offsets; kept for a uniform signature).
+
+    Returns
+    -------
+    tuple of int
+        ``(row, column)``; outside ``[0, L)`` when the neighbour is outside the box.
+    """
     di = _DI_ODD[k] if j % 2 else _DI_EVEN[k]
     return j + _DJ[k], i + di
 
@@ -99,7 +152,18 @@ def _inside(j: int, i: int, L: int) -> bool:
 
 
 def neighbour_table(L: int) -> np.ndarray:
-    """int32 (6, L*L): flat index of the neighbour of each site along each k, -1 outside the box."""
+    """int32 (6, L*L): flat index of the neighbour of each site along each k, -1 outside the box.
+
+    Parameters
+    ----------
+    L : int
+        Lattice size.
+
+    Returns
+    -------
+    ndarray of int32, shape (6, L*L)
+        ``nbr[k, site]``.
+    """
     j, i = np.mgrid[0:L, 0:L]
     odd = (j % 2).astype(bool)
     out = np.empty((6, L * L), dtype=np.int32)
@@ -122,6 +186,18 @@ def reflection_table(L: int, side_walls: str) -> np.ndarray:
     corners), every exit of that site is reflected backwards (k -> k + 3), which always works.
     Open side walls remove what crosses them, except particles that also cross the top or the
     plate, which are reflected in y first.
+
+    Parameters
+    ----------
+    L : int
+        Lattice size.
+    side_walls : {"reflect", "open"}
+        Side-wall rule.
+
+    Returns
+    -------
+    ndarray of int8, shape (6, L*L)
+        ``refl[k, site]``.
     """
     refl = np.zeros((6, L * L), dtype=np.int8)
     # only border sites have neighbours outside (column offsets are -1, 0, +1)
@@ -204,46 +280,108 @@ class SimState:
 
     @classmethod
     def new(cls, L: int) -> SimState:
-        """An empty L x L box at step 0."""
+        """An empty L x L box at step 0.
+
+        Parameters
+        ----------
+        L : int
+            Box size in sites.
+
+        Returns
+        -------
+        SimState
+        """
         return cls(cells=np.zeros((L, L), np.uint8), flags=np.zeros((L, L), np.uint8))
 
     @property
     def L(self) -> int:
-        """Box size in sites."""
+        """Box size in sites.
+
+        Returns
+        -------
+        int
+        """
         return int(self.cells.shape[0])
 
     def copy(self) -> SimState:
-        """An independent deep copy."""
+        """An independent deep copy.
+
+        Returns
+        -------
+        SimState
+        """
         return SimState(self.cells.copy(), self.flags.copy(), self.step, self.next_injection, self.counters.copy())
 
     def counter(self, name: str) -> int:
-        """The value of counter *name* (one of ``COUNTERS``)."""
+        """The value of counter *name* (one of ``COUNTERS``).
+
+        Parameters
+        ----------
+        name : str
+            One of ``COUNTERS``.
+
+        Returns
+        -------
+        int
+        """
         return int(self.counters[COUNTERS.index(name)])
 
     def counters_dict(self) -> dict[str, int]:
-        """All counters by name, plus ``steps``."""
+        """All counters by name, plus ``steps``.
+
+        Returns
+        -------
+        dict of str to int
+        """
         out = {name: int(v) for name, v in zip(COUNTERS, self.counters)}
         out["steps"] = self.step
         return out
 
     def n_particles(self) -> int:
-        """Particles on the lattice (moving and at rest)."""
+        """Particles on the lattice (moving and at rest).
+
+        Returns
+        -------
+        int
+        """
         return int(popcount7[self.cells].sum())
 
     def n_moving(self) -> int:
-        """Moving particles on the lattice."""
+        """Moving particles on the lattice.
+
+        Returns
+        -------
+        int
+        """
         return int(popcount7[self.cells & MOVING_MASK].sum())
 
     def n_rest(self) -> int:
-        """Rest particles on the lattice."""
+        """Rest particles on the lattice.
+
+        Returns
+        -------
+        int
+        """
         return int(np.count_nonzero(self.cells & REST))
 
     def heap_mask(self) -> np.ndarray:
-        """bool (L, L): sites holding a heap particle."""
+        """bool (L, L): sites holding a heap particle.
+
+        Returns
+        -------
+        ndarray of bool, shape (L, L)
+        """
         return ((self.cells & REST) != 0) & ((self.flags & HEAP) != 0)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """Every field as numpy arrays (``from_arrays`` inverts it)."""
+        """Every field as numpy arrays (``from_arrays`` inverts it).
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``cells``, ``flags`` (uint8 (L, L)), ``step``, ``next_injection``, ``counters`` and
+            ``counter_names``; the arrays are the state's own (not copies).
+        """
         return {
             "cells": self.cells.copy(),
             "flags": self.flags.copy(),
@@ -255,7 +393,18 @@ class SimState:
 
     @classmethod
     def from_arrays(cls, d: dict[str, np.ndarray]) -> SimState:
-        """Rebuild a state from ``to_arrays`` output (e.g. a loaded ``.npz``)."""
+        """Rebuild a state from ``to_arrays`` output (e.g. a loaded ``.npz``).
+
+        Parameters
+        ----------
+        d : dict of str to ndarray
+            Output of ``to_arrays``. The arrays are used as given, not copied: the new state
+            shares memory with *d*.
+
+        Returns
+        -------
+        SimState
+        """
         try:
             names = tuple(str(n) for n in np.asarray(d["counter_names"]))
             if names != COUNTERS:
@@ -271,10 +420,50 @@ class SimState:
             raise InputError(f"state is missing the field {exc.args[0]!r}") from exc
 
     def to_npz(self, path: str | os.PathLike[str]) -> Path:
-        """Write the state to a compressed ``.npz`` atomically; return the path."""
-        return save_npz(path, self.to_arrays())
+        """Write the state to a compressed ``.npz`` atomically; return the path.
+
+        Parameters
+        ----------
+        path : path
+            Target ``.npz``.
+
+        Returns
+        -------
+        Path
+        """
+        return write_npz(path, self.to_arrays())
 
     @classmethod
     def from_npz(cls, path: str | os.PathLike[str]) -> SimState:
-        """Read a state written by ``to_npz``."""
-        return cls.from_arrays(load_npz(path, what="simulator state"))
+        """Read a state written by ``to_npz``.
+
+        Parameters
+        ----------
+        path : path
+            A file written by ``to_npz``.
+
+        Returns
+        -------
+        SimState
+        """
+        return cls.from_arrays(read_npz(path, what="simulator state"))
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The lattice right after the step in which particle ``n_injected`` was injected.
+
+    Attributes
+    ----------
+    n_injected : int
+        Particles injected so far.
+    step : int
+        Steps done.
+    cells, flags : ndarray of uint8, shape (L, L)
+        Copies of the lattice arrays.
+    """
+
+    n_injected: int
+    step: int
+    cells: np.ndarray
+    flags: np.ndarray

@@ -34,15 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from pileimg.errors import InputError
-from pileimg.profiles import ProfileTable, make_profile_table
+from sim.errors import InputError
+from sim.lattice import source_x
 
 __all__ = [
     "ROW_HEIGHT",
     "DEFAULT_H_OFFSET",
-    "Surface",
+    "LatticeSurface",
     "site_x",
-    "source_x",
     "surface",
     "surface_table",
     "kink_density",
@@ -59,7 +58,7 @@ DEFAULT_H_OFFSET: float = ROW_HEIGHT
 
 
 @dataclass(frozen=True)
-class Surface:
+class LatticeSurface:
     """The outermost heap particle of every occupied row of one lattice.
 
     Attributes
@@ -83,7 +82,18 @@ class Surface:
     blocked_left: np.ndarray
 
     def side(self, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(h, x, blocked)`` of ``"right"`` or ``"left"``."""
+        """``(h, x, blocked)`` of ``"right"`` or ``"left"``.
+
+        Parameters
+        ----------
+        side : {"right", "left"}
+
+        Returns
+        -------
+        h, x : ndarray of float64, shape (n,)
+            Heights and distances from the source column (lattice units).
+        blocked : ndarray of bool, shape (n,)
+        """
         if side == "right":
             return self.h, self.x_right, self.blocked_right
         if side == "left":
@@ -95,24 +105,19 @@ class Surface:
 
 
 def site_x(j: np.ndarray | int, i: np.ndarray | int) -> np.ndarray:
-    """Horizontal position ``i + (j % 2) / 2`` of sites ``(j, i)`` (lattice units)."""
-    j = np.asarray(j)
-    return np.asarray(i, dtype=float) + 0.5 * (j % 2)
-
-
-def source_x(size: int, *, source_row: int | None = None, source_col: int | None = None) -> float:
-    """Horizontal position of the injection site: top row ``size - 1``, column ``size // 2``.
+    """Horizontal position ``i + (j % 2) / 2`` of sites ``(j, i)`` (lattice units).
 
     Parameters
     ----------
-    size : int
-        Lattice size L.
-    source_row, source_col : int, optional
-        The injection site if it differs from the default top centre.
+    j, i : int or ndarray of int
+        Rows and columns (broadcast together).
+
+    Returns
+    -------
+    ndarray of float64
     """
-    row = size - 1 if source_row is None else int(source_row)
-    col = size // 2 if source_col is None else int(source_col)
-    return float(site_x(row, col))
+    j = np.asarray(j)
+    return np.asarray(i, dtype=float) + 0.5 * (j % 2)
 
 
 def surface(
@@ -121,7 +126,7 @@ def surface(
     *,
     x_source: float | None = None,
     h_offset: float = DEFAULT_H_OFFSET,
-) -> Surface:
+) -> LatticeSurface:
     """Outermost heap particles per row.
 
     Parameters
@@ -137,7 +142,7 @@ def surface(
 
     Returns
     -------
-    Surface
+    LatticeSurface
     """
     heap = np.asarray(heap)
     if heap.ndim != 2 or heap.shape[0] < 1 or heap.shape[1] < 1:
@@ -155,7 +160,7 @@ def surface(
     sub = heap[rows]
     i_right = n_cols - 1 - np.argmax(sub[:, ::-1], axis=1)
     i_left = np.argmax(sub, axis=1)
-    return Surface(
+    return LatticeSurface(
         j=rows.astype(np.int64),
         h=rows * ROW_HEIGHT + float(h_offset),
         x_right=site_x(rows, i_right) - xs,
@@ -166,24 +171,32 @@ def surface(
 
 
 def surface_table(
-    surfaces: Mapping[str, Surface] | Iterable[tuple[str, float, Surface]],
+    surfaces: Mapping[str, LatticeSurface] | Iterable[tuple[str, float, LatticeSurface]],
     *,
     time: float = 0.0,
     sides: Sequence[str] = ("right", "left"),
     meta: Mapping[str, object] | None = None,
-) -> ProfileTable:
-    """Profile table (lattice units, time in steps) of several surfaces.
+) -> pd.DataFrame:
+    """Profile table (lattice units, time in steps) of several surfaces, as a plain DataFrame.
 
     Parameters
     ----------
-    surfaces : mapping sample -> Surface, or iterable of (sample, time, Surface)
+    surfaces : mapping sample -> LatticeSurface, or iterable of (sample, time, LatticeSurface)
         The surfaces; with a mapping every surface gets ``time``.
     time : float
         Time (lattice steps) used with a mapping.
     sides : sequence of str
         Sides to include.
     meta : mapping, optional
-        Extra metadata; the h/x origins are always recorded.
+        Extra metadata; the h/x origins and the units are always recorded.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``sample`` (str), ``time`` (float, steps), ``side`` (str), ``h`` and ``x``
+        (float, lattice units), one row per surface row and side; the metadata (with
+        ``units``) in ``attrs``. ``pileimg.runs.simulation.profile_table`` wraps it in a
+        ``pileimg`` profile table.
     """
     items = [(k, time, s) for k, s in surfaces.items()] if isinstance(surfaces, Mapping) else list(surfaces)
     hs, xs, side_col, sample_col, time_col = [], [], [], [], []
@@ -201,21 +214,27 @@ def surface_table(
         "x_origin": "source column, outermost heap site centre, positive outwards",
         **dict(meta or {}),
     }
-    if not hs:
-        return make_profile_table(np.zeros(0), np.zeros(0), units="lattice", time_unit="steps", meta=full_meta)
-    return make_profile_table(
-        np.concatenate(hs),
-        np.concatenate(xs),
-        side=np.concatenate(side_col),
-        sample=np.concatenate(sample_col),
-        time=np.concatenate(time_col),
-        units="lattice",
-        time_unit="steps",
-        meta=full_meta,
+    units = {"h": "lattice", "x": "lattice", "time": "steps"}
+    units.update(dict(full_meta.get("units") or {}))  # type: ignore[call-overload]
+    full_meta["units"] = units
+
+    def column(parts: list[np.ndarray], dtype: type) -> np.ndarray:
+        return (np.concatenate(parts) if parts else np.zeros(0)).astype(dtype)
+
+    df = pd.DataFrame(
+        {
+            "sample": column(sample_col, str),
+            "time": column(time_col, float),
+            "side": column(side_col, str),
+            "h": column(hs, float),
+            "x": column(xs, float),
+        }
     )
+    df.attrs.update(full_meta)
+    return df
 
 
-def _row_steps(surf: Surface, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _row_steps(surf: LatticeSurface, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Heights (mid-points), excess ``x(j) - x(j+1) - 1/2`` of adjacent occupied rows, and blocked flags."""
     h, x, blocked = surf.side(side)
     adjacent = np.diff(surf.j) == 1
@@ -225,7 +244,7 @@ def _row_steps(surf: Surface, side: str) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 def kink_density(
-    surfaces: Iterable[Surface],
+    surfaces: Iterable[LatticeSurface],
     *,
     bin_width: float = 4.0,
     sides: Sequence[str] = ("right", "left"),
@@ -235,7 +254,7 @@ def kink_density(
 
     Parameters
     ----------
-    surfaces : iterable of Surface
+    surfaces : iterable of LatticeSurface
         One per sample (and time).
     bin_width : float
         Height bin (lattice units), from ``h = 0``.
@@ -303,7 +322,7 @@ def kink_density(
 
 
 def shift_collapse(
-    table: ProfileTable,
+    table: pd.DataFrame,
     *,
     reference_time: float | None = None,
     h_min: float | None = None,
@@ -318,8 +337,10 @@ def shift_collapse(
 
     Parameters
     ----------
-    table : ProfileTable
-        Profiles with several times (lattice units; ``h`` on the row grid).
+    table : pandas.DataFrame
+        Profiles with several times, columns ``time``, ``h``, ``x`` (lattice units; ``h`` on
+        the row grid), e.g. from :func:`surface_table`; an object whose ``data`` is such a
+        frame (a ``pileimg`` profile table) is accepted too.
     reference_time : float, optional
         Time used as reference; default the latest.
     h_min, h_max : float, optional
@@ -334,7 +355,7 @@ def shift_collapse(
         Columns ``time``, ``shift``, ``rms_residual``, ``max_residual``, ``n_points``; one
         row per time other than the reference.
     """
-    df = table.data
+    df = table if isinstance(table, pd.DataFrame) else table.data
     times = np.sort(df["time"].unique())
     if times.size < 2:
         raise InputError("shift_collapse needs profiles at two or more times")

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from pileimg.errors import ConfigError, InputError
+from sim.errors import ConfigError, InputError
 
 __all__ = ["SimParams", "SIDE_WALLS"]
 
@@ -156,30 +156,60 @@ class SimParams:
 
     @property
     def g_up_value(self) -> float:
-        """The steering probability of upward movers (g when ``g_up`` is None)."""
+        """The steering probability of upward movers (g when ``g_up`` is None).
+
+        Returns
+        -------
+        float
+        """
         return float(self.g if self.g_up is None else self.g_up)
 
     @property
     def eta_event(self) -> float:
-        """The wet rule's event probability ``wet_kappa * eta`` (0 for ``"landing"``)."""
+        """The wet rule's event probability ``wet_kappa * eta`` (0 for ``"landing"``).
+
+        Returns
+        -------
+        float
+        """
         if self.wet_blocking == "landing":
             return 0.0
         return float(self.wet_kappa) * float(self.eta)
 
     @property
     def max_steps_value(self) -> int:
-        """The step cap of a run (``max_steps`` or the derived ``2 N K + 100 L``)."""
+        """The step cap of a run (``max_steps`` or the derived ``2 N K + 100 L``).
+
+        Returns
+        -------
+        int
+        """
         if self.max_steps is not None:
             return int(self.max_steps)
         return 2 * self.particles * self.inject_every + 100 * self.L
 
     def to_dict(self) -> dict[str, Any]:
-        """All fields as a JSON-ready dict (``from_dict`` inverts it)."""
+        """All fields as a JSON-ready dict (``from_dict`` inverts it).
+
+        Returns
+        -------
+        dict of str to Any
+        """
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> SimParams:
-        """Build from a mapping; an unknown key is a :class:`ConfigError` naming it."""
+        """Build from a mapping; an unknown key is a :class:`ConfigError` naming it.
+
+        Parameters
+        ----------
+        values : mapping of str to Any
+            Field values; missing fields take their defaults.
+
+        Returns
+        -------
+        SimParams
+        """
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - names)
         if unknown:

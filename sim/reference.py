@@ -68,26 +68,34 @@ be set into motion by gravity: the state can no longer change.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 
-from pileimg.errors import InputError
+from sim.errors import InputError
 from sim import lattice as lat
 from sim import rng
-from sim._bits import P_EVENT, P_STICK
+from sim._bits import (
+    K_FREE,
+    K_HEAPCOLL,
+    K_PLATE,
+    P_EVENT,
+    P_STICK,
+    R_BLIND_WALK,
+    R_FREE_NOT_DOWN,
+    R_FREE_NOT_UP,
+    W_COLLISION,
+    W_CONTACT,
+    W_CONTACT_MARK,
+    W_HOP,
+)
+from sim.params import SimParams
+from sim.rules import CompiledTable
 
-if TYPE_CHECKING:
-    from sim.engine import Prepared
+__all__ = ["Prepared", "dense_step", "dense_is_done", "release_extra"]
 
-__all__ = ["dense_step", "dense_is_done", "release_extra"]
-
-_KIND_HEAPCOLL, _KIND_FREE, _KIND_PLATE = 0, 1, 2
-# redistribution rule codes (sim.rules.REDISTRIBUTION_RULES): preferred directions, and the blind walk
-_PREFERRED = {1: (0, 3, 4, 5), 2: (0, 1, 2, 3)}
-_BLIND_WALK = 3
-# wet rule codes (sim.rules.WET_BLOCKING_RULES)
-_W_CONTACT, _W_COLLISION, _W_CONTACT_MARK, _W_HOP = 1, 2, 3, 4
+# preferred directions of the redistribution rules (codes of sim.rules.REDISTRIBUTION_RULES)
+_PREFERRED = {R_FREE_NOT_UP: (0, 3, 4, 5), R_FREE_NOT_DOWN: (0, 1, 2, 3)}
 # lowest set bit of a 6-bit mover mask (the mover that sticks under wet_blocking="contact")
 _LOWBIT = np.array([m & -m for m in range(64)], dtype=np.uint8)
 
@@ -96,13 +104,46 @@ def _bit(c: np.ndarray, k: int) -> np.ndarray:
     return ((c >> k) & 1).astype(bool)
 
 
+@dataclass(frozen=True)
+class Prepared:
+    """Tables derived from the parameters, shared by both kernels (read-only arrays; built by ``sim.engine.prepare``)."""
+
+    params: SimParams
+    L: int
+    nbr: np.ndarray  # int32 (6, L*L), -1 outside
+    inbox: np.ndarray  # bool (6, L*L)
+    safe_nbr: np.ndarray  # int32 (6, L*L), outside -> 0 (masked by inbox)
+    refl: np.ndarray  # int8 (6, L*L)
+    sites: np.ndarray  # int64 (L*L,)
+    source: int
+    table: CompiledTable
+    redist_rule: int
+    wet_rule: int
+    g_up: float
+    eta_event: float  # wet_kappa * eta, the wet rule's event probability
+
+
 def _lower(prep: Prepared, values: np.ndarray, k: int) -> np.ndarray:
     """values at the neighbour along k (k = 4, 5), False where that neighbour is outside."""
     return prep.inbox[k] & values[prep.safe_nbr[k]]
 
 
 def dense_is_done(c: np.ndarray, f: np.ndarray, injected: int, prep: Prepared) -> bool:
-    """True when all particles are injected and the flat state (c, f) can no longer change."""
+    """True when all particles are injected and the flat state (c, f) can no longer change.
+
+    Parameters
+    ----------
+    c, f : ndarray of uint8, shape (L*L,)
+        Flat cells and flags.
+    injected : int
+        Particles injected so far.
+    prep : Prepared
+        Tables of the run.
+
+    Returns
+    -------
+    bool
+    """
     if injected < prep.params.particles or np.any(c & lat.MOVING_MASK):
         return False
     return not np.any(_gravity_may_move(c, f, prep))
@@ -123,6 +164,28 @@ def release_extra(
     """Release the extra rest particle number *e* of site *origin* (sub-step 7).
 
     Returns (hops, blocked): the number of hops the walk took and whether it landed blocked.
+
+    Parameters
+    ----------
+    c, f : ndarray of uint8, shape (L*L,)
+        Flat cells and flags, changed in place.
+    origin : int
+        Flat index of the site holding the extra particle.
+    e : int
+        Number of the extra at that site (keys its random numbers).
+    kind : int
+        What made the extra (heap collision, free collision, plate).
+    t : int
+        Step number.
+    seed : int
+        Root seed.
+    prep : Prepared
+        Tables of the run.
+
+    Returns
+    -------
+    hops : int
+    blocked : bool
     """
     params = prep.params
     nbr = prep.nbr
@@ -142,17 +205,17 @@ def release_extra(
                 f"redistribution needed more than max_hops = {params.max_hops} hops (the lattice is full)"
             )
         nxt = inbox[min(int(u * len(inbox)), len(inbox) - 1)]
-        if prep.redist_rule == _BLIND_WALK:  # hop anywhere; stop only if that site has no rest particle
+        if prep.redist_rule == R_BLIND_WALK:  # hop anywhere; stop only if that site has no rest particle
             free = [nxt] if not c[nxt] & lat.REST else []
         if free:
-            q = free[min(int(u * len(free)), len(free) - 1)] if prep.redist_rule != _BLIND_WALK else nxt
+            q = free[min(int(u * len(free)), len(free) - 1)] if prep.redist_rule != R_BLIND_WALK else nxt
             flags = 0
-            if kind != _KIND_FREE:
+            if kind != K_FREE:
                 flags = lat.HEAP | (lat.BOTTOM if q < prep.L else 0)
-                if kind == _KIND_HEAPCOLL and params.eta > 0.0:
+                if kind == K_HEAPCOLL and params.eta > 0.0:
                     if rng.uniform(seed, t, origin, rng.block_purpose(e)) < params.eta:
                         flags |= lat.BLOCKED
-                if kind == _KIND_HEAPCOLL and prep.wet_rule == _W_HOP and prep.eta_event > 0.0 and not flags & lat.BLOCKED:
+                if kind == K_HEAPCOLL and prep.wet_rule == W_HOP and prep.eta_event > 0.0 and not flags & lat.BLOCKED:
                     if any(rng.uniform(seed, t, origin, P_EVENT + ((1 + e + 16 * h) << 8)) < prep.eta_event for h in range(hop)):
                         flags |= lat.BLOCKED
             c[q] |= lat.REST
@@ -162,7 +225,21 @@ def release_extra(
 
 
 def dense_step(state: lat.SimState, prep: Prepared, seed: int) -> None:
-    """Advance *state* by one step with the dense reference (in place)."""
+    """Advance *state* by one step with the dense reference (in place).
+
+    Parameters
+    ----------
+    state : SimState
+        Changed in place (cells, flags, counters, step).
+    prep : Prepared
+        Tables of the run.
+    seed : int
+        Root seed.
+
+    Returns
+    -------
+    None
+    """
     params = prep.params
     L = prep.L
     c = state.cells.reshape(-1)  # views: writing c writes state.cells
@@ -216,7 +293,7 @@ def dense_step(state: lat.SimState, prep: Prepared, seed: int) -> None:
     n_heapcoll[hit] = lat.popcount7[moving[hit]]
     c[hit] = lat.REST
     cnt[lat.C_HEAPCOLL] += int(n_heapcoll.sum())
-    if prep.wet_rule == _W_COLLISION and prep.eta_event > 0.0:  # the heap particle that is hit gets blocked
+    if prep.wet_rule == W_COLLISION and prep.eta_event > 0.0:  # the heap particle that is hit gets blocked
         cand = hit & ((f & lat.BLOCKED) == 0)
         u = np.ones(c.shape)
         u[cand] = rng.uniform_array(seed, t, sites[cand], P_EVENT)
@@ -240,14 +317,14 @@ def dense_step(state: lat.SimState, prep: Prepared, seed: int) -> None:
 
     # 5b. wet "contact" rules: a mover on a free site above a heap particle sticks, blocked,
     # or ("contact-mark") blocks the heap particles below it
-    if prep.wet_rule in (_W_CONTACT, _W_CONTACT_MARK) and prep.eta_event > 0.0:
+    if prep.wet_rule in (W_CONTACT, W_CONTACT_MARK) and prep.eta_event > 0.0:
         rest = (c & lat.REST) != 0
         heap = rest & ((f & lat.HEAP) != 0)
         cand = ((c & lat.MOVING_MASK) != 0) & ~rest & (_lower(prep, heap, 4) | _lower(prep, heap, 5))
         u = np.ones(c.shape)
         u[cand] = rng.uniform_array(seed, t, sites[cand], P_STICK)
         stick = cand & (u < prep.eta_event)
-        if prep.wet_rule == _W_CONTACT:
+        if prep.wet_rule == W_CONTACT:
             c[stick] = (c[stick] & ~_LOWBIT[c[stick] & lat.MOVING_MASK]) | np.uint8(lat.REST)
             f[stick] = lat.HEAP | lat.BLOCKED
             cnt[lat.C_BLOCKED] += int(stick.sum())
@@ -278,9 +355,9 @@ def dense_step(state: lat.SimState, prep: Prepared, seed: int) -> None:
     # 7. redistribution, in increasing site index
     for origin in np.flatnonzero(n_heapcoll + n_free + n_plate):
         kinds = (
-            [_KIND_HEAPCOLL] * int(n_heapcoll[origin])
-            + [_KIND_FREE] * int(n_free[origin])
-            + [_KIND_PLATE] * int(n_plate[origin])
+            [K_HEAPCOLL] * int(n_heapcoll[origin])
+            + [K_FREE] * int(n_free[origin])
+            + [K_PLATE] * int(n_plate[origin])
         )
         for e, kind in enumerate(kinds):
             hops, blocked = release_extra(c, f, int(origin), e, kind, t, seed, prep)

@@ -19,7 +19,7 @@ import numbers
 
 import numpy as np
 
-from pileimg.errors import InputError
+from sim.errors import InputError
 from sim._bits import P_BLOCK, P_COLLIDE, P_GRAVITY, P_PLATE, P_REDIST, P_STEER  # purposes: one definition
 
 __all__ = [
@@ -50,17 +50,50 @@ INV53 = 2.0**-53
 
 
 def redistribution_purpose(extra: int, hop: int) -> int:
-    """Purpose of hop *hop* of the *extra*-th extra particle released from a site (extra < 16)."""
+    """Purpose of hop *hop* of the *extra*-th extra particle released from a site (extra < 16).
+
+    Parameters
+    ----------
+    extra : int
+        Number of the extra at its site (< 16).
+    hop : int
+        Hop of its walk (from 0).
+
+    Returns
+    -------
+    int
+    """
     return P_REDIST + ((extra + 16 * hop) << 8)
 
 
 def block_purpose(extra: int) -> int:
-    """Purpose of the wet-sand blocking draw of the *extra*-th extra particle of a site."""
+    """Purpose of the wet-sand blocking draw of the *extra*-th extra particle of a site.
+
+    Parameters
+    ----------
+    extra : int
+        Number of the extra at its site.
+
+    Returns
+    -------
+    int
+    """
     return P_BLOCK + (extra << 8)
 
 
 def mix64(z: int) -> int:
-    """SplitMix64 finaliser of a 64-bit integer (plain Python)."""
+    """SplitMix64 finaliser of a 64-bit integer (plain Python).
+
+    Parameters
+    ----------
+    z : int
+        Taken modulo 2**64.
+
+    Returns
+    -------
+    int
+        In [0, 2**64).
+    """
     z &= MASK64
     z = ((z ^ (z >> 30)) * M1) & MASK64
     z = ((z ^ (z >> 27)) * M2) & MASK64
@@ -68,7 +101,20 @@ def mix64(z: int) -> int:
 
 
 def uniform(seed: int, step: int, site: int, purpose: int) -> float:
-    """The uniform double in [0, 1) for (seed, step, site, purpose); plain Python twin."""
+    """The uniform double in [0, 1) for (seed, step, site, purpose); plain Python twin.
+
+    Parameters
+    ----------
+    seed : int
+        Root seed, in [0, 2**64).
+    step, site, purpose : int
+        Step number, flat site index, purpose code (``sim._bits.P_*``).
+
+    Returns
+    -------
+    float
+        In [0, 1), a multiple of 2**-53.
+    """
     h = mix64(seed ^ K0)
     h = mix64(h ^ ((step + K1) & MASK64))
     h = mix64(h ^ ((site + K2) & MASK64))
@@ -83,7 +129,23 @@ def _mix64_array(z: np.ndarray) -> np.ndarray:
 
 
 def uniform_array(seed: int, step: int, sites: np.ndarray, purpose: int | np.ndarray) -> np.ndarray:
-    """Vectorised twin of :func:`uniform`: float64 array shaped like ``sites`` (and ``purpose``)."""
+    """Vectorised twin of :func:`uniform`: float64 array shaped like ``sites`` (and ``purpose``).
+
+    Parameters
+    ----------
+    seed : int
+        Root seed.
+    step : int
+        Step number.
+    sites : ndarray of int
+        Flat site indices.
+    purpose : int or ndarray of int
+        Purpose code(s), broadcast with *sites*.
+
+    Returns
+    -------
+    ndarray of float64
+    """
     with np.errstate(over="ignore"):
         h = np.uint64(mix64(seed ^ K0))
         h = np.uint64(mix64(int(h) ^ ((step + K1) & MASK64)))
@@ -95,7 +157,17 @@ def uniform_array(seed: int, step: int, sites: np.ndarray, purpose: int | np.nda
 
 
 def check_seed(seed: object) -> int:
-    """Return *seed* as a Python int in [0, 2**64); anything else is an :class:`InputError`."""
+    """Return *seed* as a Python int in [0, 2**64); anything else is an :class:`InputError`.
+
+    Parameters
+    ----------
+    seed : object
+        The seed to check (an integer, numpy integers included).
+
+    Returns
+    -------
+    int
+    """
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
         raise InputError(f"seed must be an integer in [0, 2**64), got {seed!r}")
     value = int(seed)
@@ -105,5 +177,15 @@ def check_seed(seed: object) -> int:
 
 
 def seed_from_sequence(ss: np.random.SeedSequence) -> int:
-    """A 64-bit seed for this generator from a ``SeedSequence`` (e.g. one of ``.spawn(M)``)."""
+    """A 64-bit seed for this generator from a ``SeedSequence`` (e.g. one of ``.spawn(M)``).
+
+    Parameters
+    ----------
+    ss : numpy.random.SeedSequence
+
+    Returns
+    -------
+    int
+        In [0, 2**64).
+    """
     return int(ss.generate_state(1, np.uint64)[0])

@@ -85,7 +85,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim._bits import P_STICK, REST
+from sim._bits import (
+    P_STICK,
+    R_BLIND_WALK,
+    R_FREE_NOT_DOWN,
+    R_FREE_NOT_UP,
+    R_UNIFORM_FREE,
+    REST,
+    W_COLLISION,
+    W_CONTACT,
+    W_CONTACT_MARK,
+    W_HOP,
+    W_LANDING,
+)
 
 __all__ = [
     "COLLISION_TABLES",
@@ -124,10 +136,14 @@ COLLISION_TABLES: dict[str, tuple] = {
 }
 
 #: Redistribution target rules by name -> the code the kernels use.
-REDISTRIBUTION_RULES: dict[str, int] = {"uniform-free": 0, "free-not-up": 1, "free-not-down": 2, "blind-walk": 3}
+REDISTRIBUTION_RULES: dict[str, int] = {
+    "uniform-free": R_UNIFORM_FREE, "free-not-up": R_FREE_NOT_UP, "free-not-down": R_FREE_NOT_DOWN, "blind-walk": R_BLIND_WALK,
+}
 
 #: Wet-sand blocking rules by name -> the code the kernels use.
-WET_BLOCKING_RULES: dict[str, int] = {"landing": 0, "contact": 1, "collision": 2, "contact-mark": 3, "hop": 4}
+WET_BLOCKING_RULES: dict[str, int] = {
+    "landing": W_LANDING, "contact": W_CONTACT, "collision": W_COLLISION, "contact-mark": W_CONTACT_MARK, "hop": W_HOP,
+}
 
 
 @dataclass(frozen=True)
@@ -166,6 +182,22 @@ def compile_table(name: str, p: float) -> CompiledTable:
     Checks: every outcome conserves the particle number, probabilities lie in [0, 1] and sum
     to 1, no configuration is listed twice, and configurations without a moving particle pass
     unchanged (the fast kernel relies on it).
+
+    Parameters
+    ----------
+    name : str
+        A key of ``COLLISION_TABLES``.
+    p : float
+        Dissipation probability in [0, 1].
+
+    Returns
+    -------
+    CompiledTable
+
+    Raises
+    ------
+    ValueError
+        A table that breaks one of the checks.
     """
     table = COLLISION_TABLES[name]
     n_out = np.ones(128, dtype=np.int64)

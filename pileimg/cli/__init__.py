@@ -19,6 +19,7 @@ from typing import NoReturn
 
 from pileimg import __version__
 from pileimg.errors import PileimgError
+from sim.errors import SimError
 
 __all__ = ["main", "build_parser", "OneLineParser", "add_common", "add_output_policy", "out_path", "show_progress"]
 
@@ -153,7 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _configure_logging(args)
     try:
         return int(args.func(args) or EXIT_OK)
-    except PileimgError as exc:
+    except (PileimgError, SimError) as exc:  # sim is dependency-free: its errors are its own
         print(f"pileimg {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except MemoryError:

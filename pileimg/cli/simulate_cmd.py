@@ -185,7 +185,7 @@ def _say_ignored_wet_options(args: argparse.Namespace, params: Any) -> None:
 def _run(args: argparse.Namespace) -> int:
     from pileimg.io.outdir import staged_output
     from pileimg.parallel import cap_jobs, check_memory
-    from sim.rundir import simulate_to_dir
+    from pileimg.runs.simulation import simulate_to_dir
 
     params = params_from_args(args)
     _say_ignored_wet_options(args, params)

@@ -135,7 +135,7 @@ def _fake_stages(monkeypatch: pytest.MonkeyPatch, demo_dir: Path, fail_at: str, 
 
     monkeypatch.setattr("pileimg.pipeline.run_analyze", analyze)
     monkeypatch.setattr("pileimg.fit.rounding.closing_line", lambda fit: "fake")
-    monkeypatch.setattr("sim.rundir.simulate_to_dir", simulate)
+    monkeypatch.setattr("pileimg.runs.simulation.simulate_to_dir", simulate)
     monkeypatch.setattr("pileimg.compare.compare_run_dirs", compare)
     monkeypatch.setattr("pileimg.bench.load_benchmark", no_bench)
     monkeypatch.setattr("pileimg.report.render_report", render)

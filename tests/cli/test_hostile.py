@@ -112,7 +112,7 @@ def test_unwritable_out_dir_is_exit_2_before_work(where: str, command: str, lab:
     out = {"file": tmp_path / "afile", "proc": Path("/proc/pileimg-hostile/x"), "sys": Path("/sys/pileimg-hostile")}[where]
     if where == "file":
         out.write_text("not a directory")
-    for target in ("pileimg.pipeline.run_profiles", "sim.rundir.simulate_to_dir", "pileimg.demo.run_demo",
+    for target in ("pileimg.pipeline.run_profiles", "pileimg.runs.simulation.simulate_to_dir", "pileimg.demo.run_demo",
                    "pileimg.bench.run_benchmarks", "pileimg.compare.compare_run_dirs"):
         _forbid(monkeypatch, target)
     argv = {
@@ -288,7 +288,7 @@ def test_simulate_jobs_capped(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     def fake(params: object, out: Path, **kw: object) -> None:
         seen.update(kw)
 
-    monkeypatch.setattr("sim.rundir.simulate_to_dir", fake)
+    monkeypatch.setattr("pileimg.runs.simulation.simulate_to_dir", fake)
     argv = [a for a in SIM if a not in ("--jobs", "1", "-q")]
     assert main(["simulate", *argv, "--samples", "2", "--jobs", "1000", "--out", str(tmp_path / "s")]) == 0
     assert seen["n_jobs"] <= 2 and "capped to" in capsys.readouterr().err
@@ -298,7 +298,7 @@ def test_simulate_jobs_capped(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 
 def test_simulate_too_big_is_refused_before_allocating(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
-    _forbid(monkeypatch, "sim.rundir.simulate_to_dir")
+    _forbid(monkeypatch, "pileimg.runs.simulation.simulate_to_dir")
     t0 = time.perf_counter()
     assert main(["simulate", "--size", "32768", "--particles", "10", "--out", str(tmp_path / "big")]) == 2
     assert "needs about" in _err_line(capsys) and time.perf_counter() - t0 < 5
@@ -311,7 +311,7 @@ def test_memory_error_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[st
     def oom(*a: object, **k: object) -> None:
         raise MemoryError
 
-    monkeypatch.setattr("sim.rundir.simulate_to_dir", oom)
+    monkeypatch.setattr("pileimg.runs.simulation.simulate_to_dir", oom)
     assert main(["simulate", *SIM, "--out", str(tmp_path / "m")]) == 2
     assert "out of memory" in _err_line(capsys)
 
@@ -619,7 +619,7 @@ def test_new_scene_keys_are_checked_before_the_work(extra: str, message: str, la
 )
 def test_simulate_wet_options_checked_before_the_work(extra: list[str], message: str, tmp_path: Path,
                                                       monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
-    _forbid(monkeypatch, "sim.rundir.simulate_to_dir")
+    _forbid(monkeypatch, "pileimg.runs.simulation.simulate_to_dir")
     try:
         code = main(["simulate", *SIM, *extra, "--out", str(tmp_path / "o")])
     except SystemExit as exc:  # argparse's choice error

@@ -53,7 +53,7 @@ def test_outputs_and_run_json(tmp_path: Path) -> None:
     csv, pq = read_profiles(out / "profiles.csv"), read_profiles(out / "profiles.parquet")
     assert csv.units["h"] == "lattice" and pq.units["time"] == "steps"
     assert csv.n_profiles == 2 * 3 * 2  # samples x (2 snapshots + final) x sides
-    np.testing.assert_allclose(csv.data["x"].to_numpy(), ref.profiles().data["x"].to_numpy())
+    np.testing.assert_allclose(csv.data["x"].to_numpy(), ref.profiles()["x"].to_numpy())
     assert pq.data.equals(csv.data)
     kinks, _ = read_table(out / "kinks.csv")
     assert {"h", "rho", "rho0"} <= set(kinks.columns)

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pileimg.errors import ConfigError, InputError
+from sim.errors import ConfigError, InputError
 from sim.checkpoint import Checkpoint, load_checkpoint, run_resumable, save_checkpoint
 from sim.lattice import SimState
 from sim.params import SimParams
@@ -82,7 +82,7 @@ def test_checkpoint_round_trip(tmp_path) -> None:
     st_.step, st_.next_injection = 123, 128
     st_.counters[:] = np.arange(st_.counters.size)
     snap_cells = np.full((16, 16), 2, np.uint8)
-    from sim.checkpoint import Snapshot
+    from sim.lattice import Snapshot
 
     ck = Checkpoint(st_, SimParams(L=16, particles=10), 2**64 - 5, "dense", (4, 8), [Snapshot(4, 20, snap_cells, snap_cells)])
     back = load_checkpoint(save_checkpoint(tmp_path / "c.npz", ck))

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pileimg.errors import InputError
+from sim.errors import InputError
 from sim import lattice as lat
 from sim.engine import advance, is_done, simulate
 from sim.lattice import SimState

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pileimg.errors import ConfigError, InputError
+from sim.errors import ConfigError, InputError
 from sim.ensembles import EnsembleResult, run_ensemble, run_sample, sample_seeds
 from sim.params import SimParams
 
@@ -23,7 +23,7 @@ def _assert_same(a: EnsembleResult, b: EnsembleResult) -> None:
         assert [(s.n_injected, s.step) for s in x.snapshots] == [(s.n_injected, s.step) for s in y.snapshots]
         for s, t in zip(x.snapshots, y.snapshots):
             np.testing.assert_array_equal(s.cells, t.cells)
-    assert a.profiles().data.equals(b.profiles().data)
+    assert a.profiles().equals(b.profiles())
 
 
 @pytest.fixture(scope="module")
@@ -79,19 +79,20 @@ def test_dask_without_client_is_a_clear_error() -> None:
 
 def test_profiles_table_and_time_series(sequential: EnsembleResult) -> None:
     tab = sequential.profiles()
-    assert tab.units == {"h": "lattice", "x": "lattice", "time": "steps"}
+    assert list(tab.columns) == ["sample", "time", "side", "h", "x"]
+    assert tab.attrs["units"] == {"h": "lattice", "x": "lattice", "time": "steps"}
     # 3 samples x (2 snapshots + final) x 2 sides
-    assert tab.n_profiles == 3 * 3 * 2
+    assert tab.groupby(["sample", "time", "side"]).ngroups == 3 * 3 * 2
     for s in sequential.samples:
-        times = sorted(tab.select(sample=str(s.index)).data["time"].unique())
+        times = sorted(tab.loc[tab["sample"] == str(s.index), "time"].unique())
         assert times == sorted([float(sn.step) for sn in s.snapshots] + [float(s.step)])
-        assert tab.meta["n_injected"][f"{s.index}/{s.snapshots[0].step}"] == SNAPS[0]
+        assert tab.attrs["n_injected"][f"{s.index}/{s.snapshots[0].step}"] == SNAPS[0]
     final = sequential.final_profiles()
-    assert final.n_profiles == 3 * 2
+    assert final.groupby(["sample", "time", "side"]).ngroups == 3 * 2
     # the profile is the outermost heap particle per row, checked against the lattice directly
     s0 = sequential.samples[0]
     heap = ((s0.cells & 64) != 0) & ((s0.flags & 1) != 0)
-    right = final.select(sample="0", side="right").data
+    right = final[(final["sample"] == "0") & (final["side"] == "right")]
     j = np.rint((right["h"].to_numpy() - np.sqrt(3) / 2) / (np.sqrt(3) / 2)).astype(int)
     for jj, x in zip(j, right["x"]):
         i_max = np.flatnonzero(heap[jj]).max()
@@ -116,14 +117,16 @@ def test_dry_repose_angle_is_60_degrees_from_the_fitter() -> None:
     rounded apex weigh more), so this size is the smallest that meets 0.5 deg.
     """
     from pileimg.fit import fit_profiles
+    from pileimg.runs.simulation import profile_table
 
     params = SimParams(L=256, particles=20_000, inject_every=8)
     ens = run_ensemble(params, n_samples=4, seed=1, backend="sequential")
     assert ens.conservation_errors() == []
-    fit = fit_profiles(ens.final_profiles(), model="dry", units="lattice")
+    final = profile_table(ens.final_profiles())
+    fit = fit_profiles(final, model="dry", units="lattice")
     assert abs(fit.params["theta_deg"].value - 60.0) < 0.5
     # with gamma fixed at sqrt 3 the tail length is positive and of grain size (paper: l_e = 3)
-    fixed = fit_profiles(ens.final_profiles(), model="dry", units="lattice", gamma=float(np.sqrt(3.0)))
+    fixed = fit_profiles(final, model="dry", units="lattice", gamma=float(np.sqrt(3.0)))
     assert 1.0 < fixed.params["l_e"].value < 4.0
 
 
@@ -133,3 +136,12 @@ def test_progress_callback_sequential() -> None:
     for k in (0, 1):
         counts = [n for i, n in seen if i == k]
         assert counts and counts == sorted(counts) and counts[-1] == SMALL.particles
+
+
+def test_run_ensemble_docstring_example() -> None:
+    import doctest
+
+    import sim.ensembles
+
+    res = doctest.testmod(sim.ensembles, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert res.attempted >= 5 and res.failed == 0

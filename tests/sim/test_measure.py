@@ -10,14 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pileimg.errors import InputError
+from sim.errors import InputError
+from sim.lattice import source_x
 from sim.measure import (
     DEFAULT_H_OFFSET,
     ROW_HEIGHT,
     kink_density,
     shift_collapse,
     site_x,
-    source_x,
     surface,
     surface_table,
 )
@@ -162,11 +162,11 @@ def test_surface_table_units_and_keys() -> None:
     x_edge = (8 - np.arange(9)) / 2.0
     s = surface(heap_from_edges(L, x_edge, x_edge, xs))
     tab = surface_table({"0": s, "1": s}, time=80.0)
-    assert tab.units == {"h": "lattice", "x": "lattice", "time": "steps"}
-    assert tab.n_profiles == 4
-    assert set(tab.data["time"]) == {80.0}
-    assert "h_origin" in tab.meta
-    right0 = tab.select(sample="0", side="right").data
+    assert tab.attrs["units"] == {"h": "lattice", "x": "lattice", "time": "steps"}
+    assert tab.groupby(["sample", "time", "side"]).ngroups == 4
+    assert set(tab["time"]) == {80.0}
+    assert "h_origin" in tab.attrs
+    right0 = tab[(tab["sample"] == "0") & (tab["side"] == "right")]
     np.testing.assert_array_equal(right0["x"].to_numpy(), x_edge)
 
 
@@ -185,11 +185,11 @@ def _table_at_times(shifts: dict[float, float], f) -> "object":
     h = np.arange(1, 30) * ROW_HEIGHT
     items = []
     for t, c in shifts.items():
-        from sim.measure import Surface
+        from sim.measure import LatticeSurface
 
         x = f(h) + c
         b = np.zeros(h.shape, dtype=bool)
-        items.append(("0", t, Surface(np.arange(1, 30), h, x, x, b, b)))
+        items.append(("0", t, LatticeSurface(np.arange(1, 30), h, x, x, b, b)))
     return surface_table(items)
 
 
@@ -202,28 +202,28 @@ def test_shift_collapse_exact_shift() -> None:
 
 def test_shift_collapse_detects_shape_change() -> None:
     h = np.arange(1, 30) * ROW_HEIGHT
-    from sim.measure import Surface
+    from sim.measure import LatticeSurface
 
     b = np.zeros(h.shape, dtype=bool)
     x_ref = (30 - h) / np.sqrt(3)
     x_t = x_ref + 0.1 * (h - h.mean())  # a tilt: no shift can superpose it
-    tab = surface_table([("0", 1.0, Surface(np.arange(1, 30), h, x_t, x_t, b, b)), ("0", 2.0, Surface(np.arange(1, 30), h, x_ref, x_ref, b, b))])
+    tab = surface_table([("0", 1.0, LatticeSurface(np.arange(1, 30), h, x_t, x_t, b, b)), ("0", 2.0, LatticeSurface(np.arange(1, 30), h, x_ref, x_ref, b, b))])
     out = shift_collapse(tab)
     expected = 0.1 * np.sqrt(np.mean((h - h.mean()) ** 2))
     assert out["rms_residual"].iloc[0] == pytest.approx(expected, rel=1e-9)
     assert out["shift"].iloc[0] == pytest.approx(0.0, abs=1e-12)
     with pytest.raises(InputError, match="two or more"):
-        shift_collapse(tab.select(time=1.0))
+        shift_collapse(tab[tab["time"] == 1.0])
 
 
 def test_kink_density_h_max_cuts_rows_and_steps_alike():
-    from sim.measure import Surface, kink_density
+    from sim.measure import LatticeSurface, kink_density
 
     rows = np.arange(40)
     h = (rows + 1) * math.sqrt(3) / 2
     x = 40.0 - 0.5 * rows  # a perfect facet: no kinks
     x[10] += 1.0  # one kink at row 10
-    surf = Surface(j=rows, h=h, x_right=x, x_left=x.copy(), blocked_right=np.zeros(40, bool), blocked_left=np.zeros(40, bool))
+    surf = LatticeSurface(j=rows, h=h, x_right=x, x_left=x.copy(), blocked_right=np.zeros(40, bool), blocked_left=np.zeros(40, bool))
     full = kink_density([surf], bin_width=8.0)
     cut = kink_density([surf], bin_width=8.0, h_max=20.0)
     assert cut["h"].max() <= 20.0 + 8.0

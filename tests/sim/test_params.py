@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from pileimg.errors import ConfigError, InputError
+from sim.errors import ConfigError, InputError
 from sim.params import SimParams
 
 

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from pileimg.errors import InputError
+from sim.errors import InputError
 from sim import kernels, lattice, rng
 
 U64 = st.integers(min_value=0, max_value=2**64 - 1)

@@ -2,7 +2,9 @@
 
 Writes ``profiles.csv`` / ``.parquet``, ``kinks.csv``, ``counters.csv``,
 ``lattice_<k>.npz`` and ``run.json`` (see :func:`simulate_to_dir`). All files go
-through :mod:`pileimg.io`, atomically.
+through :mod:`pileimg.io`, atomically. The computing side is ``sim`` (which imports
+nothing from ``pileimg``); :func:`profile_table` turns its plain profile frames into
+``pileimg`` profile tables.
 """
 
 from __future__ import annotations
@@ -11,19 +13,30 @@ import json
 import logging
 import math
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
+from pileimg.average import deviation_profile
 from pileimg.errors import InputError
+from pileimg.fit import fit_profiles
+from pileimg.io.atomic import write_json_atomic
+from pileimg.io.files import save_npz
+from pileimg.io.tables import write_profiles, write_table
+from pileimg.parallel import loky_backend
+from pileimg.profiles import ProfileTable, profile_labels, validate_profile_frame
+from pileimg.provenance import RunRecord
 from sim.ensembles import EnsembleResult, SampleResult, run_ensemble
+from sim.errors import SimError
 from sim.lattice import COUNTERS, SimState
 from sim.params import SimParams
 
-__all__ = ["simulate_to_dir", "write_lattice"]
+__all__ = ["simulate_to_dir", "write_lattice", "profile_table"]
 
 log = logging.getLogger(__name__)
 
@@ -33,8 +46,6 @@ def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: Si
 
     ``sim.lattice.SimState.from_npz`` reads the state back.
     """
-    from pileimg.io.files import save_npz
-
     counters = np.array([sample.counters[k] for k in COUNTERS], dtype=np.int64)
     arrays = SimState(sample.cells, sample.flags, sample.step, sample.next_injection, counters).to_arrays()
     L = params.L
@@ -50,21 +61,29 @@ def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: Si
     return save_npz(path, arrays)
 
 
+def profile_table(frame: pd.DataFrame) -> ProfileTable:
+    """A ``pileimg`` profile table of a simulator profile frame (``sim.measure.surface_table``).
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        Columns ``sample``, ``time``, ``side``, ``h``, ``x`` (lattice units); its ``attrs``
+        (units, origins, parameters) become the table's metadata.
+
+    Returns
+    -------
+    ProfileTable
+    """
+    return ProfileTable(validate_profile_frame(frame, where="simulated profiles"), dict(frame.attrs))
+
+
 def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_width: float, seed: int) -> None:
     """Eq. (3) with γ = √3 on the final profiles (the paper's Fig. 3): fit.json, residuals.csv, deviation.csv.
 
     The ci95 come from resampling whole profiles: points along one profile are correlated, so
     the fitter's covariance (independent residuals) would be several times too narrow.
     """
-    import warnings
-
-    from pileimg.average import deviation_profile
-    from pileimg.fit import fit_profiles
-    from pileimg.io.atomic import write_json_atomic
-    from pileimg.io.tables import write_table
-    from pileimg.profiles import profile_labels
-
-    final = ens.final_profiles()
+    final = profile_table(ens.final_profiles())
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -153,9 +172,6 @@ def simulate_to_dir(
     InputError
         Bad options (reported before anything runs).
     """
-    from pileimg.io.tables import write_profiles, write_table
-    from pileimg.provenance import RunRecord
-
     if samples < 1:
         raise InputError(f"samples (--samples) must be >= 1, got {samples}")
     if not 0 <= seed < 2**64:
@@ -208,7 +224,7 @@ def simulate_to_dir(
         ens = run_ensemble(
             params, n_samples=samples, seed=seed, kernel=kernel, backend=backend, n_jobs=n_jobs,
             snapshot_at=snapshot_at, checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
-            resume=resume, client=client, on_sample=each, on_progress=on_progress,
+            resume=resume, client=client, loky_backend=loky_backend(), on_sample=each, on_progress=on_progress,
         )
     record.ran("simulate", f"{samples} sample(s), {backend} backend, {kernel} kernel")
     if resume:
@@ -218,10 +234,10 @@ def simulate_to_dir(
         record.skipped("resume", "not asked for")
 
     with record.timer.stage("measure"):
-        table = ens.profiles()
+        table = profile_table(ens.profiles())
         try:
             kinks = ens.kinks(bin_width=kink_bin)
-        except InputError as exc:  # a heap too small to have two adjacent surface rows
+        except SimError as exc:  # a heap too small to have two adjacent surface rows
             kinks = None
             record.skipped("kinks", str(exc))
         counters = ens.counters()

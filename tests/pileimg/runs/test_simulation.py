@@ -10,7 +10,7 @@ import numpy as np
 from pileimg.io.rundir import load_run_dir
 from pileimg.report import render_report, simulation_curves
 from sim.params import SimParams
-from sim.rundir import simulate_to_dir
+from pileimg.runs.simulation import simulate_to_dir
 
 
 def test_wet_run_reports_delta_against_paper_and_fitted_models_and_rho0(tmp_path):
