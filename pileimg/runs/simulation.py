@@ -9,12 +9,13 @@ nothing from ``pileimg``); :func:`profile_table` turns its plain profile frames 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import os
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from pileimg.average import deviation_profile
-from pileimg.errors import InputError
+from pileimg.errors import ConfigError, InputError
 from pileimg.fit import fit_profiles
 from pileimg.io.atomic import write_json_atomic
 from pileimg.io.files import save_npz
@@ -32,6 +33,7 @@ from pileimg.parallel import loky_backend
 from pileimg.profiles import ProfileTable, profile_labels, validate_profile_frame
 from pileimg.provenance import RunRecord
 from sim.ensembles import EnsembleResult, SampleResult, run_ensemble
+from sim.errors import ConfigError as SimConfigError
 from sim.errors import SimError
 from sim.lattice import COUNTERS, SimState
 from sim.params import SimParams
@@ -45,6 +47,20 @@ def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: Si
     """Write one sample's final lattice, seed, parameters and snapshots as ``.npz`` (atomically).
 
     ``sim.lattice.SimState.from_npz`` reads the state back.
+
+    Parameters
+    ----------
+    path : path
+        Target ``.npz``.
+    sample : SampleResult
+        The finished sample.
+    params : SimParams
+        Its model (stored as JSON).
+
+    Returns
+    -------
+    Path
+        *path*.
     """
     counters = np.array([sample.counters[k] for k in COUNTERS], dtype=np.int64)
     arrays = SimState(sample.cells, sample.flags, sample.step, sample.next_injection, counters).to_arrays()
@@ -120,6 +136,21 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
                f"{' (' + '; '.join(str(w.message) for w in caught) + ')' if caught else ''}")
 
 
+@contextlib.contextmanager
+def _as_pileimg_errors() -> Iterator[None]:
+    """Re-raise the simulator's errors as ``pileimg`` errors (same message), for the layers above.
+
+    ``sim`` has its own exception types; the output-directory staging and the commands treat
+    a ``PileimgError`` as a refusal (the stage is cleaned up, exit status 2).
+    """
+    try:
+        yield
+    except SimConfigError as exc:
+        raise ConfigError(str(exc)) from exc
+    except SimError as exc:
+        raise InputError(str(exc)) from exc
+
+
 def simulate_to_dir(
     params: SimParams,
     out_dir: str | os.PathLike[str],
@@ -167,11 +198,41 @@ def simulate_to_dir(
     on_progress : callable, optional
         ``on_progress(index, state)`` after each chunk of steps (sequential backend only).
 
+    Returns
+    -------
+    EnsembleResult
+        The samples, as :func:`sim.ensembles.run_ensemble` returns them.
+
     Raises
     ------
     InputError
         Bad options (reported before anything runs).
     """
+    with _as_pileimg_errors():
+        return _simulate_to_dir(
+            params, out_dir, samples=samples, seed=seed, kernel=kernel, backend=backend, n_jobs=n_jobs,
+            snapshot_at=snapshot_at, kink_bin=kink_bin, checkpoint_every=checkpoint_every, resume=resume,
+            client=client, on_sample=on_sample, on_progress=on_progress,
+        )
+
+
+def _simulate_to_dir(
+    params: SimParams,
+    out_dir: str | os.PathLike[str],
+    *,
+    samples: int,
+    seed: int,
+    kernel: str,
+    backend: str,
+    n_jobs: int,
+    snapshot_at: Sequence[int],
+    kink_bin: float,
+    checkpoint_every: int | None,
+    resume: bool,
+    client: Any,
+    on_sample: Callable[[SampleResult], None] | None,
+    on_progress: Callable[[int, SimState], None] | None,
+) -> EnsembleResult:
     if samples < 1:
         raise InputError(f"samples (--samples) must be >= 1, got {samples}")
     if not 0 <= seed < 2**64:
