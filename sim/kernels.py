@@ -401,12 +401,11 @@ def _gravity(c, f, counters, key, w, prm, tab):
 
 
 @jit(**JIT_INNER)
-def _move_out(s, cell, counters, w, tab, mn_n):
+def _move_out(s, code, cell, counters, w, tab, mn_n):
     """9. Propagation of the movers of site s into ``mov_next`` (8: walls); returns the size of ``mnext``.
 
-    ``mov_next`` doubles as the membership marker of ``mnext``.
+    ``mov_next`` doubles as the membership marker of ``mnext``; *code* is ``tab.geo[s]``.
     """
-    code = np.int64(tab.geo[s])
     base = ((code >> 6) & 1) * 6
     mv = cell & 63
     if (mv & (mv - 1)) == 0 and (code & mv) == 0:  # one mover, not at a wall: no loop over k
@@ -521,7 +520,7 @@ def _steer_collide(c, f, counters, key, w, prm, tab):
             w.dlist[n_d] = s
             n_d += 1
         else:
-            mn_n = _move_out(s, cell, counters, w, tab, mn_n)
+            mn_n = _move_out(s, code, cell, counters, w, tab, mn_n)
             c[s] = cell & _REST
     ns[_NC] = n_c
     ns[_NP] = n_p
@@ -739,7 +738,7 @@ def _propagate(c, counters, w, tab):
         s = np.int64(w.dlist[idx])
         cell = np.int64(c[s])
         if cell & 63:
-            mn_n = _move_out(s, cell, counters, w, tab, mn_n)
+            mn_n = _move_out(s, np.int64(tab.geo[s]), cell, counters, w, tab, mn_n)
             c[s] = cell & _REST
     mov_next = w.mov_next
     mnext = w.mnext
