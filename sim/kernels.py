@@ -20,7 +20,7 @@ lists from the state, so the state stays plain arrays.
 ``_free_collide``, ``_wet_contact``, ``_plate``, ``_release``, ``_supported``,
 ``_propagate``). They share three tuples: ``KernelParams`` (the resolved options), the
 read-only ``KernelTables`` (geometry, collision table) and ``Work`` (the lists and their
-sizes ``ns``). Neighbours are computed from a one-byte code per site (row parity and which
+sizes ``ns``); they are inlined into ``_run`` (``sim._jit.JIT_PHASE``). Neighbours are computed from a one-byte code per site (row parity and which
 directions leave the box) and 12 offsets, not read from an (L*L, 6) table: that table does
 not fit in the cache at L = 512, and the movers' neighbour look-ups were the kernel's main cost.
 """
@@ -45,6 +45,9 @@ from sim._bits import (
     C_REMOVED as _C_REMOVED,
     C_WAITS as _C_WAITS,
     HEAP as _HEAP,
+    K_FREE as _K_FREE,
+    K_HEAPCOLL as _K_HEAPCOLL,
+    K_PLATE as _K_PLATE,
     P_BLOCK as _P_BLOCK,
     P_COLLIDE as _P_COLLIDE,
     P_EVENT as _P_EVENT,
@@ -53,11 +56,18 @@ from sim._bits import (
     P_REDIST as _P_REDIST,
     P_STEER as _P_STEER,
     P_STICK as _P_STICK,
+    R_BLIND_WALK as _R_BLIND_WALK,
+    R_FREE_NOT_DOWN as _R_FREE_NOT_DOWN,
+    R_FREE_NOT_UP as _R_FREE_NOT_UP,
     REST as _REST,
     STATUS_MAX_HOPS,
     STATUS_OK,
+    W_COLLISION as _W_COLLISION,
+    W_CONTACT as _W_CONTACT,
+    W_CONTACT_MARK as _W_CONTACT_MARK,
+    W_HOP as _W_HOP,
 )
-from sim._jit import JIT, JIT_INNER
+from sim._jit import JIT, JIT_INNER, JIT_PHASE
 
 __all__ = [
     "rng_uniform",
@@ -69,10 +79,6 @@ __all__ = [
     "STATUS_MAX_HOPS",
 ]
 
-# kinds of extra rest particles
-_K_HEAPCOLL, _K_FREE, _K_PLATE = 0, 1, 2
-# wet rule codes (sim.rules.WET_BLOCKING_RULES)
-_W_CONTACT, _W_COLLISION, _W_CONTACT_MARK, _W_HOP = 1, 2, 3, 4
 # index of the lowest set bit of a 6-bit mask
 _LOWK = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], dtype=np.int64)
 # slots of Work.ns (list sizes)
@@ -194,7 +200,23 @@ def _uniform_keyed(key, site, purpose):
 
 @jit(**JIT)
 def rng_uniform(seed, step, site, purpose):
-    """Uniform double in [0, 1) for (seed, step, site, purpose); numba twin of ``sim.rng.uniform``."""
+    """Uniform double in [0, 1) for (seed, step, site, purpose); numba twin of ``sim.rng.uniform``.
+
+    Parameters
+    ----------
+    seed : uint64
+        Root seed.
+    step : int64
+        Step number.
+    site : int64
+        Flat site index.
+    purpose : int64
+        Purpose code (``sim._bits.P_*``, with any extra index above bit 8).
+
+    Returns
+    -------
+    float64
+    """
     return _uniform_keyed(_step_key(seed, step), site, purpose)
 
 
@@ -327,7 +349,7 @@ def _is_done(c, f, w, tab):
     return True
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _inject(c, f, counters, scalars, t, w, prm, tab):
     """1. Injection at the source, or a wait if it is occupied."""
     if counters[_C_INJECTED] < prm.n_particles and t >= scalars[1]:
@@ -341,7 +363,7 @@ def _inject(c, f, counters, scalars, t, w, prm, tab):
             counters[_C_WAITS] += 1
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _gravity(c, f, counters, key, w, prm, tab):
     """2. Gravity on rest particles: decide on the snapshot, then apply."""
     g_half = 0.5 * prm.g
@@ -379,12 +401,11 @@ def _gravity(c, f, counters, key, w, prm, tab):
 
 
 @jit(**JIT_INNER)
-def _move_out(s, cell, counters, w, tab, mn_n):
+def _move_out(s, code, cell, counters, w, tab, mn_n):
     """9. Propagation of the movers of site s into ``mov_next`` (8: walls); returns the size of ``mnext``.
 
-    ``mov_next`` doubles as the membership marker of ``mnext``.
+    ``mov_next`` doubles as the membership marker of ``mnext``; *code* is ``tab.geo[s]``.
     """
-    code = np.int64(tab.geo[s])
     base = ((code >> 6) & 1) * 6
     mv = cell & 63
     if (mv & (mv - 1)) == 0 and (code & mv) == 0:  # one mover, not at a wall: no loop over k
@@ -429,7 +450,7 @@ def _steer_general(cell, key, s, s_steer, g_up):
     return cell
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _steer_collide(c, f, counters, key, w, prm, tab):
     """3. Free-flight steering, 4. heap collisions and, where no later sub-step acts on the site, 9. propagation.
 
@@ -499,7 +520,7 @@ def _steer_collide(c, f, counters, key, w, prm, tab):
             w.dlist[n_d] = s
             n_d += 1
         else:
-            mn_n = _move_out(s, cell, counters, w, tab, mn_n)
+            mn_n = _move_out(s, code, cell, counters, w, tab, mn_n)
             c[s] = cell & _REST
     ns[_NC] = n_c
     ns[_NP] = n_p
@@ -507,7 +528,7 @@ def _steer_collide(c, f, counters, key, w, prm, tab):
     ns[_NN] = mn_n
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _free_collide(c, f, counters, key, w, tab):
     """5. Free collisions from the collision table (sites collected by ``_steer_collide``)."""
     for idx in range(w.ns[_NC]):
@@ -528,7 +549,7 @@ def _free_collide(c, f, counters, key, w, tab):
             _touch(s, c, f, w, tab)
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _wet_contact(c, f, counters, key, w, prm, tab):
     """5b. Wet rules acting on a mover above a heap particle (decide on the lattice, then apply).
 
@@ -569,7 +590,7 @@ def _wet_contact(c, f, counters, key, w, prm, tab):
                     _touch(q, c, f, w, tab)
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _plate(c, f, counters, key, w, prm, tab):
     """7. Bottom plate: a mover along k = 4, 5 in row 0 stops with probability p."""
     for idx in range(w.ns[_NP]):
@@ -609,14 +630,14 @@ def _walk(c, f, counters, key, origin, e, kind, w, prm, tab):
                 w.free_nb[n_free] = q
                 n_free += 1
                 # preferred: not up (rule 1) or not down (rule 2)
-                if (rule == 1 and k != 1 and k != 2) or (rule == 2 and k < 4):
+                if (rule == _R_FREE_NOT_UP and k != 1 and k != 2) or (rule == _R_FREE_NOT_DOWN and k < 4):
                     w.pref_nb[n_pref] = q
                     n_pref += 1
         hop += 1
         if hop > prm.max_hops:
             return False
         q = -1
-        if rule == 3:  # blind walk: hop anywhere, stop where there is no rest particle
+        if rule == _R_BLIND_WALK:  # blind walk: hop anywhere, stop where there is no rest particle
             nxt = w.in_nb[min(int(u * n_in), n_in - 1)]
             if (c[nxt] & _REST) == 0:
                 q = nxt
@@ -648,7 +669,7 @@ def _walk(c, f, counters, key, origin, e, kind, w, prm, tab):
         cur = w.in_nb[min(int(u * n_in), n_in - 1)]
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _release(c, f, counters, key, w, prm, tab):
     """6. Redistribution of the extra rest particles, in increasing site index; False on max_hops."""
     xlist = w.xlist
@@ -684,7 +705,7 @@ def _release(c, f, counters, key, w, prm, tab):
     return True
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _supported(c, f, w, tab, L):
     """11. Supported free rest particles join the heap."""
     kept = 0
@@ -709,7 +730,7 @@ def _supported(c, f, w, tab, L):
     w.ns[_NF] = kept
 
 
-@jit(**JIT_INNER)
+@jit(**JIT_PHASE)
 def _propagate(c, counters, w, tab):
     """9. Propagation of the deferred sites, then the movers land; M becomes their sites."""
     mn_n = w.ns[_NN]
@@ -717,7 +738,7 @@ def _propagate(c, counters, w, tab):
         s = np.int64(w.dlist[idx])
         cell = np.int64(c[s])
         if cell & 63:
-            mn_n = _move_out(s, cell, counters, w, tab, mn_n)
+            mn_n = _move_out(s, np.int64(tab.geo[s]), cell, counters, w, tab, mn_n)
             c[s] = cell & _REST
     mov_next = w.mov_next
     mnext = w.mnext

@@ -37,7 +37,7 @@ from pileimg.runs.bench import load_benchmark
 from pileimg.runs.compare import compare_run_dirs
 from pileimg.scene import load_scene
 from sim.params import SimParams
-from sim.rundir import simulate_to_dir
+from pileimg.runs.simulation import simulate_to_dir
 
 __all__ = ["DEMO_SIMULATION", "DEMO_STAGES", "data_samples_dir", "run_demo"]
 

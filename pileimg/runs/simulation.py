@@ -2,28 +2,43 @@
 
 Writes ``profiles.csv`` / ``.parquet``, ``kinks.csv``, ``counters.csv``,
 ``lattice_<k>.npz`` and ``run.json`` (see :func:`simulate_to_dir`). All files go
-through :mod:`pileimg.io`, atomically.
+through :mod:`pileimg.io`, atomically. The computing side is ``sim`` (which imports
+nothing from ``pileimg``); :func:`profile_table` turns its plain profile frames into
+``pileimg`` profile tables.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import os
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
-from pileimg.errors import InputError
+from pileimg.average import deviation_from_fit
+from pileimg.errors import ConfigError, InputError
+from pileimg.fit import fit_profiles
+from pileimg.io.atomic import write_json_atomic
+from pileimg.io.files import save_npz
+from pileimg.io.tables import write_profiles, write_table
+from pileimg.parallel import loky_backend
+from pileimg.profiles import ProfileTable, validate_profile_frame
+from pileimg.provenance import RunRecord
 from sim.ensembles import EnsembleResult, SampleResult, run_ensemble
+from sim.errors import ConfigError as SimConfigError
+from sim.errors import SimError
 from sim.lattice import COUNTERS, SimState
 from sim.params import SimParams
 
-__all__ = ["simulate_to_dir", "write_lattice"]
+__all__ = ["simulate_to_dir", "write_lattice", "profile_table"]
 
 log = logging.getLogger(__name__)
 
@@ -32,9 +47,21 @@ def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: Si
     """Write one sample's final lattice, seed, parameters and snapshots as ``.npz`` (atomically).
 
     ``sim.lattice.SimState.from_npz`` reads the state back.
-    """
-    from pileimg.io.files import save_npz
 
+    Parameters
+    ----------
+    path : path
+        Target ``.npz``.
+    sample : SampleResult
+        The finished sample.
+    params : SimParams
+        Its model (stored as JSON).
+
+    Returns
+    -------
+    Path
+        *path*.
+    """
     counters = np.array([sample.counters[k] for k in COUNTERS], dtype=np.int64)
     arrays = SimState(sample.cells, sample.flags, sample.step, sample.next_injection, counters).to_arrays()
     L = params.L
@@ -50,20 +77,29 @@ def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: Si
     return save_npz(path, arrays)
 
 
+def profile_table(frame: pd.DataFrame) -> ProfileTable:
+    """A ``pileimg`` profile table of a simulator profile frame (``sim.measure.surface_table``).
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        Columns ``sample``, ``time``, ``side``, ``h``, ``x`` (lattice units); its ``attrs``
+        (units, origins, parameters) become the table's metadata.
+
+    Returns
+    -------
+    ProfileTable
+    """
+    return ProfileTable(validate_profile_frame(frame, where="simulated profiles"), dict(frame.attrs))
+
+
 def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_width: float, seed: int) -> None:
     """Eq. (3) with γ = √3 on the final profiles (the paper's Fig. 3): fit.json, residuals.csv, deviation.csv.
 
     The ci95 come from resampling whole profiles: points along one profile are correlated, so
     the fitter's covariance (independent residuals) would be several times too narrow.
     """
-    import warnings
-
-    from pileimg.average import deviation_from_fit
-    from pileimg.fit import fit_profiles
-    from pileimg.io.atomic import write_json_atomic
-    from pileimg.io.tables import write_table
-
-    final = ens.final_profiles()
+    final = profile_table(ens.final_profiles())
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -94,6 +130,21 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
     write_json_atomic(out / "fit_wet.json", wet.summary())
     record.ran("fit_wet", f"eq. (6) with gamma = sqrt(3), eta = {ens.params.eta:g} on {len(wet.groups)} final profiles, ci95 by {wet.method}"
                f"{' (' + '; '.join(str(w.message) for w in caught) + ')' if caught else ''}")
+
+
+@contextlib.contextmanager
+def _as_pileimg_errors() -> Iterator[None]:
+    """Re-raise the simulator's errors as ``pileimg`` errors (same message), for the layers above.
+
+    ``sim`` has its own exception types; the output-directory staging and the commands treat
+    a ``PileimgError`` as a refusal (the stage is cleaned up, exit status 2).
+    """
+    try:
+        yield
+    except SimConfigError as exc:
+        raise ConfigError(str(exc)) from exc
+    except SimError as exc:
+        raise InputError(str(exc)) from exc
 
 
 def simulate_to_dir(
@@ -143,14 +194,41 @@ def simulate_to_dir(
     on_progress : callable, optional
         ``on_progress(index, state)`` after each chunk of steps (sequential backend only).
 
+    Returns
+    -------
+    EnsembleResult
+        The samples, as :func:`sim.ensembles.run_ensemble` returns them.
+
     Raises
     ------
     InputError
         Bad options (reported before anything runs).
     """
-    from pileimg.io.tables import write_profiles, write_table
-    from pileimg.provenance import RunRecord
+    with _as_pileimg_errors():
+        return _simulate_to_dir(
+            params, out_dir, samples=samples, seed=seed, kernel=kernel, backend=backend, n_jobs=n_jobs,
+            snapshot_at=snapshot_at, kink_bin=kink_bin, checkpoint_every=checkpoint_every, resume=resume,
+            client=client, on_sample=on_sample, on_progress=on_progress,
+        )
 
+
+def _simulate_to_dir(
+    params: SimParams,
+    out_dir: str | os.PathLike[str],
+    *,
+    samples: int,
+    seed: int,
+    kernel: str,
+    backend: str,
+    n_jobs: int,
+    snapshot_at: Sequence[int],
+    kink_bin: float,
+    checkpoint_every: int | None,
+    resume: bool,
+    client: Any,
+    on_sample: Callable[[SampleResult], None] | None,
+    on_progress: Callable[[int, SimState], None] | None,
+) -> EnsembleResult:
     if samples < 1:
         raise InputError(f"samples (--samples) must be >= 1, got {samples}")
     if not 0 <= seed < 2**64:
@@ -203,7 +281,7 @@ def simulate_to_dir(
         ens = run_ensemble(
             params, n_samples=samples, seed=seed, kernel=kernel, backend=backend, n_jobs=n_jobs,
             snapshot_at=snapshot_at, checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
-            resume=resume, client=client, on_sample=each, on_progress=on_progress,
+            resume=resume, client=client, loky_backend=loky_backend(), on_sample=each, on_progress=on_progress,
         )
     record.ran("simulate", f"{samples} sample(s), {backend} backend, {kernel} kernel")
     if resume:
@@ -213,10 +291,10 @@ def simulate_to_dir(
         record.skipped("resume", "not asked for")
 
     with record.timer.stage("measure"):
-        table = ens.profiles()
+        table = profile_table(ens.profiles())
         try:
             kinks = ens.kinks(bin_width=kink_bin)
-        except InputError as exc:  # a heap too small to have two adjacent surface rows
+        except SimError as exc:  # a heap too small to have two adjacent surface rows
             kinks = None
             record.skipped("kinks", str(exc))
         counters = ens.counters()
