@@ -24,8 +24,9 @@ heap repeat nearly the same measurement. :func:`fit_with_budget` therefore repla
   - ``px/cm calibration``: a relative scale error moves ``l_e``, ``r``, ``c`` (not ``gamma``);
   - ``h-window (hmin)``: the largest change when more of the lowest points (the foot, where blur
     and the plate bias the edge most) are dropped, less what dropping points changes by chance
-    (:func:`excess_change`: for nested subsets the statistical variance of the change is
-    ``var(sub) - var(full)``, from the same statistical estimator);
+    (:func:`excess_change`; the change's own scatter from the jackknife over heaps of the change,
+    or :func:`change_cov`: its least-squares weights applied to the residuals shifted along the
+    profiles, as the residuals of the dropped points themselves hold the bias to be measured);
   - ``left/right``: half the difference between the two sides fitted apart (a residual tilt,
     a light gradient or an off-centre apex axis move the sides in opposite directions), less
     what the sides' statistical scatter explains;
@@ -56,7 +57,7 @@ from pileimg.fit.linear import CoefFit, basis
 from pileimg.fit.result import FitResult, Param
 from pileimg.profiles import ProfileTable
 
-__all__ = ["Systematics", "fit_with_budget", "excess_change", "drop_outliers", "OUTLIER_MADS", "statistical_cov", "SHARED_PARAMS", "MIN_HEAPS_FOR_RESAMPLING"]
+__all__ = ["Systematics", "fit_with_budget", "excess_change", "drop_outliers", "OUTLIER_MADS", "statistical_cov", "change_cov", "SHARED_PARAMS", "MIN_HEAPS_FOR_RESAMPLING"]
 
 log = logging.getLogger(__name__)
 
@@ -122,6 +123,8 @@ class _Stat:
     sigma: dict[str, float]
     dof: float
     detail: dict[str, Any] = field(default_factory=dict)
+    # the heap jackknife's leave-one-out values (heap -> parameter -> value), for the scatter of a refit's change
+    reps: dict[str, dict[str, float]] | None = None
 
 
 def _shared_values(fit: FitResult) -> dict[str, float]:
@@ -217,6 +220,95 @@ def statistical_cov(fit: FitResult, sample_of_group: np.ndarray, *, block: float
     return meat, n_cl
 
 
+def change_cov(fit: FitResult, subsets: list[np.ndarray], signs: list[float], *,
+               noise: np.ndarray | None = None) -> np.ndarray:
+    """Statistical covariance of a change of the shared coefficients between refits on subsets.
+
+    A refit of the linear model on a subset of the fitted points changes the coefficients by
+    ``W_sub' e`` exactly (``e`` the full fit's residuals, ``W_sub`` the subset's least-squares
+    weights, offsets re-fitted per profile), so the combined change ``d = sum_j signs[j]
+    (beta_j - beta_full) = w' e`` is a known linear function of the noise. Its weights sit mostly
+    on a few points (the dropped foot), and the residuals there are the very ones a foot bias
+    moves, so neither a sandwich of ``d`` (about ``d d'`` itself) nor ``var(sub) - var(full)``
+    (often negative) measures its scatter. Assuming the noise is stationary along ``h`` up to a
+    scale that grows on the shallow foot (:func:`_noise_scale`, measured on the points every
+    refit keeps), the weights are applied instead to the scaled residuals shifted along every
+    profile by ``m`` points (all profiles by the same ``m``, circularly, so that frames and sides
+    keep their mutual correlation at equal height), scaled back at the target point:
+    ``cov = mean_m (w' e_m)(w' e_m)'``, over every shift ``m > 0``.
+
+    Parameters
+    ----------
+    fit : FitResult
+        The full fit (linear, with ``fitted_h``, ``fitted_group``, ``residuals``).
+    subsets : list of ndarray of bool, each shape (n_fitted,)
+        Points of the full fit kept in each refit.
+    signs : list of float
+        Weight of each refit's change in the combination (``[1]`` for one nested cut,
+        ``[0.5, -0.5]`` for half the difference of two disjoint halves).
+    noise : ndarray, shape (n_fitted,), optional
+        Residuals that stand for the noise (default: the full fit's; :func:`fit_with_budget`
+        passes the refit's own where it has them, so that what the refit absorbs is not taken
+        for noise).
+
+    Returns
+    -------
+    ndarray, shape (k, k)
+        Covariance of the combined coefficient change (``fit.coef["shared_names"]`` order, ``h0`` left out).
+    """
+    names = [n for n in fit.coef["shared_names"] if n != "h0"]
+    s = np.asarray(fit.fitted_h, dtype=float) - float(fit.coef.get("h0", 0.0))
+    g = np.asarray(fit.fitted_group, dtype=np.intp)
+    e = np.asarray(fit.residuals if noise is None else noise, dtype=float)
+    G = len(fit.groups)
+    Zs, scale, bread, _ = _design(s, g, G, names)
+    W = -(Zs @ bread / scale) * float(sum(signs))
+    for keep, sign in zip(subsets, signs):
+        k = np.asarray(keep, dtype=bool)
+        Zk, sk, bk, _ = _design(s[k], g[k], G, names)
+        W[k] += sign * (Zk @ bk / sk)
+    # rank of each point from the bottom of its profile, and each profile's length
+    order = np.lexsort((s, g))
+    cnt = np.bincount(g, minlength=G)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    rank = np.empty(g.size, dtype=np.intp)
+    rank[order] = np.arange(g.size) - start[g[order]]
+    f = _noise_scale(fit, s, e, np.logical_and.reduce([np.asarray(k, dtype=bool) for k in subsets]))
+    eta = e / f
+    n_max = int(cnt.max())
+    cov = np.zeros((len(names), len(names)))
+    shifts = range(1, n_max)
+    for m in shifts:
+        src = order[start[g] + (rank + m) % cnt[g]]  # residual m points higher up the same profile
+        d = W.T @ (eta[src] * f)
+        cov += np.outer(d, d)
+    return cov / max(len(shifts), 1)
+
+
+def _noise_scale(fit: FitResult, s: np.ndarray, e: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """Relative scale of the edge noise at each fitted point, ``f^alpha`` with ``f = sqrt(1 + x'(h)^2)``.
+
+    Noise along the surface normal turns into ``f`` times as much noise in ``x`` (most on the
+    shallow foot); noise in ``x`` itself does not grow there. ``alpha`` (0..1) is the slope of
+    log residual rms against log ``f``, measured on the points that every refit keeps, so that
+    the residuals of the dropped foot (which hold the bias to be measured) do not set it.
+    """
+    c = fit.coef
+    slope = float(c.get("B", 0.0)) + 2.0 * float(c.get("C", 0.0)) * s + float(c.get("D", 0.0)) / s
+    f = np.sqrt(1.0 + slope * slope)
+    lf = np.log(f[kept])
+    alpha = 0.0
+    if lf.size >= 40 and np.ptp(lf) > 0.05:
+        edges = np.quantile(lf, np.linspace(0.0, 1.0, 9))
+        idx = np.clip(np.searchsorted(edges, lf, side="right") - 1, 0, 7)
+        ek = e[kept]
+        x = np.array([lf[idx == i].mean() for i in range(8) if np.count_nonzero(idx == i) >= 5])
+        y = np.array([0.5 * np.log(np.mean(ek[idx == i] ** 2)) for i in range(8) if np.count_nonzero(idx == i) >= 5])
+        if x.size >= 3 and np.ptp(x) > 0 and np.all(np.isfinite(y)):
+            alpha = float(np.clip(np.polyfit(x, y, 1)[0], 0.0, 1.0))
+    return f**alpha
+
+
 def _design(s: np.ndarray, g: np.ndarray, G: int, names: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Within-profile (offset-free) design of the shared coefficients: scaled Z, its scale, (Z'Z)^-1, counts."""
     X = basis(s, names)
@@ -280,20 +372,9 @@ def _statistical(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, 
     K = len(samples)
     base = _shared_values(fit)
     if K >= MIN_HEAPS_FOR_RESAMPLING:
-        reps: dict[str, list[float]] = {k: [] for k in base}
-        for smp in samples:
-            sub = ProfileTable(df[df["sample"].astype(str) != smp].reset_index(drop=True), table.meta)
-            r = _refit(sub, model, kw)
-            if r is None:
-                continue
-            for k in base:
-                reps[k].append(r.params[k].value)
-        sig = {}
-        for k, v in reps.items():
-            a = np.asarray(v, dtype=float)
-            m = a.size
-            sig[k] = float(math.sqrt((m - 1) / m * np.sum((a - a.mean()) ** 2))) if m >= 2 else math.nan
-        return _Stat("jackknife over heaps", sig, float(K - 1), {"heaps": K})
+        loo = _leave_one_heap_out(table, model, kw, base)
+        sig = {k: _jackknife_sigma([v[k] for v in loo.values()]) for k in base}
+        return _Stat("jackknife over heaps", sig, float(K - 1), {"heaps": K}, reps=loo)
     corr, dh = _corr_length(fit)
     h = np.asarray(fit.fitted_h, dtype=float)
     span = float(np.ptp(h))
@@ -307,6 +388,73 @@ def _statistical(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, 
     n_coef = len([n for n in fit.coef["shared_names"] if n != "h0"])
     return _Stat("effective n (h-block sandwich)", sig, float(max(n_cl - n_coef, 1)),
                  {"block": block, "lags": lags, "clusters": n_cl, "corr_length": corr, "heaps": K})
+
+
+def _leave_one_heap_out(table: ProfileTable, model: str, kw: dict[str, Any], base: dict[str, float]
+                        ) -> dict[str, dict[str, float]]:
+    df = table.data
+    out = {}
+    for smp in sorted(df["sample"].astype(str).unique()):
+        r = _refit(ProfileTable(df[df["sample"].astype(str) != smp].reset_index(drop=True), table.meta), model, kw)
+        if r is not None:
+            out[smp] = {k: r.params[k].value for k in base}
+    return out
+
+
+def _jackknife_sigma(values: list[float]) -> float:
+    a = np.asarray(values, dtype=float)
+    m = a.size
+    return float(math.sqrt((m - 1) / m * np.sum((a - a.mean()) ** 2))) if m >= 2 else math.nan
+
+
+def _change_sigma(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, Any], stat: _Stat,
+                  parts: list[tuple[float, np.ndarray, dict[str, Any], FitResult]]) -> dict[str, float]:
+    """Statistical standard deviation of ``sum_j sign_j (theta_j - theta_full)``, the refits on subsets.
+
+    ``parts``: ``(sign, rows, kw_j, fit_j)`` per refit: the table rows it uses, its fit options and
+    result. With several heaps the jackknife over heaps repeats each refit without each heap (the
+    statistical part's own resampling, applied to the change itself); otherwise the change is the
+    linear function of the residuals that it is, and :func:`change_cov` gives its scatter from
+    the residuals shifted along the profiles.
+    """
+    base = _shared_values(fit)
+    df = table.data
+    if stat.reps is not None:
+        d_loo: dict[str, list[float]] = {k: [] for k in base}
+        for smp, full_k in stat.reps.items():
+            keep_heap = df["sample"].astype(str).to_numpy() != smp
+            vals = {k: 0.0 for k in base}
+            ok = True
+            for sign, rows, kw_j, _ in parts:
+                sub = df[rows & keep_heap].reset_index(drop=True)
+                r = _refit(ProfileTable(sub, table.meta), model, kw_j) if len(sub) else None
+                if r is None:
+                    ok = False
+                    break
+                for k in base:
+                    vals[k] += sign * (r.params[k].value - full_k[k])
+            if ok:
+                for k in base:
+                    d_loo[k].append(vals[k])
+        return {k: _jackknife_sigma(v) for k, v in d_loo.items()}
+    hmin = kw.get("hmin")
+    used = df["h"].to_numpy(float) >= hmin if hmin is not None else np.ones(len(df), dtype=bool)
+    if int(used.sum()) != len(fit.residuals):
+        return {k: math.nan for k in base}
+    h_used = df["h"].to_numpy(float)[used]
+    subsets = []
+    noise = np.asarray(fit.residuals, dtype=float).copy()
+    for _, rows, kw_j, fit_j in parts:
+        keep = np.asarray(rows, dtype=bool)[used]
+        if kw_j.get("hmin") is not None:
+            keep &= h_used >= float(kw_j["hmin"])
+        if int(keep.sum()) != len(fit_j.residuals):
+            return {k: math.nan for k in base}
+        subsets.append(keep)
+        # the refit's own residuals where it has them: what it absorbs is not noise
+        noise[keep] = np.asarray(fit_j.residuals, dtype=float)
+    cov = change_cov(fit, subsets, [p[0] for p in parts], noise=noise)
+    return _sandwich_sigma(fit, cov)
 
 
 
@@ -351,7 +499,9 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
     if sysm.base_sigma > 0:
         moved = df.copy()
         moved["h"] = moved["h"].to_numpy(float) + sysm.base_sigma
-        r = _refit(ProfileTable(moved, table.meta), model, kw)
+        # the window's lower end is measured from the base too: the same points stay in the fit
+        kw_moved = {**kw, "hmin": kw["hmin"] + sysm.base_sigma} if kw.get("hmin") is not None else kw
+        r = _refit(ProfileTable(moved, table.meta), model, kw_moved)
         if r is not None:
             out.append(("base line", {k: abs(r.params[k].value - v) for k, v in base.items()},
                         f"all heights moved by the base line's sigma = {sysm.base_sigma:.3g} ({sysm.base_note})"))
@@ -370,6 +520,7 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
         _, dh = _corr_length(fit)
         cuts = (h_lo + 3.0 * dh, h_lo + 6.0 * dh)
     stat_full = _statistical(table, fit, model, kw) if stat is None else stat
+    all_rows = np.ones(len(df), dtype=bool)
     worst = {k: 0.0 for k in base}
     raw = {k: 0.0 for k in base}
     used = []
@@ -379,16 +530,15 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
         if r is None:
             continue
         used.append(cut)
-        st = _statistical(table, r, model, kw_cut)
+        sd = _change_sigma(table, fit, model, kw, stat_full, [(1.0, all_rows, kw_cut, r)])
         for k, v in base.items():
             d = abs(r.params[k].value - v)
-            # nested subsets: the statistical variance of the change is var(sub) - var(full)
-            var_d = _nan0(st.sigma.get(k)) ** 2 - _nan0(stat_full.sigma.get(k)) ** 2
             raw[k] = max(raw[k], d)
-            worst[k] = max(worst[k], excess_change(d, var_d))
+            worst[k] = max(worst[k], excess_change(d, _nan0(sd.get(k)) ** 2))
     out.append(("h-window (hmin)", worst, "largest change with the lower end of the h-window at "
                 + ", ".join(f"{c:.3g}" for c in used) + f" instead of {kw.get('hmin') if kw.get('hmin') is not None else h_lo:.3g}"
-                + ", less what the statistical variance of the change, var(sub) - var(full), explains"
+                + ", less what chance explains (the change's own scatter: " + ("the jackknife over heaps of the change"
+                   if stat_full.reps is not None else "its weights on the residuals shifted along the profiles") + ")"
                 + _raw_note(raw)))
     sides = sorted(df["side"].astype(str).unique())
     if len(sides) == 2:

@@ -236,3 +236,36 @@ def test_edge_spread_compares_every_sub_pixel_method_but_threshold():
     from pileimg.surface import SUBPIXEL_METHODS
 
     assert set(EDGE_METHODS) == set(SUBPIXEL_METHODS) - {"threshold"}
+
+
+def test_base_line_term_moves_the_window_with_the_base():
+    # stray points just below the window (a plate edge) must not enter the refit with moved heights
+    t = _heap_table(np.random.default_rng(3))
+    df = t.data.copy()
+    low = (df["h"] >= 0.29) & (df["h"] < 0.3)
+    df.loc[low, "x"] += 1.0
+    t = ProfileTable(df, t.meta)
+    b = fit_with_budget(t, model="dry", grain_size=0.05, hmin=0.3,
+                        systematics=Systematics(base_sigma=0.01, hmin_alternatives=(0.4, 0.5)))
+    base, st, _ = _component(b.params["gamma"], "base line")
+    assert base < 3 * st and base / GAMMA < 0.002, (base, st)
+
+
+def test_chance_scatter_of_the_h_window_change_matches_its_real_scatter():
+    # pure correlated noise: the change from dropping the lowest points is chance only; change_cov
+    # must say how large it is (the old var(sub) - var(full) said 1.9 times too much here)
+    from pileimg.fit.budget import change_cov
+
+    d, est = [], []
+    for rng in [np.random.default_rng(s) for s in np.random.SeedSequence(5).spawn(24)]:
+        t = _heap_table(rng)
+        full = fit_profiles(t, model="dry", grain_size=0.05)
+        sub = fit_profiles(t, model="dry", grain_size=0.05, hmin=0.3)
+        keep = np.asarray(full.fitted_h) >= 0.3
+        cov = change_cov(full, [keep], [1.0])
+        names = [n for n in full.coef["shared_names"] if n != "h0"]
+        j = names.index("D")  # the ln h coefficient, l_e's
+        d.append(sub.coef["D"] - full.coef["D"])
+        est.append(cov[j, j])
+    ratio = math.sqrt(np.mean(est)) / float(np.std(d))
+    assert 0.75 < ratio < 1.5, ratio
