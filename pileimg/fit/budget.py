@@ -97,6 +97,9 @@ class Systematics:
         methods, measured by the caller (:func:`pileimg.pipeline.run_analyze`); ``None``: not included.
     edge_note : str
         How ``edge_method`` was measured.
+    top_cuts : tuple of float, optional
+        Heights (length unit) left out below each profile's top for the ``h-window (top)``
+        sensitivity; default: 10 and 20 median height spacings (about 10 and 20 px).
     """
 
     base_sigma: float = 0.0
@@ -107,6 +110,7 @@ class Systematics:
     rms_limit: float | None = None
     edge_method: dict[str, dict[str, float]] | None = None
     edge_note: str = "not measured"
+    top_cuts: tuple[float, ...] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (recorded in ``info["systematics"]``)."""
@@ -114,7 +118,7 @@ class Systematics:
                 "hmin": self.hmin, "rms_limit": self.rms_limit,
                 "hmin_alternatives": None if self.hmin_alternatives is None else list(self.hmin_alternatives),
                 "edge_method": None if self.edge_method is None else {k: dict(v) for k, v in self.edge_method.items()},
-                "edge_note": self.edge_note}
+                "edge_note": self.edge_note, "top_cuts": None if self.top_cuts is None else list(self.top_cuts)}
 
 
 @dataclass
@@ -235,7 +239,8 @@ def change_cov(fit: FitResult, subsets: list[np.ndarray], signs: list[float], *,
     refit keeps), the weights are applied instead to the scaled residuals shifted along every
     profile by ``m`` points (all profiles by the same ``m``, circularly, so that frames and sides
     keep their mutual correlation at equal height), scaled back at the target point:
-    ``cov = mean_m (w' e_m)(w' e_m)'``, over every shift ``m > 0``.
+    ``cov = mean_m (w' e_m)(w' e_m)'``, over every shift ``m > 0`` that keeps the dropped points
+    on a contiguous run of residuals.
 
     Parameters
     ----------
@@ -275,14 +280,21 @@ def change_cov(fit: FitResult, subsets: list[np.ndarray], signs: list[float], *,
     rank[order] = np.arange(g.size) - start[g[order]]
     f = _noise_scale(fit, s, e, np.logical_and.reduce([np.asarray(k, dtype=bool) for k in subsets]))
     eta = e / f
-    n_max = int(cnt.max())
+    dropped = ~np.logical_and.reduce([np.asarray(k, dtype=bool) for k in subsets])
+    n_drop = np.bincount(g[dropped], minlength=G)
     cov = np.zeros((len(names), len(names)))
-    shifts = range(1, n_max)
-    for m in shifts:
+    n_used = 0
+    for m in range(1, int(cnt.max())):
+        wrapped = rank + m >= cnt[g]
+        # the dropped block must map onto a contiguous run of residuals (its noise is correlated)
+        n_wrap = np.bincount(g[dropped & wrapped], minlength=G)
+        if np.any((n_wrap > 0) & (n_wrap < n_drop)):
+            continue
         src = order[start[g] + (rank + m) % cnt[g]]  # residual m points higher up the same profile
         d = W.T @ (eta[src] * f)
         cov += np.outer(d, d)
-    return cov / max(len(shifts), 1)
+        n_used += 1
+    return cov / max(n_used, 1)
 
 
 def _noise_scale(fit: FitResult, s: np.ndarray, e: np.ndarray, kept: np.ndarray) -> np.ndarray:
@@ -520,26 +532,24 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
         _, dh = _corr_length(fit)
         cuts = (h_lo + 3.0 * dh, h_lo + 6.0 * dh)
     stat_full = _statistical(table, fit, model, kw) if stat is None else stat
+    how = ("the jackknife over heaps of the change" if stat_full.reps is not None
+           else "its weights on the residuals shifted along the profiles")
     all_rows = np.ones(len(df), dtype=bool)
-    worst = {k: 0.0 for k in base}
-    raw = {k: 0.0 for k in base}
-    used = []
-    for cut in cuts:
-        kw_cut = {**kw, "hmin": cut}
-        r = _refit(table, model, kw_cut)
-        if r is None:
-            continue
-        used.append(cut)
-        sd = _change_sigma(table, fit, model, kw, stat_full, [(1.0, all_rows, kw_cut, r)])
-        for k, v in base.items():
-            d = abs(r.params[k].value - v)
-            raw[k] = max(raw[k], d)
-            worst[k] = max(worst[k], excess_change(d, _nan0(sd.get(k)) ** 2))
+    worst, raw, used = _cut_term(table, fit, model, kw, stat_full, [(all_rows, {**kw, "hmin": c}) for c in cuts], cuts)
     out.append(("h-window (hmin)", worst, "largest change with the lower end of the h-window at "
                 + ", ".join(f"{c:.3g}" for c in used) + f" instead of {kw.get('hmin') if kw.get('hmin') is not None else h_lo:.3g}"
-                + ", less what chance explains (the change's own scatter: " + ("the jackknife over heaps of the change"
-                   if stat_full.reps is not None else "its weights on the residuals shifted along the profiles") + ")"
-                + _raw_note(raw)))
+                + f", less what chance explains (the change's own scatter: {how})" + _raw_note(raw)))
+    if sysm.top_cuts is not None:
+        tops = tuple(sysm.top_cuts)
+    else:
+        _, dh = _corr_length(fit)
+        tops = (10.0 * dh, 20.0 * dh)
+    h_all = df["h"].to_numpy(float)
+    h_top = df.groupby(["sample", "time", "side"], sort=False, observed=True)["h"].transform("max").to_numpy(float)
+    worst, raw, used = _cut_term(table, fit, model, kw, stat_full, [(h_all < h_top - c, kw) for c in tops], tops)
+    out.append(("h-window (top)", worst, "largest change with the top "
+                + ", ".join(f"{c:.3g}" for c in used) + " of each profile left out (the apex, where the sides meet "
+                f"and blur rounds the tip), less what chance explains ({how})" + _raw_note(raw)))
     sides = sorted(df["side"].astype(str).unique())
     if len(sides) == 2:
         side_tables = [ProfileTable(df[df["side"].astype(str) == sd].reset_index(drop=True), table.meta) for sd in sides]
@@ -568,6 +578,29 @@ def _systematic(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, A
     else:
         out.append(("edge method", {k: 0.0 for k in base}, f"not included ({sysm.edge_note})"))
     return out
+
+
+def _cut_term(table: ProfileTable, fit: FitResult, model: str, kw: dict[str, Any], stat: _Stat,
+              variants: list[tuple[np.ndarray, dict[str, Any]]], labels: tuple[float, ...]
+              ) -> tuple[dict[str, float], dict[str, float], list[float]]:
+    """Largest excess change (and raw change) over refits on nested subsets ``(rows, kw)``; the labels used."""
+    base = _shared_values(fit)
+    df = table.data
+    worst = {k: 0.0 for k in base}
+    raw = {k: 0.0 for k in base}
+    used = []
+    for (rows, kw_j), lab in zip(variants, labels):
+        sub = table if bool(np.all(rows)) else ProfileTable(df[rows].reset_index(drop=True), table.meta)
+        r = _refit(sub, model, kw_j)
+        if r is None:
+            continue
+        used.append(lab)
+        sd = _change_sigma(table, fit, model, kw, stat, [(1.0, rows, kw_j, r)])
+        for k, v in base.items():
+            d = abs(r.params[k].value - v)
+            raw[k] = max(raw[k], d)
+            worst[k] = max(worst[k], excess_change(d, _nan0(sd.get(k)) ** 2))
+    return worst, raw, used
 
 
 def drop_outliers(table: ProfileTable, *, n_mad: float = OUTLIER_MADS, **kw: Any) -> tuple[ProfileTable, int]:

@@ -33,9 +33,10 @@ def _ar1(rng, n, corr, sigma):
 
 
 def _heap_table(rng, *, c=0.0, frames=4, heaps=1, corr=0.9, sigma=0.004, foot_bias=0.0, own_sides=False,
-                side_slope=0.0) -> ProfileTable:
+                side_slope=0.0, apex_bias=0.0) -> ProfileTable:
     """Profiles (cm) of `heaps` heaps, `frames` frames each, both sides; noise AR(1) along h, shared by frames
-    (and by the two sides unless `own_sides`); `side_slope` tilts the right side's x by slope * h."""
+    (and by the two sides unless `own_sides`); `side_slope` tilts the right side's x by slope * h;
+    `apex_bias` moves x inwards near each profile's top (a tip rounded by blur)."""
     h = np.arange(0.15, H_M, 0.025)
     parts = []
     for k in range(heaps):
@@ -48,6 +49,7 @@ def _heap_table(rng, *, c=0.0, frames=4, heaps=1, corr=0.9, sigma=0.004, foot_bi
                 hh = h[h < m.h_m * 0.999]
                 x = m.x_of_h(hh) + noise[side][: hh.size] + rng.normal(0, sigma / 4, hh.size)
                 x += foot_bias * np.exp(-hh / 0.1)
+                x -= apex_bias * np.exp(-(hh.max() - hh) / 0.2)
                 if side == "right":
                     x += side_slope * hh
                 parts.append(pd.DataFrame({"sample": f"heap{k}", "time": float(t), "side": side, "h": hh, "x": x}))
@@ -91,12 +93,12 @@ def _raw(note, name):
     return float(note.split(f"{name} ")[1].split(",")[0].rstrip(")"))
 
 
-def _term_ratios(seed, name, param, **table_kw):
+def _term_ratios(seed, name, param, top_cuts=None, **table_kw):
     """(term / statistical, raw change / statistical) of one budget term over 8 synthetic heaps."""
     rows = []
     for rng in [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]:
         b = fit_with_budget(_heap_table(rng, **table_kw), model="dry", grain_size=0.05,
-                            systematics=Systematics(hmin_alternatives=(0.3, 0.45)))
+                            systematics=Systematics(hmin_alternatives=(0.3, 0.45), top_cuts=top_cuts))
         term, st, note = _component(b.params[param], name)
         rows.append((term / st, _raw(note, param) / st))
     return np.array(rows)
@@ -114,6 +116,38 @@ def test_h_window_term_counts_a_foot_bias_not_the_noise_of_the_dropped_points():
                                       _term_ratios(5, "h-window (hmin)", "l_e", foot_bias=0.2))
 
 
+def test_top_window_term_keeps_an_apex_bias_whole():
+    signal = _term_ratios(7, "h-window (top)", "gamma", apex_bias=0.05, corr=0.5, own_sides=True, top_cuts=(1.0, 2.0))
+    assert np.all(signal[:, 0] >= 0.9 * signal[:, 1]) and np.all(signal[:, 0] > 1.0), signal
+
+
+def _change_scatter_ratio(seed, n, rows_of, coef="B", **table_kw):
+    """sqrt(mean estimated var) / real sd of the change of one coefficient (B = -1/gamma) when the rows
+    ``rows_of(df)`` are kept, over ``n`` heaps of pure noise."""
+    from pileimg.fit.budget import change_cov
+
+    d, est = [], []
+    for rng in [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]:
+        t = _heap_table(rng, **table_kw)
+        rows = rows_of(t.data)
+        full = fit_profiles(t, model="dry", grain_size=0.05)
+        sub = fit_profiles(ProfileTable(t.data[rows].reset_index(drop=True), t.meta), model="dry", grain_size=0.05)
+        names = [n for n in full.coef["shared_names"] if n != "h0"]
+        j = names.index(coef)
+        d.append(sub.coef[coef] - full.coef[coef])
+        est.append(change_cov(full, [rows], [1.0])[j, j])
+    return math.sqrt(np.mean(est)) / float(np.std(d))
+
+
+def test_chance_scatter_of_the_top_window_change_matches_its_real_scatter():
+    def below_top(df):
+        top = df.groupby(["sample", "time", "side"], sort=False)["h"].transform("max").to_numpy()
+        return df["h"].to_numpy() < top - 1.0
+
+    ratio = _change_scatter_ratio(7, 24, below_top, corr=0.5, own_sides=True)
+    assert 0.7 < ratio < 1.4, ratio
+
+
 def test_left_right_term_counts_a_tilt_not_the_noise_of_the_halves():
     # independent noise on the two sides (as on a real heap), weakly correlated along h
     kw = {"corr": 0.5, "own_sides": True}
@@ -127,7 +161,8 @@ def test_budget_components_json_round_trip_and_report():
                           systematics=Systematics(base_sigma=0.0125, base_note="0.5 px", scale_rel=0.01))
     p = res.params["l_e"]
     names = [c["name"] for c in p.budget["components"]]
-    assert names == ["statistical", "base line", "px/cm calibration", "h-window (hmin)", "left/right", "edge method"]
+    assert names == ["statistical", "base line", "px/cm calibration", "h-window (hmin)", "h-window (top)", "left/right",
+                     "edge method"]
     comp = {c["name"]: c["stderr"] for c in p.budget["components"]}
     assert comp["px/cm calibration"] == pytest.approx(0.01 * p.value)
     assert res.params["gamma"].budget["components"][2]["stderr"] == 0.0  # a scale error leaves gamma alone
@@ -253,19 +288,6 @@ def test_base_line_term_moves_the_window_with_the_base():
 
 def test_chance_scatter_of_the_h_window_change_matches_its_real_scatter():
     # pure correlated noise: the change from dropping the lowest points is chance only; change_cov
-    # must say how large it is (the old var(sub) - var(full) said 1.9 times too much here)
-    from pileimg.fit.budget import change_cov
-
-    d, est = [], []
-    for rng in [np.random.default_rng(s) for s in np.random.SeedSequence(5).spawn(24)]:
-        t = _heap_table(rng)
-        full = fit_profiles(t, model="dry", grain_size=0.05)
-        sub = fit_profiles(t, model="dry", grain_size=0.05, hmin=0.3)
-        keep = np.asarray(full.fitted_h) >= 0.3
-        cov = change_cov(full, [keep], [1.0])
-        names = [n for n in full.coef["shared_names"] if n != "h0"]
-        j = names.index("D")  # the ln h coefficient, l_e's
-        d.append(sub.coef["D"] - full.coef["D"])
-        est.append(cov[j, j])
-    ratio = math.sqrt(np.mean(est)) / float(np.std(d))
+    # must say how large it is
+    ratio = _change_scatter_ratio(5, 24, lambda df: df["h"].to_numpy() >= 0.3, coef="D")  # D: l_e's ln h term
     assert 0.75 < ratio < 1.5, ratio
