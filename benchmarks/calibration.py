@@ -179,23 +179,41 @@ def run_spec(spec: dict[str, Any], work: Path, *, methods: tuple[str, ...] = MET
     return rows
 
 
+#: Acceptance half-widths of issue 8 (relative): an interval wider than this is not useful.
+ACCEPT_HALF_WIDTH = {"gamma": 0.015, "l_e": 0.15, "c": 0.40}
+
+
 def summarise(rows: pd.DataFrame) -> dict[str, pd.DataFrame]:
-    """Coverage / half-width / time per method and parameter, and the verdict accuracy."""
+    """Coverage / half-width / time per method and parameter, the verdict accuracy, and breakdowns.
+
+    Tables: ``coverage`` (per method and parameter, with ``within_accept``: the fraction of
+    intervals no wider than :data:`ACCEPT_HALF_WIDTH`), ``verdict``, ``by_kind`` (budget only:
+    grain size and input kind), ``largest`` (budget: how often each item is the largest).
+    """
     r = rows[rows["parameter"] != "none"].copy()
     r["covered"] = (r["lo"] <= r["truth"]) & (r["truth"] <= r["hi"])
     r["half_rel"] = (r["hi"] - r["lo"]) / 2 / r["truth"].abs()
     r["err_rel"] = (r["value"] - r["truth"]).abs() / r["truth"].abs()
+    r["within_accept"] = r["half_rel"] <= r["parameter"].map(ACCEPT_HALF_WIDTH)
     cov = (r.groupby(["method", "parameter"])
            .agg(n=("covered", "size"), coverage=("covered", "mean"), median_half_width_rel=("half_rel", "median"),
-                median_error_rel=("err_rel", "median"), median_time_s=("time_s", "median"))
+                median_error_rel=("err_rel", "median"), within_accept=("within_accept", "mean"),
+                median_time_s=("time_s", "median"))
            .reset_index())
+    b = r[r["method"] == "budget"]
+    by_kind = (b.groupby(["grain", "video", "parameter"])
+               .agg(n=("covered", "size"), coverage=("covered", "mean"), median_half_width_rel=("half_rel", "median"),
+                    within_accept=("within_accept", "mean"))
+               .reset_index()) if len(b) else pd.DataFrame()
+    largest = (b.groupby(["parameter", "largest"]).size().rename("scenes").reset_index()
+               if len(b) and "largest" in b else pd.DataFrame())
     v = rows[rows["method"] == "budget"].drop_duplicates(subset=["seed_index"])
     out = []
     for model, sub in v.groupby("model"):
         if model == "wet":
             sub = sub[sub["effect"] >= 0.1]
         out.append({"truth": model, "n": len(sub), "accuracy": float((sub["verdict"] == model).mean()) if len(sub) else math.nan})
-    return {"coverage": cov, "verdict": pd.DataFrame(out)}
+    return {"coverage": cov, "verdict": pd.DataFrame(out), "by_kind": by_kind, "largest": largest}
 
 
 def run(quick: bool = False, *, n: int | None = None, seed: int = 0, specs: list[dict[str, Any]] | None = None,
@@ -235,13 +253,24 @@ def main() -> None:
     specs = json.loads(args.specs.read_text()) if args.specs else None
     t0 = time.perf_counter()
     res = run(args.quick, n=args.n, seed=args.seed, specs=specs, progress=True)
+    if args.out:  # written first, atomically, so that a long run's rows survive a failing print
+        tmp = args.out.with_name(args.out.name + ".part")
+        res["scenes"].to_csv(tmp, index=False)
+        tmp.replace(args.out)
     pd.set_option("display.width", 160)
     print(res["coverage"].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print()
     print(res["verdict"].to_string(index=False))
-    print(f"\n{len(res['scenes']['seed_index'].unique())} scenes in {time.perf_counter() - t0:.0f} s")
-    if args.out:
-        res["scenes"].to_csv(args.out, index=False)
+    for name in ("by_kind", "largest"):
+        if len(res[name]):
+            print()
+            print(res[name].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    sc = res["scenes"]
+    if "verdict" in sc:
+        bad = sc[sc["verdict"].astype(str).str.startswith("error")].drop_duplicates("seed_index")
+        if len(bad):
+            print(f"\n{len(bad)} scene(s) failed in the pipeline: " + "; ".join(f"{i}: {v}" for i, v in zip(bad["seed_index"], bad["verdict"])))
+    print(f"\n{len(sc['seed_index'].unique())} scenes in {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":
