@@ -26,7 +26,7 @@ FILE.json`` runs a list of your own (each ``{"scene": {HeapScene fields}, "frame
 Usage::
 
     python benchmarks/calibration.py --quick          # 24 scenes, a few minutes on 2 cores
-    python benchmarks/calibration.py --n 120 --out calibration.csv
+    python benchmarks/calibration.py --n 120 --out calibration.csv --checkpoint calibration.jsonl
 """
 
 from __future__ import annotations
@@ -217,14 +217,30 @@ def summarise(rows: pd.DataFrame) -> dict[str, pd.DataFrame]:
 
 
 def run(quick: bool = False, *, n: int | None = None, seed: int = 0, specs: list[dict[str, Any]] | None = None,
-        progress: bool = False) -> dict[str, pd.DataFrame]:
-    """Run the study; tables ``coverage``, ``verdict`` and ``scenes`` (one row per scene, method and parameter)."""
+        progress: bool = False, checkpoint: Path | None = None) -> dict[str, pd.DataFrame]:
+    """Run the study; tables ``coverage``, ``verdict`` and ``scenes`` (one row per scene, method and parameter).
+
+    ``checkpoint``: a JSON-lines file that gets each scene's rows as it is done; scenes already
+    in it (same index and seed) are not run again, so that an interrupted study resumes.
+    """
     logging.getLogger("pileimg").setLevel(logging.ERROR)
     if specs is None:
         specs = draw_specs(n if n is not None else (24 if quick else 120), seed=seed)
     all_rows = []
+    done: dict[int, list[dict[str, Any]]] = {}
+    if checkpoint is not None and checkpoint.exists():
+        for line in checkpoint.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:  # the line being written when the run stopped
+                continue
+            if isinstance(rec, dict) and rec.get("index", len(specs)) < len(specs) and rec.get("seed") == specs[rec["index"]]["seed"]:
+                    done[rec["index"]] = rec["rows"]
     with tempfile.TemporaryDirectory(prefix="pileimg-calib-") as tmp:
         for i, spec in enumerate(specs):
+            if i in done:
+                all_rows.extend(done[i])
+                continue
             work = Path(tmp) / f"s{i:04d}"
             try:
                 rows = run_spec(spec, work)
@@ -234,6 +250,9 @@ def run(quick: bool = False, *, n: int | None = None, seed: int = 0, specs: list
             for r in rows:
                 r["seed_index"] = i
             all_rows.extend(rows)
+            if checkpoint is not None:
+                with checkpoint.open("a") as fh:  # one line per scene: a cut-off line is just not resumed
+                    fh.write(json.dumps({"index": i, "seed": spec["seed"], "rows": rows}, default=float) + "\n")
             if progress:
                 print(f"  scene {i + 1}/{len(specs)} done", flush=True)
     df = pd.DataFrame(all_rows)
@@ -249,10 +268,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="seed of the scene draw")
     ap.add_argument("--specs", type=Path, default=None, help="JSON list of scene specs instead of the draw")
     ap.add_argument("--out", type=Path, default=None, help="write the per-scene rows here (CSV)")
+    ap.add_argument("--checkpoint", type=Path, default=None,
+                    help="JSON-lines file of finished scenes; rerunning with it resumes an interrupted study")
     args = ap.parse_args()
     specs = json.loads(args.specs.read_text()) if args.specs else None
     t0 = time.perf_counter()
-    res = run(args.quick, n=args.n, seed=args.seed, specs=specs, progress=True)
+    res = run(args.quick, n=args.n, seed=args.seed, specs=specs, progress=True, checkpoint=args.checkpoint)
     if args.out:  # written first, atomically, so that a long run's rows survive a failing print
         tmp = args.out.with_name(args.out.name + ".part")
         res["scenes"].to_csv(tmp, index=False)
