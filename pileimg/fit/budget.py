@@ -27,6 +27,8 @@ heap repeat nearly the same measurement. :func:`fit_with_budget` therefore repla
     (:func:`excess_change`; the change's own scatter from the jackknife over heaps of the change,
     or :func:`change_cov`: its least-squares weights applied to the residuals shifted along the
     profiles, as the residuals of the dropped points themselves hold the bias to be measured);
+  - ``h-window (top)``: the same with the top of each profile left out (the apex, where the sides
+    meet and blur rounds the tip);
   - ``left/right``: half the difference between the two sides fitted apart (a residual tilt,
     a light gradient or an off-centre apex axis move the sides in opposite directions), less
     what the sides' statistical scatter explains;
