@@ -26,7 +26,7 @@ FILE.json`` runs a list of your own (each ``{"scene": {HeapScene fields}, "frame
 Usage::
 
     python benchmarks/calibration.py --quick          # 24 scenes, a few minutes on 2 cores
-    python benchmarks/calibration.py --n 120 --out calibration.csv
+    python benchmarks/calibration.py --n 120 --out calibration.csv --checkpoint calibration.jsonl
 """
 
 from __future__ import annotations
@@ -182,34 +182,68 @@ def run_spec(spec: dict[str, Any], work: Path, *, methods: tuple[str, ...] = MET
     return rows
 
 
+#: Acceptance half-widths of issue 8 (relative): an interval wider than this is not useful.
+ACCEPT_HALF_WIDTH = {"gamma": 0.015, "l_e": 0.15, "c": 0.40}
+
+
 def summarise(rows: pd.DataFrame) -> dict[str, pd.DataFrame]:
-    """Coverage / half-width / time per method and parameter, and the verdict accuracy."""
+    """Coverage / half-width / time per method and parameter, the verdict accuracy, and breakdowns.
+
+    Tables: ``coverage`` (per method and parameter, with ``within_accept``: the fraction of
+    intervals no wider than :data:`ACCEPT_HALF_WIDTH`), ``verdict``, ``by_kind`` (budget only:
+    grain size and input kind), ``largest`` (budget: how often each item is the largest).
+    """
     r = rows[rows["parameter"] != "none"].copy()
     r["covered"] = (r["lo"] <= r["truth"]) & (r["truth"] <= r["hi"])
     r["half_rel"] = (r["hi"] - r["lo"]) / 2 / r["truth"].abs()
     r["err_rel"] = (r["value"] - r["truth"]).abs() / r["truth"].abs()
+    r["within_accept"] = r["half_rel"] <= r["parameter"].map(ACCEPT_HALF_WIDTH)
     cov = (r.groupby(["method", "parameter"])
            .agg(n=("covered", "size"), coverage=("covered", "mean"), median_half_width_rel=("half_rel", "median"),
-                median_error_rel=("err_rel", "median"), median_time_s=("time_s", "median"))
+                median_error_rel=("err_rel", "median"), within_accept=("within_accept", "mean"),
+                median_time_s=("time_s", "median"))
            .reset_index())
+    b = r[r["method"] == "budget"]
+    by_kind = (b.groupby(["grain", "video", "parameter"])
+               .agg(n=("covered", "size"), coverage=("covered", "mean"), median_half_width_rel=("half_rel", "median"),
+                    within_accept=("within_accept", "mean"))
+               .reset_index()) if len(b) else pd.DataFrame()
+    largest = (b.groupby(["parameter", "largest"]).size().rename("scenes").reset_index()
+               if len(b) and "largest" in b else pd.DataFrame())
     v = rows[rows["method"] == "budget"].drop_duplicates(subset=["seed_index"])
     out = []
     for model, sub in v.groupby("model"):
         if model == "wet":
             sub = sub[sub["effect"] >= 0.1]
         out.append({"truth": model, "n": len(sub), "accuracy": float((sub["verdict"] == model).mean()) if len(sub) else math.nan})
-    return {"coverage": cov, "verdict": pd.DataFrame(out)}
+    return {"coverage": cov, "verdict": pd.DataFrame(out), "by_kind": by_kind, "largest": largest}
 
 
 def run(quick: bool = False, *, n: int | None = None, seed: int = 0, specs: list[dict[str, Any]] | None = None,
-        progress: bool = False) -> dict[str, pd.DataFrame]:
-    """Run the study; tables ``coverage``, ``verdict`` and ``scenes`` (one row per scene, method and parameter)."""
+        progress: bool = False, checkpoint: Path | None = None) -> dict[str, pd.DataFrame]:
+    """Run the study; tables ``coverage``, ``verdict`` and ``scenes`` (one row per scene, method and parameter).
+
+    ``checkpoint``: a JSON-lines file that gets each scene's rows as it is done; scenes already
+    in it (same index and seed) are not run again, so that an interrupted study resumes.
+    """
     logging.getLogger("pileimg").setLevel(logging.ERROR)
     if specs is None:
         specs = draw_specs(n if n is not None else (24 if quick else 120), seed=seed)
     all_rows = []
+    done: dict[int, list[dict[str, Any]]] = {}
+    if checkpoint is not None and checkpoint.exists():
+        for line in checkpoint.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:  # the line being written when the run stopped
+                continue
+            if isinstance(rec, dict) and rec.get("index", len(specs)) < len(specs) and rec.get("seed") == specs[rec["index"]]["seed"]:
+                    done[rec["index"]] = rec["rows"]
     with tempfile.TemporaryDirectory(prefix="pileimg-calib-") as tmp:
         for i, spec in enumerate(specs):
+            if i in done:
+                all_rows.extend(done[i])
+                continue
             work = Path(tmp) / f"s{i:04d}"
             try:
                 rows = run_spec(spec, work)
@@ -219,6 +253,9 @@ def run(quick: bool = False, *, n: int | None = None, seed: int = 0, specs: list
             for r in rows:
                 r["seed_index"] = i
             all_rows.extend(rows)
+            if checkpoint is not None:
+                with checkpoint.open("a") as fh:  # one line per scene: a cut-off line is just not resumed
+                    fh.write(json.dumps({"index": i, "seed": spec["seed"], "rows": rows}, default=float) + "\n")
             if progress:
                 print(f"  scene {i + 1}/{len(specs)} done", flush=True)
     df = pd.DataFrame(all_rows)
@@ -234,17 +271,30 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="seed of the scene draw")
     ap.add_argument("--specs", type=Path, default=None, help="JSON list of scene specs instead of the draw")
     ap.add_argument("--out", type=Path, default=None, help="write the per-scene rows here (CSV)")
+    ap.add_argument("--checkpoint", type=Path, default=None,
+                    help="JSON-lines file of finished scenes; rerunning with it resumes an interrupted study")
     args = ap.parse_args()
     specs = json.loads(args.specs.read_text()) if args.specs else None
     t0 = time.perf_counter()
-    res = run(args.quick, n=args.n, seed=args.seed, specs=specs, progress=True)
+    res = run(args.quick, n=args.n, seed=args.seed, specs=specs, progress=True, checkpoint=args.checkpoint)
+    if args.out:  # written first, atomically, so that a long run's rows survive a failing print
+        tmp = args.out.with_name(args.out.name + ".part")
+        res["scenes"].to_csv(tmp, index=False)
+        tmp.replace(args.out)
     pd.set_option("display.width", 160)
     print(res["coverage"].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print()
     print(res["verdict"].to_string(index=False))
-    print(f"\n{len(res['scenes']['seed_index'].unique())} scenes in {time.perf_counter() - t0:.0f} s")
-    if args.out:
-        res["scenes"].to_csv(args.out, index=False)
+    for name in ("by_kind", "largest"):
+        if len(res[name]):
+            print()
+            print(res[name].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    sc = res["scenes"]
+    if "verdict" in sc:
+        bad = sc[sc["verdict"].astype(str).str.startswith("error")].drop_duplicates("seed_index")
+        if len(bad):
+            print(f"\n{len(bad)} scene(s) failed in the pipeline: " + "; ".join(f"{i}: {v}" for i, v in zip(bad["seed_index"], bad["verdict"])))
+    print(f"\n{len(sc['seed_index'].unique())} scenes in {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":
