@@ -91,12 +91,12 @@ class Systematics:
         above the lowest fitted point.
     hmin : float, optional
         Lower end of the fitted h-window that the caller recommends (used by
-        :func:`pileimg.pipeline.analyze_table`; ``fit_with_budget`` itself takes ``hmin=``).
+        :func:`pileimg.analysis.analyze`; ``fit_with_budget`` itself takes ``hmin=``).
     rms_limit : float, optional
-        Residual RMS (length unit) above which :func:`pileimg.pipeline.analyze_table` flags the fit.
+        Residual RMS (length unit) above which :func:`pileimg.analysis.analyze` flags the fit.
     edge_method : dict, optional
         ``{model: {parameter: standard uncertainty}}`` from the spread between sub-pixel edge
-        methods, measured by the caller (:func:`pileimg.pipeline.run_analyze`); ``None``: not included.
+        methods, measured by the caller (:func:`pileimg.runs.analyze.run_analyze`); ``None``: not included.
     edge_note : str
         How ``edge_method`` was measured.
     top_cuts : tuple of float, optional
