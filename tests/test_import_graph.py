@@ -1,7 +1,9 @@
-"""The import graph, read from the sources (ast): ``sim`` imports nothing from ``pileimg``, and no cycles.
+"""The import graph, read from the sources (ast): the layers, and no cycles.
 
-Every import counts, also those inside functions (a lazy import is still a dependency).
-The lead extends the cycle check to ``pileimg``.
+The layers (issue 11): core and io <- image stages, fit, ``sim`` <- ``pileimg.runs`` <- ``pileimg.cli``.
+``sim`` imports nothing from ``pileimg``; nothing below ``pileimg.runs`` imports it or the CLI.
+Every import that runs counts, also those inside functions (a lazy import is still a
+dependency); imports under ``if TYPE_CHECKING:`` do not run and are left out.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ def _imports(path: Path) -> set[str]:
     me = _module_name(path)
     package = me if path.name == "__init__.py" else me.rpartition(".")[0]
     out: set[str] = set()
-    for node in ast.walk(tree):
+    for node in _runtime_nodes(tree):
         if isinstance(node, ast.Import):
             out.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -38,6 +40,25 @@ def _imports(path: Path) -> set[str]:
                 mod = node.module or ""
             out.add(mod)
             out.update(f"{mod}.{alias.name}" for alias in node.names)  # "from sim import lattice"
+    return out
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def _runtime_nodes(tree: ast.AST) -> list[ast.AST]:
+    """Every node of *tree* except the bodies of ``if TYPE_CHECKING:`` blocks."""
+    out: list[ast.AST] = []
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        out.append(node)
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            todo.extend(node.orelse)
+            continue
+        todo.extend(ast.iter_child_nodes(node))
     return out
 
 
@@ -91,6 +112,29 @@ def test_no_import_cycles_in_sim() -> None:
     assert _cycle(_graph("sim")) is None
 
 
+def test_no_import_cycles_in_pileimg() -> None:
+    assert _cycle(_graph("pileimg")) is None
+
+
+def _layer_offenders(lower: str, upper: tuple[str, ...]) -> list[str]:
+    return sorted(
+        f"{_module_name(f)} imports {m}"
+        for f in (ROOT / lower).rglob("*.py")
+        for m in _imports(f)
+        if any(m == u or m.startswith(u + ".") for u in upper)
+        and not any(_module_name(f) == u or _module_name(f).startswith(u + ".") for u in upper)
+    )
+
+
+def test_the_library_does_not_import_the_runs_layer_or_the_cli() -> None:
+    assert _layer_offenders("pileimg", ("pileimg.runs", "pileimg.cli")) == []
+
+
+def test_the_runs_layer_does_not_import_the_cli() -> None:
+    offenders = [o for o in _layer_offenders("pileimg/runs", ("pileimg.cli",))]
+    assert offenders == []
+
+
 def test_the_cycle_finder_finds_a_cycle() -> None:
     """The check above can fail: a planted cycle and a planted pileimg import are found."""
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
@@ -105,3 +149,6 @@ def test_imports_are_read_from_function_bodies_and_relative_forms(tmp_path: Path
     monkeypatch.setitem(globals(), "ROOT", tmp_path)
     found = _imports(pkg / "m.py")
     assert "pileimg.fit" in found and "sim.n" in found
+    (pkg / "t.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pileimg import x\nelse:\n    import numpy\n")
+    found = _imports(pkg / "t.py")
+    assert "pileimg" not in found and "numpy" in found
