@@ -287,7 +287,7 @@ def _formats_table(quick: bool) -> pd.DataFrame:
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: its test renders
     try:
-        from tests.pileimg.video_renders import FORMATS, encode
+        from tests.pileimg.io.video_renders import FORMATS, encode
     except ImportError:  # imageio-ffmpeg missing, or run outside the repository
         return pd.DataFrame()
     from pileimg.runs.analyze import run_analyze

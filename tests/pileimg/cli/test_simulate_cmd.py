@@ -20,7 +20,7 @@ from pileimg.io.tables import read_profiles, read_table
 from sim.ensembles import run_ensemble
 from sim.lattice import SimState
 from sim.params import SimParams
-from tests.cli.layout import assert_plain_csvs_with_sidecars
+from tests.pileimg.cli.layout import assert_plain_csvs_with_sidecars
 
 ARGS = ["--size", "32", "--particles", "200", "--inject-every", "4", "--eta", "0.1", "--samples", "2", "--seed", "5"]
 PARAMS = SimParams(L=32, particles=200, inject_every=4, eta=0.1)

@@ -742,10 +742,10 @@ def test_workers_exit_with_a_killed_parent(tmp_path: Path) -> None:
     code = textwrap.dedent(f"""
         import joblib
         from pileimg.parallel import loky_backend
-        from tests.cli.test_hostile import _sleepy
+        from tests.pileimg.cli.test_hostile import _sleepy
         joblib.Parallel(n_jobs=2, backend=loky_backend())(joblib.delayed(_sleepy)({str(tmp_path)!r}) for _ in range(2))
     """)
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[3]
     with subprocess.Popen([sys.executable, "-c", code], cwd=root) as parent:
         deadline = time.monotonic() + 60
         while len(list(tmp_path.glob("*.pid"))) < 2:

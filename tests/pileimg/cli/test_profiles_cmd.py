@@ -14,7 +14,7 @@ from pileimg.errors import InputError
 from pileimg.io.frames import write_frames
 from pileimg.io.tables import read_profiles, read_table
 from pileimg.synthetic import HeapScene, render_sequence
-from tests.cli.layout import assert_plain_csvs_with_sidecars
+from tests.pileimg.cli.layout import assert_plain_csvs_with_sidecars
 
 SCENE = """[scene]
 px_per_cm = 40.0
@@ -141,7 +141,7 @@ def test_parse_frames():
 
 
 def test_sample_data_analyze(tmp_path):
-    sample = Path(__file__).resolve().parents[2] / "data_samples"
+    sample = Path(__file__).resolve().parents[3] / "data_samples"
     assert (sample / "heap.avi").is_file(), "data_samples/ is part of the repository"
     out = tmp_path / "lead"
     assert main(["analyze", str(sample / "heap.avi"), "--scene", str(sample / "scene.toml"), "--out", str(out),

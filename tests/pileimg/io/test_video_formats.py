@@ -22,7 +22,7 @@ from pileimg.runs.analyze import run_analyze
 from pileimg.runs.profiles import run_profiles
 from pileimg.scene import scene_from_mapping
 from pileimg.synthetic import HeapScene
-from tests.pileimg.video_renders import FORMATS, VideoCase, encode
+from tests.pileimg.io.video_renders import FORMATS, VideoCase, encode
 
 pytest.importorskip("imageio_ffmpeg")
 
