@@ -589,6 +589,300 @@ def _first_crossing(band: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.nda
     return _iclip(i1, 1, band.shape[1] - 1), found
 
 
+def _band(
+    img: np.ndarray, y0: np.ndarray, has: np.ndarray, *, method: str, half_window: int,
+    smooth_columns: int, smooth_passes: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The smoothed band around a first guess, column-major, and the raw rows it came from.
+
+    Parameters
+    ----------
+    img : ndarray, shape (H, W)
+        Heap-bright grey image.
+    y0 : ndarray, shape (W,)
+        First guess of the surface row per column (px).
+    has : ndarray of bool, shape (W,)
+        Columns to measure.
+    method, half_window, smooth_columns, smooth_passes
+        As in :func:`refine_surface`.
+
+    Returns
+    -------
+    top : ndarray of int, shape (W,)
+        Image row of the band's first row per column (px).
+    inside : ndarray of bool, shape (W,)
+        Columns in ``has`` whose band lies in the image.
+    bt : ndarray of float32, shape (W, n_b)
+        The smoothed band: ``bt[c, i]`` is row ``top[c] + i`` of column c.
+    centre : ndarray, shape (W, n_b + 2 * smooth_passes)
+        The raw rows of each column, from ``top - smooth_passes``.
+    """
+    h = img.shape[0]
+    hw = int(half_window)
+    top = np.rint(np.where(np.isfinite(y0), y0, 0.0)).astype(np.int64) - hw
+    # ``mass`` lets the band run past the image's bottom (a plate only a few rows tall, as in a
+    # field; else its wide band loses the thin foot): rows there repeat the bottom row and are never
+    # read. The other methods keep whole bands: their foot columns next to the plate are biased
+    reach = hw if method == "mass" else 2 * hw
+    inside = has & (top >= 0) & (top + reach < h)
+    top = _iclip(top, 0, h - reach - 1)
+    # smooth a band `smooth_passes` rows taller on each side, so every kept row is filtered
+    # alike wherever the band starts (shift equivariance)
+    sp = int(max(0, smooth_passes))
+    avg, centre = _gather(img, top - sp, 2 * hw + 1 + 2 * sp, smooth_columns)
+    # column-major (float32): a column's samples are contiguous, so per-column windows are cheap views
+    return top, inside, _smooth3(avg, sp), centre
+
+
+def _local_levels(
+    btf: np.ndarray, windows: np.ndarray | None, i_s: np.ndarray, cb_s: np.ndarray, last_s: np.ndarray,
+    *, k: int, n_b: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Local levels around a crossing and the crossing of their mid level, for some columns.
+
+    Parameters
+    ----------
+    btf : ndarray of float32, shape (W * n_b,)
+        The band, flat (column c's row i at ``c * n_b + i``).
+    windows : ndarray, shape (W * n_b - 2 k - 1, 2 k + 2), or None
+        Strided view of every run of ``2 k + 2`` samples of ``btf``; None if a band is shorter.
+    i_s : ndarray of int, shape (n,)
+        Current crossing (band row) of the columns.
+    cb_s : ndarray of int, shape (n,)
+        Flat index of the columns' first band rows.
+    last_s : ndarray of int, shape (n,)
+        Last band row lying wholly above the plate, per column.
+    k : int
+        Distance (px) from the crossing at which the levels are read.
+    n_b : int
+        Rows of the band.
+
+    Returns
+    -------
+    a, b, t : ndarray, shape (n,)
+        Local heap and background levels and their mean (grey levels).
+    found : ndarray of bool, shape (n,)
+        Whether the window around the crossing has a crossing of ``t``.
+    i1 : ndarray of int, shape (n,)
+        The new crossing (band row).
+    """
+    nw = 2 * k + 2
+    d = i_s - (1 + k)
+    ib = cb_s + _iclip(d, 1, n_b - 1)
+    ia = _iclip(np.minimum(i_s + k, last_s - 1), 0, n_b - 2)  # near the plate: as low as possible
+    b_s = 0.5 * (btf[ib] + btf[ib - 1])
+    a_s = 0.5 * (btf[cb_s + ia] + btf[cb_s + _iclip(np.minimum(ia + 1, last_s), 0, n_b - 1)])
+    t_s = 0.5 * (a_s + b_s)
+    lo = _iclip(d, 0, n_b - nw)
+    if windows is not None:
+        pw = windows[cb_s + lo]
+    else:  # a band shorter than the window: rows wrap around, as negative indices always did
+        pw = btf[cb_s[:, None] + (lo[:, None] + np.arange(nw)[None, :]) % n_b]
+    j1, f2_s = _first_crossing(pw, t_s)
+    return a_s, b_s, t_s, f2_s, lo + j1
+
+
+def _crossing(
+    bt: np.ndarray, last: np.ndarray, *, k: int, m: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Crossing of the local mid level per column, iterated to a fixed point.
+
+    Parameters
+    ----------
+    bt : ndarray of float32, shape (W, n_b)
+        The band, column-major.
+    last : ndarray of int, shape (W,)
+        Last band row lying wholly above the plate (and, for ``mass``, inside the image).
+    k : int
+        Distance (px) from the crossing at which the local levels are read.
+    m : int
+        Rows of the band's top (background) and bottom (heap) ends giving the first levels.
+
+    Returns
+    -------
+    i1 : ndarray of int, shape (W,)
+        First band row at or above the local mid level.
+    found : ndarray of bool, shape (W,)
+        Whether the crossing and its levels are measurable.
+    a, b, t : ndarray, shape (W,)
+        Local heap and background levels and their mean (grey levels).
+    """
+    w, n_b = bt.shape
+    btf = bt.reshape(-1)
+    cb = np.arange(w) * n_b  # flat index of each column's first band row
+    b0 = _median_rows(bt[:, :m].T)
+    # first heap level: the band's lowest rows above the plate
+    low_rows = _iclip(last[None, :] - np.arange(m)[:, None], 0, n_b - 1)
+    a0 = _median_rows(btf[cb[None, :] + low_rows])
+    i1, found = _first_crossing(bt, 0.5 * (a0 + b0))
+    # local levels around the crossing, then the crossing again, iterated to a fixed point so
+    # the result does not depend on where the band starts. A column's update depends on its
+    # own crossing only, so once it repeats it stays: later passes visit the moving columns only
+    nw = 2 * k + 2
+    windows = (np.lib.stride_tricks.as_strided(btf, shape=(btf.size - nw + 1, nw),
+                                               strides=(btf.itemsize, btf.itemsize), writeable=False)
+               if n_b >= nw else None)
+    a, b, t, f2, new = _local_levels(btf, windows, i1, cb, last, k=k, n_b=n_b)
+    sel = np.flatnonzero(new != i1)
+    i1 = new
+    for _ in range(3):  # four evaluations at most, as ever
+        if sel.size == 0:
+            break
+        a[sel], b[sel], t[sel], f2[sel], new = _local_levels(btf, windows, i1[sel], cb[sel], last[sel],
+                                                             k=k, n_b=n_b)
+        moved = new != i1[sel]
+        i1[sel] = new
+        sel = sel[moved]
+    # flag, don't guess: the heap level must be measurable k px below the edge, above the plate
+    found &= f2 & (i1 - 1 - k >= 1) & (i1 + k + 1 < n_b) & (last >= i1 + 2)
+    return i1, found, a, b, t
+
+
+def _edge_window(i1: np.ndarray, n_b: int, *, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``2 k + 2`` band rows around each column's crossing, kept inside the band.
+
+    Parameters
+    ----------
+    i1 : ndarray of int, shape (W,)
+        Crossing (band row).
+    n_b : int
+        Rows of the band.
+    k : int
+        Level distance (rows).
+
+    Returns
+    -------
+    lo : ndarray of int, shape (W,)
+        First row of the window.
+    win : ndarray of int, shape (2 k + 2, W)
+        Band rows of the window.
+    """
+    lo = np.clip(i1 - 1 - k, 0, n_b - 2 * k - 2)
+    return lo, lo[None, :] + np.arange(2 * k + 2)[:, None]
+
+
+def _edge_area(
+    band: np.ndarray, i1: np.ndarray, top: np.ndarray, b: np.ndarray, contrast: np.ndarray, last: np.ndarray,
+    *, k: int,
+) -> np.ndarray:
+    """``area`` edge: the area-equivalent step edge of the window around the crossing.
+
+    Exact for any symmetric or asymmetric blur and for sloped edges (the definition of the surface).
+
+    Parameters
+    ----------
+    band : ndarray, shape (n_b, W)
+        The band, row-major.
+    i1 : ndarray of int, shape (W,)
+        Crossing (band row).
+    top : ndarray of int, shape (W,)
+        Image row of the band's first row (px).
+    b, contrast : ndarray, shape (W,)
+        Local background level and heap minus background level (grey levels).
+    last : ndarray of int, shape (W,)
+        Last band row above the plate; rows below count as heap.
+    k : int
+        Half height of the window is ``k + 1`` rows.
+
+    Returns
+    -------
+    ndarray, shape (W,)
+        Surface row (px).
+    """
+    n_b, w = band.shape
+    lo, win = _edge_window(i1, n_b, k=k)
+    cov = np.clip((band[win, np.arange(w)] - b) / np.where(contrast > 0, contrast, 1.0), 0.0, 1.0)
+    cov[win > last[None, :]] = 1.0
+    y: np.ndarray = top + lo - 0.5 + np.sum(1.0 - cov, axis=0)
+    return y
+
+
+def _edge_parabola(band: np.ndarray, i1: np.ndarray, top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``parabola`` edge: vertex of a parabola through the largest gradient near the crossing and its neighbours.
+
+    Parameters
+    ----------
+    band : ndarray, shape (n_b, W)
+        The band, row-major.
+    i1 : ndarray of int, shape (W,)
+        Crossing (band row).
+    top : ndarray of int, shape (W,)
+        Image row of the band's first row (px).
+
+    Returns
+    -------
+    y : ndarray, shape (W,)
+        Surface row (px).
+    ok : ndarray of bool, shape (W,)
+        Whether the peak is inside the window and the vertex within 1 px of it.
+    """
+    cols = np.arange(band.shape[1])
+    g = np.diff(band, axis=0)  # g[i] lies between rows i and i + 1
+    lo = np.clip(i1 - 3, 0, g.shape[0] - 5)
+    win = lo[None, :] + np.arange(5)[:, None]
+    gw = g[win, cols]
+    j = np.argmax(gw, axis=0)
+    jc = np.clip(j, 1, 3)
+    gm, g0, gp = gw[jc - 1, cols], gw[jc, cols], gw[jc + 1, cols]
+    den = gm - 2 * g0 + gp
+    d = np.where(den < 0, 0.5 * (gm - gp) / np.where(den < 0, den, -1.0), 0.0)
+    ok = (j >= 1) & (j <= 3) & (np.abs(d) <= 1.0)
+    return top + lo + jc + 0.5 + d, ok
+
+
+def _edge_mass(
+    bt: np.ndarray, i1: np.ndarray, top: np.ndarray, floor: np.ndarray | None, ok: np.ndarray,
+    last_img: np.ndarray, *, k: int, level_columns: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``mass`` edge (:func:`_mass_edge`), its window and level distance widened to the measured spread.
+
+    Parameters
+    ----------
+    bt : ndarray of float32, shape (W, n_b)
+        The band, column-major.
+    i1 : ndarray of int, shape (W,)
+        Crossing (band row).
+    top : ndarray of int, shape (W,)
+        Image row of the band's first row (px).
+    floor : ndarray, shape (W,), optional
+        Row of the plate surface (px).
+    ok : ndarray of bool, shape (W,)
+        Columns valid so far.
+    last_img : ndarray of int, shape (W,)
+        Last band row whose smoothing saw image rows only.
+    k : int
+        Least half window and level distance (rows).
+    level_columns : int
+        Half width (columns) of the along-surface level averages.
+
+    Returns
+    -------
+    y : ndarray, shape (W,)
+        Surface row (px).
+    ok : ndarray of bool, shape (W,)
+        Columns the edge was measured in.
+    """
+    n_b = bt.shape[1]
+    yb_band = (np.asarray(floor, dtype=np.float64) - top) if floor is not None else np.full(bt.shape[0], np.inf)
+    # symmetric truncation of a blurred step cancels: a window of +-2 spreads of the edge
+    # (measured) holds it, the levels are read 3 spreads away
+    kw_m, kl_m = k, k
+    for _ in range(4):
+        y_m, m_ok, spread = _mass_edge(bt, i1, yb_band, kw_m, kl_m, ok, level_columns=level_columns,
+                                       last_row=last_img)
+        if not math.isfinite(spread):
+            break
+        i_med = int(np.median(i1[ok])) if ok.any() else n_b // 2
+        cap = min(_MASS_K_MAX, (i_med - 2) // 2, (n_b - 2 - _MASS_LEVEL_ROWS - i_med) // 2)
+        kw_new = min(max(k, math.ceil(2.0 * spread)), cap)
+        kl_new = min(max(k, math.ceil(3.0 * spread)), cap)
+        if kw_new <= kw_m and kl_new <= kl_m:
+            break
+        kw_m, kl_m = max(kw_m, kw_new), max(kl_m, kl_new)
+        log.debug("mass: spread %.3f rows: window +-%d, levels at %d rows", spread, kw_m, kl_m)
+    return top + y_m, m_ok
+
+
 def refine_surface(
     image: np.ndarray,
     y0: np.ndarray,
@@ -668,25 +962,10 @@ def refine_surface(
     k = int(max(1, level_offset))
     if h < 2 * hw + 3:
         raise InputError(f"image of {h} rows is too short for a refinement band of +-{hw} px")
-    cols = np.arange(w)
-    top = np.rint(np.where(np.isfinite(y0), y0, 0.0)).astype(np.int64) - hw
-    # ``mass`` lets the band run past the image's bottom (a plate only a few rows tall, as in a
-    # field; else its wide band loses the thin foot): rows there repeat the bottom row and are never
-    # read. The other methods keep whole bands: their foot columns next to the plate are biased
-    reach = hw if method == "mass" else 2 * hw
-    inside = has & (top >= 0) & (top + reach < h)
-    top = _iclip(top, 0, h - reach - 1)
-    # smooth a band `smooth_passes` rows taller on each side, so every kept row is filtered
-    # alike wherever the band starts (shift equivariance)
     sp = int(max(0, smooth_passes))
-    avg, centre = _gather(img, top - sp, 2 * hw + 1 + 2 * sp, smooth_columns)
-    # the band, column-major: bt[c, i] is row top[c] + i of column c (float32); a column's
-    # samples are contiguous, so per-column windows are cheap views
-    bt = _smooth3(avg, sp)
+    top, inside, bt, centre = _band(img, y0, has, method=method, half_window=hw,
+                                    smooth_columns=smooth_columns, smooth_passes=sp)
     n_b = bt.shape[1]
-    btf = bt.reshape(-1)
-    cb = cols * n_b  # flat index of each column's first band row
-    m = max(2, hw // 4)
     # noise of the raw image, from the band's unsmoothed top rows (background); row-major, so
     # that the std sums in the same order as ever
     raw_top = np.ascontiguousarray(centre[:, sp : sp + max(4, hw // 2)].T, dtype=np.float32)
@@ -702,55 +981,12 @@ def refine_surface(
     last_img = (h - 1 - sp) - top
     if method == "mass":
         last = np.minimum(last, last_img)
-    b0 = _median_rows(bt[:, :m].T)
-    # first heap level: the band's lowest rows above the plate
-    low_rows = _iclip(last[None, :] - np.arange(m)[:, None], 0, n_b - 1)
-    a0 = _median_rows(btf[cb[None, :] + low_rows])
-    i1, found = _first_crossing(bt, 0.5 * (a0 + b0))
-    # local levels around the crossing, then the crossing again, iterated to a fixed point so
-    # the result does not depend on where the band starts. A column's update depends on its
-    # own crossing only, so once it repeats it stays: later passes visit the moving columns only
-    nw = 2 * k + 2
-    if n_b >= nw:
-        windows = np.lib.stride_tricks.as_strided(btf, shape=(btf.size - nw + 1, nw),
-                                                  strides=(btf.itemsize, btf.itemsize), writeable=False)
-    else:  # a band shorter than the window: rows wrap around, as negative indices always did
-        windows = None
-    last_m1 = last - 1
-    ar_nw = np.arange(nw)
-
-    def levels(i_s: np.ndarray, cb_s: np.ndarray, last_s: np.ndarray, last_m1_s: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Local background b, heap a, mid level t, crossing found and new crossing of some columns."""
-        d = i_s - (1 + k)
-        ib = cb_s + _iclip(d, 1, n_b - 1)
-        ia = _iclip(np.minimum(i_s + k, last_m1_s), 0, n_b - 2)  # near the plate: as low as possible
-        b_s = 0.5 * (btf[ib] + btf[ib - 1])
-        a_s = 0.5 * (btf[cb_s + ia] + btf[cb_s + _iclip(np.minimum(ia + 1, last_s), 0, n_b - 1)])
-        t_s = 0.5 * (a_s + b_s)
-        lo = _iclip(d, 0, n_b - nw)
-        if windows is not None:
-            pw = windows[cb_s + lo]
-        else:
-            pw = btf[cb_s[:, None] + (lo[:, None] + ar_nw[None, :]) % n_b]
-        j1, f2_s = _first_crossing(pw, t_s)
-        return a_s, b_s, t_s, f2_s, lo + j1
-
-    a, b, t, f2, new = levels(i1, cb, last, last_m1)
-    sel = np.flatnonzero(new != i1)
-    i1 = new
-    for _ in range(3):  # four evaluations at most, as ever
-        if sel.size == 0:
-            break
-        a[sel], b[sel], t[sel], f2[sel], new = levels(i1[sel], cb[sel], last[sel], last_m1[sel])
-        moved = new != i1[sel]
-        i1[sel] = new
-        sel = sel[moved]
-    # flag, don't guess: the heap level must be measurable k px below the edge, above the plate
-    found &= f2 & (i1 - 1 - k >= 1) & (i1 + k + 1 < n_b) & (last >= i1 + 2)
+    i1, found, a, b, t = _crossing(bt, last, k=k, m=max(2, hw // 4))
     contrast = a - b
     sd_ref = max(noise, 0.5) if math.isfinite(noise) else 0.5
     ok = inside & found & (contrast > min_contrast * sd_ref / math.sqrt(max(1, smooth_columns)))
+    btf = bt.reshape(-1)
+    cb = np.arange(w) * n_b
     p1 = btf[cb + i1]
     p0 = btf[cb + (i1 - 1)]
     denom = p1 - p0
@@ -762,49 +998,16 @@ def refine_surface(
     elif method == "linear":
         y = y_lin
     elif method == "area":
-        # area-equivalent step edge of the window: exact for any symmetric or
-        # asymmetric blur and for sloped edges (the definition of the surface)
-        lo = np.clip(i1 - 1 - k, 0, n_b - 2 * k - 2)
-        win = lo[None, :] + np.arange(2 * k + 2)[:, None]
-        cov = np.clip((band[win, cols] - b) / np.where(contrast > 0, contrast, 1.0), 0.0, 1.0)
-        cov[win > last[None, :]] = 1.0
-        y = top + lo - 0.5 + np.sum(1.0 - cov, axis=0)
+        y = _edge_area(band, i1, top, b, contrast, last, k=k)
     elif method == "parabola":
-        g = np.diff(band, axis=0)  # g[i] lies between rows i and i + 1
-        lo = np.clip(i1 - 3, 0, g.shape[0] - 5)
-        win = lo[None, :] + np.arange(5)[:, None]
-        gw = g[win, cols]
-        j = np.argmax(gw, axis=0)
-        jc = np.clip(j, 1, 3)
-        gm, g0, gp = gw[jc - 1, cols], gw[jc, cols], gw[jc + 1, cols]
-        den = gm - 2 * g0 + gp
-        d = np.where(den < 0, 0.5 * (gm - gp) / np.where(den < 0, den, -1.0), 0.0)
-        ok &= (j >= 1) & (j <= 3) & (np.abs(d) <= 1.0)
-        y = top + lo + jc + 0.5 + d
+        y, p_ok = _edge_parabola(band, i1, top)
+        ok &= p_ok
     elif method == "mass":
-        yb_band = (np.asarray(floor, dtype=np.float64) - top) if floor is not None else np.full(w, np.inf)
-        # symmetric truncation of a blurred step cancels: a window of +-2 spreads of the edge
-        # (measured) holds it, the levels are read 3 spreads away
-        kw_m, kl_m = k, k
-        for _ in range(4):
-            y_m, m_ok, spread = _mass_edge(bt, i1, yb_band, kw_m, kl_m, ok, level_columns=level_columns,
-                                           last_row=last_img)
-            if not math.isfinite(spread):
-                break
-            i_med = int(np.median(i1[ok])) if ok.any() else n_b // 2
-            cap = min(_MASS_K_MAX, (i_med - 2) // 2, (n_b - 2 - _MASS_LEVEL_ROWS - i_med) // 2)
-            kw_new = min(max(k, math.ceil(2.0 * spread)), cap)
-            kl_new = min(max(k, math.ceil(3.0 * spread)), cap)
-            if kw_new <= kw_m and kl_new <= kl_m:
-                break
-            kw_m, kl_m = max(kw_m, kw_new), max(kl_m, kl_new)
-            log.debug("mass: spread %.3f rows: window +-%d, levels at %d rows", spread, kw_m, kl_m)
+        y, m_ok = _edge_mass(bt, i1, top, floor, ok, last_img, k=k, level_columns=level_columns)
         ok &= m_ok
-        y = top + y_m
     else:  # erf
-        lo = np.clip(i1 - 1 - k, 0, n_b - 2 * k - 2)
-        win = lo[None, :] + np.arange(2 * k + 2)[:, None]
-        data = np.where(win > last[None, :], a[None, :], band[win, cols])
+        lo, win = _edge_window(i1, n_b, k=k)
+        data = np.where(win > last[None, :], a[None, :], band[win, np.arange(w)])
         y, fit_ok = _erf_fit(data, (top + lo).astype(np.float64), y_lin, a, b,
                              iterations=erf_iterations)
         ok &= fit_ok
