@@ -357,6 +357,273 @@ def detect_base(
     return base
 
 
+def _plate_candidates(img: np.ndarray, *, block_px: int) -> np.ndarray:
+    """Candidate plate-edge points: the strongest row steps of each block of columns.
+
+    Vertical differences ``|I[r+1] - I[r]|`` summed over blocks of ``block_px`` columns, less their
+    running median over rows (so grain texture, spread over many rows, drops out); up to four peaks
+    per block, those above a quarter of its highest.
+
+    Parameters
+    ----------
+    img : ndarray of float32, shape (H, W)
+        Grey image region.
+    block_px : int
+        Columns per block.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        Per candidate: block centre column (px), edge row (px, between two pixel rows), prominence
+        (grey levels summed over the block).
+
+    Raises
+    ------
+    InputError
+        Fewer than three candidates.
+    """
+    H, W = img.shape
+    d = np.abs(np.diff(img, axis=0))  # (H-1, W): edge between rows r and r+1 at r + 0.5
+    nb = W // block_px
+    blocks = d[:, : nb * block_px].reshape(H - 1, nb, block_px).sum(axis=2)
+    prom = blocks - ndimage.median_filter(blocks, size=(15, 1), mode="nearest")
+    pts = []
+    for b in range(nb):
+        col = prom[:, b]
+        peaks = np.argsort(col)[::-1][:4]
+        top = col[peaks[0]]
+        for p in peaks:
+            if col[p] > 0.25 * top and col[p] > 0:
+                pts.append(((b + 0.5) * block_px - 0.5, p + 0.5, col[p]))
+    if len(pts) < 3:
+        raise InputError("cannot detect the base: no horizontal edge in the image (give base_y_px in the scene)")
+    return np.array(pts, dtype=float)
+
+
+def _plate_line(
+    P: np.ndarray, *, width: int, block_px: int, max_slope: float, rng: np.random.Generator,
+) -> tuple[float, float]:
+    """The plate's top edge through the candidates: the upper of the two best-supported flat lines.
+
+    RANSAC (:func:`skimage.measure.ransac`) finds the nearly horizontal line through the candidates
+    of the most blocks, then a second one through the rest; of two lines of similar support (60 %)
+    the upper one is the plate's top (the lower may be its bottom edge).
+
+    Parameters
+    ----------
+    P : ndarray, shape (n, 3)
+        Candidates from :func:`_plate_candidates`.
+    width : int
+        Columns of the region (px); lines are compared at its centre.
+    block_px : int
+        Columns per block.
+    max_slope : float
+        Steepest line accepted (rows per column).
+    rng : numpy.random.Generator
+        Random source of RANSAC.
+
+    Returns
+    -------
+    intercept : float
+        Row of the line at column 0 (px).
+    slope : float
+        Rows per column.
+
+    Raises
+    ------
+    InputError
+        No flat line through candidates of three blocks.
+    """
+    def flat(model: LineModelND, *_: object) -> bool:
+        dd = model.direction
+        return abs(dd[0]) > 0 and abs(dd[1] / dd[0]) <= max_slope
+
+    thr = 1.5 + 0.5 * block_px * max_slope  # the edge moves within a block by up to block * slope
+    lines: list[tuple[float, float, int]] = []  # (row at x = 0, slope, blocks supporting)
+    remaining = np.ones(len(P), dtype=bool)
+    for _ in range(2):
+        sub = P[remaining]
+        if sub.shape[0] < 3:
+            break
+        with warnings.catch_warnings():  # "model is not valid" when no flat line exists: handled below
+            warnings.simplefilter("ignore", UserWarning)
+            model, inl = ransac(sub[:, :2], LineModelND, min_samples=2, residual_threshold=thr, max_trials=300,
+                                is_model_valid=flat, rng=rng)
+        if model is None or inl is None:
+            break
+        support = len(np.unique(sub[inl, 0]))
+        if support < 3:
+            break
+        fit = np.polyfit(sub[inl, 0], sub[inl, 1], 1, w=sub[inl, 2])
+        lines.append((float(fit[1]), float(fit[0]), support))
+        idx = np.nonzero(remaining)[0]
+        remaining[idx[inl]] = False
+    if not lines:
+        raise InputError("cannot detect the base: no straight, nearly horizontal edge (give base_y_px in the scene)")
+    best = max(lines, key=lambda t: t[2])
+    chosen = min((ln for ln in lines if ln[2] >= 0.6 * best[2]), key=lambda t: t[0] + t[1] * width / 2)
+    return chosen[0], chosen[1]
+
+
+def _near_heap(heap_columns: np.ndarray | None, width: int, *, need: int, margin_px: int) -> np.ndarray:
+    """Columns under or near the heap, widened as far as enough bare plate remains.
+
+    Parameters
+    ----------
+    heap_columns : ndarray of bool, shape (W,), optional
+        Columns where the heap stands on the plate (in the region's columns).
+    width : int
+        Columns of the region (W).
+    need : int
+        Bare columns wanted: the margin ``3 * margin_px`` is used if it leaves ``2 * need``.
+    margin_px : int
+        Columns kept clear around the heap.
+
+    Returns
+    -------
+    ndarray of bool, shape (W,)
+        Near the heap (all False without ``heap_columns``).
+    """
+    near = np.zeros(width, dtype=bool)
+    if heap_columns is not None:
+        hc = np.asarray(heap_columns, dtype=bool)
+        if hc.any():
+            # the tail thins out over a few l_e beyond the last column it visibly covers: keep wider
+            # clear of it where enough bare plate remains
+            for m in (max(margin_px, 3 * margin_px), margin_px):
+                near = ndimage.binary_dilation(hc, iterations=max(1, m))
+                if (~near).sum() >= 2 * need:
+                    break
+    return near
+
+
+def _edge_width(img: np.ndarray, r_edge: np.ndarray, wcols: np.ndarray) -> float:
+    """Blur of the plate's edge (px, a Gaussian's sigma) from the 10-90 % rise of its median step profile.
+
+    Parameters
+    ----------
+    img : ndarray of float32, shape (H, W)
+        Grey image region.
+    r_edge : ndarray of int, shape (W,)
+        Row per column whose top boundary is nearest the edge line.
+    wcols : ndarray of int, shape (n,)
+        Columns to take the median over (bare plate: no grain texture above the edge).
+
+    Returns
+    -------
+    float
+        Edge width (px); 1 where the profile shows no step.
+    """
+    H = img.shape[0]
+    ks = np.arange(-12, 12)
+    steps = np.diff(img, axis=0)[np.clip(r_edge[wcols][None, :] - 1 + ks[:, None], 0, H - 2), wcols[None, :]]
+    prof = np.abs(np.median(steps, axis=1))
+    prof = np.maximum(prof - np.median(prof), 0.0)
+    if prof.sum() > 0:
+        # 10-90 % rise of the step (2.563 sigma for a Gaussian blur): robust to noise in the tails
+        cum = np.cumsum(prof) / prof.sum()
+        return float(np.interp(0.9, cum, ks) - np.interp(0.1, cum, ks)) / 2.563
+    return 1.0
+
+
+def _plate_edge_rows(
+    img: np.ndarray, yl: np.ndarray, wcols: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel row of the plate's edge in every column, by the area method, near a line.
+
+    The row where a step between the levels above and below holds the same amount of grey as
+    the transition rows (exact for any blur the window holds: it spans 2.5 edge widths, at least
+    4 rows above and 5 below).
+
+    Parameters
+    ----------
+    img : ndarray of float32, shape (H, W)
+        Grey image region.
+    yl : ndarray, shape (W,)
+        The edge line's row per column (px).
+    wcols : ndarray of int, shape (n,)
+        Columns that measure the edge's width.
+
+    Returns
+    -------
+    y_col : ndarray, shape (W,)
+        Edge row per column (px).
+    delta : ndarray, shape (W,)
+        Level above minus level below the edge (grey levels).
+    """
+    H, W = img.shape
+    cols = np.arange(W)
+    r_edge = np.floor(yl + 0.5).astype(int)  # the edge's boundary r_edge - 0.5 .. + 0.5
+    # the transition window must hold the whole blurred edge, or its area is cut: its width from
+    # the median step profile across the columns (1 px blur: 4 rows above, 5 below)
+    width = _edge_width(img, r_edge, wcols)
+    up = int(min(12, max(4, math.ceil(2.5 * width))))
+    log.debug("plate edge width %.2f px: window %d rows above, below", width, up)
+    below = max(1, min(up + 1, int(H - 1 - np.max(yl))))  # rows of plate below the transition (thin plates)
+    r_top = np.clip(r_edge - up, 0, H - 1)
+    r_bot = np.clip(r_edge + below, 0, H - 1)
+    # levels as means, not medians: grain shading is skewed (bright caps, dark gaps), and the area
+    # method needs the level the transition rows would have without the edge
+    L_above = np.mean(np.stack([img[np.clip(r_top - k, 0, H - 1), cols] for k in (1, 2, 3)]), axis=0)
+    L_below = img[r_bot, cols] if below == 1 else np.mean(
+        np.stack([img[np.clip(r_bot - k, 0, H - 1), cols] for k in range(0, 2)]), axis=0)
+    delta = L_above - L_below
+    n_trans = r_bot - r_top  # rows summed (those above r_bot; r_bot itself is the below level)
+    frac = np.zeros(W)
+    for k in range(int(np.max(n_trans))):
+        rr = np.clip(r_top + k, 0, H - 1)
+        inside = k < n_trans
+        frac += np.where(inside, (img[rr, cols] - L_below) / np.where(delta == 0, 1.0, delta), 0.0)
+    return r_top - 0.5 + frac, delta  # area-equivalent step from the top of row r_top
+
+
+def _plate_columns(
+    y_col: np.ndarray, yl: np.ndarray, delta: np.ndarray, near: np.ndarray, *, noise: float, need: int,
+    heap_given: bool,
+) -> np.ndarray:
+    """Columns whose edge row goes into the plate's line: a clear edge of the plate's sign, bare if enough.
+
+    Parameters
+    ----------
+    y_col, yl, delta : ndarray, shape (W,)
+        Measured edge row (px), the RANSAC line's row (px), step across the edge (grey levels).
+    near : ndarray of bool, shape (W,)
+        Columns near the heap.
+    noise : float
+        Robust noise of the image (grey levels, std).
+    need : int
+        Fewest columns accepted.
+    heap_given : bool
+        Whether heap columns were given (a warning when the edge must be taken under the heap).
+
+    Returns
+    -------
+    ndarray of bool, shape (W,)
+        Columns to fit.
+
+    Raises
+    ------
+    InputError
+        The edge shows clearly in fewer than ``need`` columns.
+    """
+    strong = (np.abs(delta) > 4 * noise) & (np.abs(y_col - yl) < 2.5)
+    # the plate's contrast has one sign against the background and may have the other under the
+    # heap: take the sign of the bare plate where it is known
+    bare = strong & ~near
+    pool = bare if bare.sum() >= need else strong
+    sgn = float(np.sign(np.median(delta[pool]))) if pool.any() else 0.0
+    clear = strong & (np.sign(delta) == sgn)
+    if sgn == 0 or clear.sum() < need:
+        raise InputError(f"cannot detect the base: the edge shows in only {int(clear.sum())} columns "
+                         f"(need {need}; give base_y_px in the scene)")
+    sel = clear & ~near if (clear & ~near).sum() >= need else clear
+    if heap_given and (sel & near).any():
+        log.warning("the plate shows bare in only %d columns: its edge is also taken under the heap, where the "
+                    "grains' shading can shift it by a few tenths of a pixel (give base_y_px for accuracy)",
+                    int((clear & ~near).sum()))
+    return sel
+
+
 def detect_plate(
     image: np.ndarray,
     *,
@@ -430,114 +697,19 @@ def detect_plate(
     if H < 6 or W < 3 * block_px:
         raise InputError(f"cannot detect the base: image region {W}x{H} px too small (give base_y_px in the scene)")
     need = max(20, int(min_fraction * W))
-    d = np.abs(np.diff(img, axis=0))  # (H-1, W): edge between rows r and r+1 at r + 0.5
-    nb = W // block_px
-    blocks = d[:, : nb * block_px].reshape(H - 1, nb, block_px).sum(axis=2)
-    prom = blocks - ndimage.median_filter(blocks, size=(15, 1), mode="nearest")
-    pts = []
-    for b in range(nb):
-        col = prom[:, b]
-        peaks = np.argsort(col)[::-1][:4]
-        top = col[peaks[0]]
-        for p in peaks:
-            if col[p] > 0.25 * top and col[p] > 0:
-                pts.append(((b + 0.5) * block_px - 0.5, p + 0.5, col[p]))
-    if len(pts) < 3:
-        raise InputError("cannot detect the base: no horizontal edge in the image (give base_y_px in the scene)")
-    P = np.array(pts, dtype=float)
+    P = _plate_candidates(img, block_px=block_px)
     max_slope = math.tan(math.radians(max_tilt_deg))
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-
-    def flat(model: LineModelND, *_: object) -> bool:
-        dd = model.direction
-        return abs(dd[0]) > 0 and abs(dd[1] / dd[0]) <= max_slope
-
-    thr = 1.5 + 0.5 * block_px * max_slope  # the edge moves within a block by up to block * slope
-    lines: list[tuple[float, float, int]] = []  # (row at x = 0, slope, blocks supporting)
-    remaining = np.ones(len(P), dtype=bool)
-    for _ in range(2):
-        sub = P[remaining]
-        if sub.shape[0] < 3:
-            break
-        with warnings.catch_warnings():  # "model is not valid" when no flat line exists: handled below
-            warnings.simplefilter("ignore", UserWarning)
-            model, inl = ransac(sub[:, :2], LineModelND, min_samples=2, residual_threshold=thr, max_trials=300,
-                                is_model_valid=flat, rng=gen)
-        if model is None or inl is None:
-            break
-        support = len(np.unique(sub[inl, 0]))
-        if support < 3:
-            break
-        fit = np.polyfit(sub[inl, 0], sub[inl, 1], 1, w=sub[inl, 2])
-        lines.append((float(fit[1]), float(fit[0]), support))
-        idx = np.nonzero(remaining)[0]
-        remaining[idx[inl]] = False
-    if not lines:
-        raise InputError("cannot detect the base: no straight, nearly horizontal edge (give base_y_px in the scene)")
-    best = max(lines, key=lambda t: t[2])
-    chosen = min((ln for ln in lines if ln[2] >= 0.6 * best[2]), key=lambda t: t[0] + t[1] * W / 2)
-    icpt, slope = chosen[0], chosen[1]
-    near = np.zeros(W, dtype=bool)
-    if heap_columns is not None:
-        hc = np.asarray(heap_columns, dtype=bool)[x0:x1]
-        if hc.any():
-            # the tail thins out over a few l_e beyond the last column it visibly covers: keep wider
-            # clear of it where enough bare plate remains
-            for m in (max(margin_px, 3 * margin_px), margin_px):
-                near = ndimage.binary_dilation(hc, iterations=max(1, m))
-                if (~near).sum() >= 2 * need:
-                    break
+    icpt, slope = _plate_line(P, width=W, block_px=block_px, max_slope=max_slope, rng=gen)
+    near = _near_heap(None if heap_columns is None else np.asarray(heap_columns, dtype=bool)[x0:x1], W,
+                      need=need, margin_px=margin_px)
     # --- sub-pixel edge per column (area method) -------------------------------------------
     cols = np.arange(W)
     yl = icpt + slope * cols  # rows (centres): the edge lies between floor(yl) and ceil(yl)
-    r_edge = np.floor(yl + 0.5).astype(int)  # the edge's boundary r_edge - 0.5 .. + 0.5
-    # the transition window must hold the whole blurred edge, or its area is cut: its width from
-    # the median step profile across the columns (1 px blur: 4 rows above, 5 below)
-    ks = np.arange(-12, 12)
     wcols = cols[~near] if (~near).sum() >= need else cols  # bare plate: no grain texture above the edge
-    steps = np.diff(img, axis=0)[np.clip(r_edge[wcols][None, :] - 1 + ks[:, None], 0, H - 2), wcols[None, :]]
-    prof = np.abs(np.median(steps, axis=1))
-    prof = np.maximum(prof - np.median(prof), 0.0)
-    if prof.sum() > 0:
-        # 10-90 % rise of the step (2.563 sigma for a Gaussian blur): robust to noise in the tails
-        cum = np.cumsum(prof) / prof.sum()
-        width = float(np.interp(0.9, cum, ks) - np.interp(0.1, cum, ks)) / 2.563
-    else:
-        width = 1.0
-    up = int(min(12, max(4, math.ceil(2.5 * width))))
-    log.debug("plate edge width %.2f px: window %d rows above, below", width, up)
-    below = max(1, min(up + 1, int(H - 1 - np.max(yl))))  # rows of plate below the transition (thin plates)
-    r_top = np.clip(r_edge - up, 0, H - 1)
-    r_bot = np.clip(r_edge + below, 0, H - 1)
-    # levels as means, not medians: grain shading is skewed (bright caps, dark gaps), and the area
-    # method needs the level the transition rows would have without the edge
-    L_above = np.mean(np.stack([img[np.clip(r_top - k, 0, H - 1), cols] for k in (1, 2, 3)]), axis=0)
-    L_below = img[r_bot, cols] if below == 1 else np.mean(
-        np.stack([img[np.clip(r_bot - k, 0, H - 1), cols] for k in range(0, 2)]), axis=0)
-    delta = L_above - L_below
+    y_col, delta = _plate_edge_rows(img, yl, wcols)
     noise = 1.4826 * float(np.median(np.abs(np.diff(img[: max(8, H // 4)], axis=1)))) / math.sqrt(2) + 1e-3
-    n_trans = r_bot - r_top  # rows summed (those above r_bot; r_bot itself is the below level)
-    frac = np.zeros(W)
-    for k in range(int(np.max(n_trans))):
-        rr = np.clip(r_top + k, 0, H - 1)
-        inside = k < n_trans
-        frac += np.where(inside, (img[rr, cols] - L_below) / np.where(delta == 0, 1.0, delta), 0.0)
-    y_col = r_top - 0.5 + frac  # area-equivalent step from the top of row r_top
-    strong = (np.abs(delta) > 4 * noise) & (np.abs(y_col - yl) < 2.5)
-    # the plate's contrast has one sign against the background and may have the other under the
-    # heap: take the sign of the bare plate where it is known
-    bare = strong & ~near
-    pool = bare if bare.sum() >= need else strong
-    sgn = float(np.sign(np.median(delta[pool]))) if pool.any() else 0.0
-    clear = strong & (np.sign(delta) == sgn)
-    if sgn == 0 or clear.sum() < need:
-        raise InputError(f"cannot detect the base: the edge shows in only {int(clear.sum())} columns "
-                         f"(need {need}; give base_y_px in the scene)")
-    sel = clear & ~near if (clear & ~near).sum() >= need else clear
-    if heap_columns is not None and (sel & near).any():
-        log.warning("the plate shows bare in only %d columns: its edge is also taken under the heap, where the "
-                    "grains' shading can shift it by a few tenths of a pixel (give base_y_px for accuracy)",
-                    int((clear & ~near).sum()))
+    sel = _plate_columns(y_col, yl, delta, near, noise=noise, need=need, heap_given=heap_columns is not None)
     ac = None if at_column is None else float(at_column) - x0
     base = fit_base_line(cols[sel].astype(float), y_col[sel], decorrelate=4, at_column=ac)
     if abs(base.slope) > max_slope:
