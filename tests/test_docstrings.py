@@ -28,6 +28,7 @@ CHECKED_MODULES: tuple[str, ...] = (
     "pileimg.fit.result",
     "pileimg.fit.derived",
     "pileimg.fit.bootstrap",
+    "pileimg.fit.coef",
     "pileimg.surface",
     "pileimg.geometry",
     "pileimg.align",

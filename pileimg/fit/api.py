@@ -6,7 +6,7 @@ import logging
 import math
 import time
 import warnings
-from typing import Any, Protocol, TypedDict, cast, overload
+from typing import Any, cast, overload
 
 import numpy as np
 import pandas as pd
@@ -14,7 +14,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from pileimg.errors import InputError
 from pileimg.fit.derived import derive_params
-from pileimg.fit.linear import CoefFit, linear_fit
+from pileimg.fit.bootstrap import bootstrap_params
+from pileimg.fit.coef import CoefOpts, fit_coef
+from pileimg.fit.linear import CoefFit
 from pileimg.fit.result import FitResult, FitWarning, UncertaintyWarning
 from pileimg.models import turning_points_coef
 from pileimg.profiles import ProfileTable, profile_groups, profile_labels, time_label
@@ -27,33 +29,6 @@ log = logging.getLogger(__name__)
 METHODS: tuple[str, ...] = ("linear", "odr", "nls")
 #: Tail models: dry (equation 3) and wet (equation 6).
 MODELS: tuple[str, ...] = ("dry", "wet")
-
-
-class _FitInput(Protocol):
-    """What :func:`_fit_coef` reads: :class:`_Data`, or a bootstrap resample of it."""
-
-    @property
-    def h(self) -> NDArray[np.float64]: ...
-    @property
-    def x(self) -> NDArray[np.float64]: ...
-    @property
-    def gidx(self) -> NDArray[np.intp]: ...
-    @property
-    def G(self) -> int: ...
-    @property
-    def w(self) -> NDArray[np.float64]: ...
-    @property
-    def sigma(self) -> NDArray[np.float64] | None: ...
-    @property
-    def sigma_h(self) -> NDArray[np.float64] | None: ...
-
-
-class _CoefOpts(TypedDict):
-    """Keyword options shared by :func:`_fit_coef` and the bootstrap."""
-
-    wet: bool
-    B_fixed: float | None
-    absolute_sigma: bool
 
 
 class _Data:
@@ -210,6 +185,115 @@ def _loglike(fit: CoefFit, data: _Data, absolute: bool) -> tuple[float, int]:
     return -0.5 * n * (math.log(2.0 * math.pi * rss / n) + 1.0) + 0.5 * sum_log_w, k + 1
 
 
+def _check_options(
+    *, model: str, method: str, gamma: float | None, eta: float | None, grain_size: float, fit_h0: bool,
+    bootstrap: int,
+) -> float | None:
+    """Validate the options of :func:`fit_tail` that do not depend on the data.
+
+    Parameters
+    ----------
+    model, method, gamma, eta, grain_size, fit_h0, bootstrap
+        As in :func:`fit_tail`.
+
+    Returns
+    -------
+    float or None
+        ``B = -1/gamma`` for a fixed ``gamma``, else ``None``.
+
+    Raises
+    ------
+    InputError
+        An unknown model or method, a non-positive ``gamma``, ``eta`` or ``grain_size``,
+        ``eta`` with the dry model, ``fit_h0`` with a nonlinear method, a negative ``bootstrap``.
+    """
+    if model not in MODELS:
+        raise InputError(f"model must be 'dry' or 'wet', got {model!r}")
+    if method not in METHODS:
+        raise InputError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+    B_fixed = None
+    if gamma is not None:
+        if not (math.isfinite(gamma) and gamma > 0.0):
+            raise InputError(f"gamma must be finite and > 0, got {gamma!r}")
+        B_fixed = -1.0 / float(gamma)
+    if eta is not None and not (math.isfinite(eta) and eta > 0.0):
+        raise InputError(f"eta must be finite and > 0, got {eta!r}")
+    if eta is not None and model != "wet":
+        raise InputError("eta (for c_prime) needs the wet model")
+    if not (math.isfinite(grain_size) and grain_size > 0.0):
+        raise InputError(f"grain_size must be finite and > 0, got {grain_size!r}")
+    if fit_h0 and method != "linear":
+        raise InputError("fit_h0 is available with method='linear' only")
+    if int(bootstrap) < 0:
+        raise InputError(f"bootstrap must be >= 0, got {bootstrap}")
+    return B_fixed
+
+
+def _s_top(data: _Data, h0: float) -> NDArray[np.float64]:
+    """Highest ``s = h - h0`` of each profile.
+
+    Parameters
+    ----------
+    data : _Data
+        The validated input.
+    h0 : float
+        Height origin (length unit).
+
+    Returns
+    -------
+    ndarray, shape (G,)
+        ``max(h - h0)`` per profile (length unit).
+    """
+    if data.G == 1:
+        return np.array([data.h_hi - h0])
+    s_top = np.full(data.G, -np.inf)
+    np.maximum.at(s_top, data.gidx, data.h - h0)
+    return s_top
+
+
+def _overhang(fit: CoefFit, *, s_min: float, s_max: float, h0: float) -> float | None:
+    """Lowest height inside the data where the fitted ``dx/dh`` changes sign, if any.
+
+    Parameters
+    ----------
+    fit : CoefFit
+        The fitted coefficients.
+    s_min, s_max : float
+        Range of ``s = h - h0`` covered by the data (length unit).
+    h0 : float
+        Height origin (length unit).
+
+    Returns
+    -------
+    float or None
+        The height ``h`` of the first turning point in ``[s_min, s_max]``, or ``None``.
+    """
+    turns = turning_points_coef(fit.value("B"), fit.value("C"), fit.value("D"))
+    inside = turns[(turns >= s_min) & (turns <= s_max)] if turns.size else turns
+    return float(inside[0] + h0) if inside.size else None
+
+
+def _coef_record(fit: CoefFit) -> dict[str, Any]:
+    """The coefficients and their covariance blocks as plain lists (``FitResult.coef``).
+
+    Parameters
+    ----------
+    fit : CoefFit
+        The fitted coefficients.
+
+    Returns
+    -------
+    dict
+        ``A`` (per profile), ``B``, ``C``, ``D``, ``h0``, ``shared_names``, ``cov_shared``,
+        ``cov_offset_shared``, ``var_offset``.
+    """
+    return {
+        "A": fit.A.tolist(), "B": fit.value("B"), "C": fit.value("C"), "D": fit.value("D"), "h0": fit.value("h0"),
+        "shared_names": list(fit.shared_names), "cov_shared": fit.cov_shared.tolist(),
+        "cov_offset_shared": fit.cov_os.tolist(), "var_offset": fit.var_o.tolist(),
+    }
+
+
 def fit_tail(
     h: ArrayLike,
     x: ArrayLike,
@@ -308,39 +392,18 @@ def fit_tail(
     0.980000 0.150000 cm 5.000000 cm
     """
     t0 = time.perf_counter()
-    if model not in MODELS:
-        raise InputError(f"model must be 'dry' or 'wet', got {model!r}")
-    if method not in METHODS:
-        raise InputError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+    B_fixed = _check_options(model=model, method=method, gamma=gamma, eta=eta, grain_size=grain_size,
+                             fit_h0=fit_h0, bootstrap=bootstrap)
     wet = model == "wet"
-    B_fixed = None
-    if gamma is not None:
-        if not (math.isfinite(gamma) and gamma > 0.0):
-            raise InputError(f"gamma must be finite and > 0, got {gamma!r}")
-        B_fixed = -1.0 / float(gamma)
-    if eta is not None and not (math.isfinite(eta) and eta > 0.0):
-        raise InputError(f"eta must be finite and > 0, got {eta!r}")
-    if eta is not None and not wet:
-        raise InputError("eta (for c_prime) needs the wet model")
-    if not (math.isfinite(grain_size) and grain_size > 0.0):
-        raise InputError(f"grain_size must be finite and > 0, got {grain_size!r}")
-    if fit_h0 and method != "linear":
-        raise InputError("fit_h0 is available with method='linear' only")
-    if int(bootstrap) < 0:
-        raise InputError(f"bootstrap must be >= 0, got {bootstrap}")
     n_shared = (B_fixed is None) + wet + 1 + bool(fit_h0)
     data = _Data(h, x, groups=groups, sigma=sigma, sigma_h=sigma_h, hmin=hmin, need_positive=not fit_h0, n_shared=n_shared)
     # Known sigmas are taken as absolute (sigma_h counts for the methods that use it).
     absolute = sigma is not None or (method != "linear" and sigma_h is not None)
-    opts: _CoefOpts = {"wet": wet, "B_fixed": B_fixed, "absolute_sigma": absolute}
+    opts: CoefOpts = {"wet": wet, "B_fixed": B_fixed, "absolute_sigma": absolute}
 
-    fit = _fit_coef(data, method=method, fit_h0=fit_h0, **opts)
+    fit = fit_coef(data, method=method, fit_h0=fit_h0, **opts)
     h0 = fit.value("h0")
-    if data.G == 1:
-        s_top = np.array([data.h_hi - h0])
-    else:
-        s_top = np.full(data.G, -np.inf)
-        np.maximum.at(s_top, data.gidx, data.h - h0)
+    s_top = _s_top(data, h0)
     params, h_m, notes = derive_params(
         fit, wet=wet, groups=data.labels, s_top=s_top, eta=eta, grain_size=grain_size, absolute_sigma=absolute,
         gamma_fixed=gamma,
@@ -349,20 +412,15 @@ def fit_tail(
         "gamma_fixed": gamma, "fit_h0": bool(fit_h0), "eta": eta, "grain_size": grain_size, "hmin": hmin,
         "n_dropped": data.n_dropped, "sigma_given": absolute, "sigma_h_given": sigma_h is not None,
     }
-    B, C, D = fit.value("B"), fit.value("C"), fit.value("D")
-    turns = turning_points_coef(B, C, D)
-    s_min = data.h_lo - h0
-    inside = turns[(turns >= s_min) & (turns <= s_top.max())] if turns.size else turns
-    if inside.size:
-        info["overhang"] = {"h": float(inside[0] + h0)}
+    h_over = _overhang(fit, s_min=data.h_lo - h0, s_max=float(s_top.max()), h0=h0)
+    if h_over is not None:
+        info["overhang"] = {"h": h_over}
         notes.append(
-            f"the fitted curve overhangs: dx/dh changes sign at h = {inside[0] + h0:.6g} inside the data "
+            f"the fitted curve overhangs: dx/dh changes sign at h = {h_over:.6g} inside the data "
             "(h(x) multivalued there)"
         )
     method_name = method
     if bootstrap:
-        from pileimg.fit.bootstrap import bootstrap_params
-
         params = bootstrap_params(
             data, params, n_boot=int(bootstrap), rng=rng, method=method, fit_h0=fit_h0, eta=eta,
             grain_size=grain_size, **opts,
@@ -377,46 +435,14 @@ def fit_tail(
         warnings.warn(note, FitWarning, stacklevel=2)
     info["warnings"] = unc_notes + notes
     loglike, n_fitted = _loglike(fit, data, absolute)
-    coef = {
-        "A": fit.A.tolist(), "B": B, "C": C, "D": D, "h0": h0,
-        "shared_names": list(fit.shared_names), "cov_shared": fit.cov_shared.tolist(),
-        "cov_offset_shared": fit.cov_os.tolist(), "var_offset": fit.var_o.tolist(),
-    }
     res = FitResult(
-        model=model, method=method_name, params=params, coef=coef, groups=list(data.labels),
+        model=model, method=method_name, params=params, coef=_coef_record(fit), groups=list(data.labels),
         residuals=fit.residuals, chi2=fit.chi2, dof=fit.dof, n_points=int(data.h.size),
         runtime_s=time.perf_counter() - t0, units=_units(units), absolute_sigma=absolute,
         n_fitted=n_fitted, loglike=loglike, info=info, fitted_h=data.h.copy(), fitted_group=data.gidx.copy(),
     )
     log.info("fit %s/%s: %d points, %d profile(s), chi2/dof = %.4g", model, method_name, res.n_points, data.G, res.redchi)
     return res
-
-
-def _fit_coef(data: _FitInput, *, method: str, fit_h0: bool, wet: bool, B_fixed: float | None, absolute_sigma: bool) -> CoefFit:
-    """Coefficient fit by the chosen method (shared by :func:`fit_tail` and the bootstrap)."""
-    if fit_h0:
-        from pileimg.fit.nonlinear import fit_h0_varpro
-
-        return fit_h0_varpro(data.h, data.x, data.gidx, data.G, data.w, wet=wet, B_fixed=B_fixed, absolute_sigma=absolute_sigma)
-    w_const = getattr(data, "w_const", None)
-    lin = linear_fit(data.h, data.x, data.gidx, data.G, None if w_const is not None else data.w, wet=wet,
-                     B_fixed=B_fixed, absolute_sigma=absolute_sigma, w_const=w_const)
-    if method == "linear":
-        return lin
-    from pileimg.fit import nonlinear
-
-    if method == "odr":
-        # A missing one of sigma / sigma_h defaults to the other (geometric orthogonal distance).
-        sx, sh = data.sigma, data.sigma_h
-        if sx is None:
-            sx = sh if sh is not None else np.ones(data.h.size)
-        if sh is None:
-            sh = sx
-        return nonlinear.fit_odr(data.h, data.x, data.gidx, data.G, sx, sh, start=lin, absolute_sigma=absolute_sigma)
-    sh = data.sigma_h
-    return nonlinear.fit_nls(data.h, data.x, data.gidx, data.G, sigma_h=sh, sigma_x=data.sigma, start=lin, absolute_sigma=absolute_sigma)
-
-
 
 
 def _group_index(groups: np.ndarray | pd.Categorical) -> tuple[np.ndarray, np.ndarray]:

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from pileimg.errors import FitError
+from pileimg.fit.coef import fit_coef
 from pileimg.fit.derived import derive_params
 from pileimg.fit.result import Param
 
@@ -71,8 +72,6 @@ def bootstrap_params(
         ``params`` with the bootstrap stderr and percentile ci95 (NaN where fewer than two
         replicates could be fitted; fixed parameters unchanged).
     """
-    from pileimg.fit.api import _fit_coef
-
     gen = np.random.default_rng(rng)
     G = data.G
     members = [np.flatnonzero(data.gidx == g) for g in range(G)]
@@ -96,7 +95,7 @@ def bootstrap_params(
         )
         labels = [str(j) for j in range(Gb)]
         try:
-            fit = _fit_coef(sub, method=method, fit_h0=fit_h0, wet=wet, B_fixed=B_fixed, absolute_sigma=absolute_sigma)
+            fit = fit_coef(sub, method=method, fit_h0=fit_h0, wet=wet, B_fixed=B_fixed, absolute_sigma=absolute_sigma)
             s = sub.h - fit.value("h0")
             s_top = np.array([s[gidx == j].max() for j in range(Gb)])
             rep, _, _ = derive_params(fit, wet=wet, groups=labels, s_top=s_top, eta=eta, grain_size=grain_size,
