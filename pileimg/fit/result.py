@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pileimg.errors import InputError
 from pileimg.io.files import read_text
-from pileimg.io.atomic import write_text_atomic
+from pileimg.io.atomic import jsonable, write_text_atomic
 from pileimg.models import x_of_h_coef
 
 __all__ = ["Param", "FitResult", "UncertaintyWarning", "FitWarning"]
@@ -88,7 +88,7 @@ class Param:
         if self.fixed:
             d["fixed"] = True
         if self.budget is not None:
-            d["budget"] = _jsonable(self.budget)
+            d["budget"] = jsonable(self.budget)
         return d
 
     @classmethod
@@ -283,8 +283,8 @@ class FitResult:
             "aic": _num(self.aic),
             "bic": _num(self.bic),
             "absolute_sigma": bool(self.absolute_sigma),
-            "info": _jsonable(self.info),
-            **({"selection": _jsonable(self.selection)} if self.selection is not None else {}),
+            "info": jsonable(self.info),
+            **({"selection": jsonable(self.selection)} if self.selection is not None else {}),
         }
 
     def report(self) -> str:
@@ -349,7 +349,7 @@ class FitResult:
         doc = {
             "format": _FORMAT,
             **self.summary(),
-            "coef": _jsonable(self.coef),
+            "coef": jsonable(self.coef),
             "groups": list(self.groups),
             "residuals": [float(v) for v in np.asarray(self.residuals, dtype=float)],
             "fitted_h": None if self.fitted_h is None else [float(v) for v in np.asarray(self.fitted_h, dtype=float)],
@@ -442,19 +442,3 @@ def _g(v: Any) -> str:
     except (TypeError, ValueError):
         return "-"
     return f"{f:.2g}" if math.isfinite(f) else "-"
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [_jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return _num(float(obj))
-    return obj

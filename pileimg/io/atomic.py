@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import glob
 import json
+import math
 import os
 import re
 import tempfile
@@ -12,7 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json_atomic", "is_stale_temp"]
+__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json_atomic", "is_stale_temp", "jsonable"]
 
 # ".<target name>.<writer pid>.<random>.tmp": the pid tells a later run whether the writer is gone
 _TMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[^.]+\.tmp$")
@@ -140,16 +141,61 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
     pathlib.Path
         *path*.
     """
-    return write_text_atomic(path, json.dumps(obj, indent=2, allow_nan=False, default=_jsonable) + "\n")
+    return write_text_atomic(path, json.dumps(obj, indent=2, allow_nan=False, default=_json_default) + "\n")
 
 
-def _jsonable(obj: Any) -> Any:
-    import numpy as np
+def jsonable(obj: Any, *, nan_to_none: bool = True) -> Any:
+    """A tree of dicts, lists, tuples, numpy values and paths in plain JSON types.
 
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"object of type {type(obj).__name__} is not JSON serialisable")
+    Dict keys become ``str``; tuples and arrays lists; numpy booleans, integers and floats
+    Python ones; paths ``str``. Anything else is returned as it is (``json.dumps`` then
+    refuses it).
+
+    Parameters
+    ----------
+    obj : object
+        The tree.
+    nan_to_none : bool
+        Turn non-finite floats into ``None`` (JSON has no NaN); False keeps them, for a
+        writer that refuses them (:func:`write_json_atomic`).
+
+    Returns
+    -------
+    object
+        The converted tree (new containers; the leaves ``json`` writes as they are).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> jsonable({"h_m": np.float64(5.0), 1: (np.int64(2), np.nan), "ok": np.bool_(True)})
+    {'h_m': 5.0, '1': [2, None], 'ok': True}
+    """
+    import numpy as np  # only when called: the CLI's start-up imports this module
+
+    def conv(o: Any) -> Any:
+        if isinstance(o, dict):
+            return {str(k): conv(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [conv(v) for v in o]
+        if isinstance(o, np.ndarray):
+            return conv(o.tolist())
+        if isinstance(o, (bool, np.bool_)):
+            return bool(o)
+        if isinstance(o, (int, np.integer)):
+            return int(o)
+        if isinstance(o, (float, np.floating)):
+            f = float(o)
+            return f if math.isfinite(f) or not nan_to_none else None
+        if isinstance(o, Path):
+            return str(o)
+        return o
+
+    return conv(obj)
+
+
+def _json_default(obj: Any) -> Any:
+    """``json.dumps(default=...)``: what :func:`jsonable` converts, else TypeError (NaN kept: refused later)."""
+    out = jsonable(obj, nan_to_none=False)
+    if out is obj:
+        raise TypeError(f"object of type {type(obj).__name__} is not JSON serialisable")
+    return out
