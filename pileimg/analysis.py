@@ -148,6 +148,12 @@ def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systemati
         ``run.json``'s ``base`` block: a detected base uses its ``stderr_px`` (else
         ``residual_rms_px / sqrt(n_points)``); a base from the scene :data:`SCENE_BASE_SIGMA_PX`.
         The value used is written back into the block as ``sigma_px_used``.
+
+    Returns
+    -------
+    Systematics
+        Base-line sigma (cm) and its note, the scale's relative uncertainty, the h-window's lower
+        end and its alternatives, the RMS limit (cm).
     """
     ppy = scene.px_per_cm_y
     sigma_px, note = 0.0, "no base line"

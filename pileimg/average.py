@@ -119,6 +119,26 @@ def deviation_profile(
     pandas.DataFrame
         Columns ``h`` (bin centre), ``mean``, ``std`` (sample std, ddof=1; NaN
         for a single point) and ``count`` (int), one row per bin, by increasing h.
+
+    Examples
+    --------
+    Exact points of eq. (3) with the polenta constants (``gamma = 0.98``, ``l_e = 1.5 mm``; cm):
+    δ(h) is the tail's own ``l_e ln(h_m / h)``, largest at the foot and zero at the apex.
+
+    >>> import numpy as np
+    >>> from pileimg.models import DryTail
+    >>> h = np.arange(0.25, 5.0, 0.5)                         # cm: two points in each 1 cm bin
+    >>> x = DryTail(gamma=0.98, l_e=0.15, h_m=5.0).x_of_h(h)   # cm
+    >>> dp = deviation_profile(h, x, gamma=0.98, h_m=5.0, bin_width=1.0)
+    >>> print(dp.round(4).to_string(index=False))
+      h   mean    std  count
+    0.5 0.3670 0.1165      2
+    1.5 0.1827 0.0357      2
+    2.5 0.1047 0.0213      2
+    3.5 0.0539 0.0152      2
+    4.5 0.0160 0.0118      2
+    >>> bool(np.allclose(dp["mean"], [np.mean(0.15 * np.log(5.0 / h[k:k + 2])) for k in range(0, 10, 2)]))
+    True
     """
     d = deviation(h, x, gamma=gamma, h_m=h_m)
     hh = np.asarray(h, dtype=float)

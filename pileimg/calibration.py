@@ -55,7 +55,17 @@ _SCAN_LIMIT = 50
 
 @dataclass(frozen=True)
 class Stage:
-    """A stage decided for a run: its name, whether it ran, and why (as ``run.json`` lists it)."""
+    """A stage decided for a run: its name, whether it ran, and why (as ``run.json`` lists it).
+
+    Attributes
+    ----------
+    name : str
+        The stage (``"background"``, ``"base"``, ``"tilt"``, ...).
+    ran : bool
+        Whether it ran (else it was skipped).
+    why : str
+        The reason, in words.
+    """
 
     name: str
     ran: bool
@@ -68,13 +78,16 @@ def log_stage(name: str, ran: bool, why: str) -> Stage:
     Parameters
     ----------
     name : str
+        The stage.
     ran : bool
         Whether it ran (else it was skipped).
     why : str
+        The reason, in words.
 
     Returns
     -------
     Stage
+        The decision.
     """
     log.info("stage %s: %s (%s)", name, "ran" if ran else "skipped", why)
     return Stage(name, ran, why)
@@ -129,6 +142,7 @@ class Calibration:
         Parameters
         ----------
         base : BaseLine
+            The new base line (px, frame coordinates).
         why : str
             Where the base came from (the ``base`` stage's reason).
         scene : Scene
@@ -208,6 +222,7 @@ def load_background(scene: Scene) -> np.ndarray | None:
     Parameters
     ----------
     scene : Scene
+        The scene; its ``background`` names the image file.
 
     Returns
     -------
@@ -293,6 +308,7 @@ def detect_base_on(image: np.ndarray, scene: Scene, *, method: str = DEFAULT_MET
     image : ndarray, shape (H, W)
         A whole grey frame.
     scene : Scene
+        Region of interest, brightness and grain size of the input.
     method : str
         Sub-pixel method of the surface.
     background : ndarray, shape (H, W), optional
@@ -543,6 +559,7 @@ def calibrate(frames: Iterable[Frame | np.ndarray], scene: Scene, *, options: Ex
         Grey frames from the start of the input; read only until the base is found and up to
         three frames' fields compared (at most about 50).
     scene : Scene
+        Scale, brightness, region of interest, base and field settings of the input.
     options : ExtractOptions, optional
         Sub-pixel method (of the base detection) and the tilt threshold.
     container : ContainerInfo, optional

@@ -91,7 +91,9 @@ class FrameResult:
     time : float
         Capture time in frames (a field is half a frame: :func:`pileimg.fields.field_time`).
     status : str
-        ``"ok"`` or ``"skipped"``; ``reason`` says why a frame was skipped.
+        ``"ok"`` or ``"skipped"``.
+    reason : str
+        Why a frame was skipped (empty when ``"ok"``).
     surface : Surface or None
         The surface in frame coordinates (px; frame rows also for a field).
     profiles : dict
@@ -120,6 +122,7 @@ class FrameResult:
         Parameters
         ----------
         sample : str
+            The sample's name, written into every row.
 
         Returns
         -------
@@ -167,6 +170,7 @@ def clipped_roi(scene: Scene, shape: tuple[int, ...]) -> tuple[int, int, int, in
     Parameters
     ----------
     scene : Scene
+        The scene; its ``roi`` (px, half-open), if any.
     shape : tuple of int
         ``(H, W, ...)`` of the frames (px).
 
@@ -190,6 +194,7 @@ def frame_surface(image: np.ndarray, scene: Scene, *, method: str = DEFAULT_METH
     image : ndarray, shape (H, W)
         Grey pixels of a whole frame, or of one field (then ``H`` is half the frame's height).
     scene : Scene
+        Brightness, region of interest and grain size.
     method : str
         Sub-pixel method (:data:`pileimg.surface.SUBPIXEL_METHODS`).
     field : int or None
@@ -245,9 +250,11 @@ def extract_frame(frame: Frame, scene: Scene, calibration: Calibration, *,
     frame : Frame
         A whole frame (``field`` None) or one field; grey pixels, shape (H, W).
     scene : Scene
+        Scale (px per cm), brightness, region of interest, sides.
     calibration : Calibration
         Base line, tilt decision, pivot and field order of the input.
     options : ExtractOptions, optional
+        Sub-pixel method, h_min and apex method; default :class:`ExtractOptions`.
 
     Returns
     -------

@@ -12,42 +12,34 @@ from __future__ import annotations
 import importlib
 import inspect
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 numpydoc_validate = pytest.importorskip("numpydoc.validate")
 
-# The modules held to the rule. The lead extends this list to all modules of pileimg and
-# sim after the merge of issue 11 (then: every public module, as in tests/test_docs_build.py).
-CHECKED_MODULES: tuple[str, ...] = (
-    "pileimg.models",
-    "pileimg.fit.api",
-    "pileimg.fit.linear",
-    "pileimg.fit.nonlinear",
-    "pileimg.fit.result",
-    "pileimg.fit.derived",
-    "pileimg.fit.bootstrap",
-    "pileimg.fit.coef",
-    "pileimg.surface",
-    "pileimg.geometry",
-    "pileimg.align",
-    "pileimg.fields",
-    "pileimg.profiles",
-    "pileimg.scene",
-    "pileimg.config",
-    "pileimg.provenance",
-    "pileimg.plots",
-    "pileimg.report",
-    "pileimg.synthetic",
-    "pileimg.io.frames",
-    "pileimg.io.container",
-    "pileimg.io.files",
-    "pileimg.io.atomic",
-    "pileimg.io.native_log",
-    "pileimg.errors",
-    "pileimg.parallel",
-)
+REPO = Path(__file__).resolve().parent.parent
+
+# Modules not yet held to the rule, with the reason. Every other module of pileimg is checked
+# (a new module is checked from the start). sim joins when its branch of issue 11 is merged.
+NOT_YET_CHECKED: dict[str, str] = {
+    "pileimg.fit.budget": "being rewritten on another branch of issue 11 (helper honest)",
+    "pileimg.fit.select": "being rewritten on another branch of issue 11 (helper honest)",
+    "pileimg.fit.rounding": "being rewritten on another branch of issue 11 (helper honest)",
+}
+
+
+def _modules(pkg: str) -> list[str]:
+    """Every module of a package, by its files (``__init__`` as the package itself)."""
+    names = []
+    for path in sorted((REPO / pkg).rglob("*.py")):
+        parts = path.relative_to(REPO).with_suffix("").parts
+        names.append(".".join(parts[:-1] if parts[-1] == "__init__" else parts))
+    return names
+
+
+CHECKED_MODULES: tuple[str, ...] = tuple(m for m in _modules("pileimg") if m not in NOT_YET_CHECKED)
 
 # GL08 no docstring; PR01 argument not documented; PR02 documented argument that does not
 # exist; PR04 argument without a type; PR07 argument without a description; RT01 no Returns
@@ -61,7 +53,8 @@ def _public_callables(modname: str) -> Iterator[tuple[str, Any]]:
     names = getattr(mod, "__all__", None)
     assert names is not None, f"{modname} has no __all__"
     for name in names:
-        obj = getattr(mod, name)
+        # a package's __all__ may name submodules it does not import (pileimg.runs): modules are skipped
+        obj = getattr(mod, name) if hasattr(mod, name) else importlib.import_module(f"{modname}.{name}")
         if not (inspect.isfunction(obj) or inspect.isclass(obj)) or obj.__module__ != modname:
             continue  # data, or a name re-exported from the module that documents it
         yield f"{modname}.{name}", obj
@@ -115,6 +108,11 @@ def _all_checked() -> list[tuple[str, Any]]:
 def test_public_callables_have_numpydoc_sections(modname: str) -> None:
     problems = {name: errs for name, obj in _public_callables(modname) if (errs := _errors(obj))}
     assert not problems, "\n".join(f"{name}: {'; '.join(errs)}" for name, errs in problems.items())
+
+
+def test_the_exemptions_name_modules_that_exist() -> None:
+    assert set(NOT_YET_CHECKED) <= set(_modules("pileimg"))
+    assert {"pileimg", "pileimg.fit.api", "pileimg.io.atomic", "pileimg.runs.profiles"} <= set(CHECKED_MODULES)
 
 
 def test_the_check_finds_a_missing_section() -> None:

@@ -34,15 +34,46 @@ EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INTERRUPT = 0, 1, 2, 130
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """An ArgumentParser whose usage errors are one line on stderr (exit 2), as every other bad input."""
+    """An ArgumentParser whose usage errors are one line on stderr (exit 2), as every other bad input.
+
+    Parameters
+    ----------
+    prog, usage, description, epilog, parents, formatter_class, prefix_chars : object
+        As for :class:`argparse.ArgumentParser`.
+    fromfile_prefix_chars, argument_default, conflict_handler, add_help, allow_abbrev, exit_on_error : object
+        As for :class:`argparse.ArgumentParser`.
+    """
 
     def error(self, message: str) -> NoReturn:
+        """Exit with status 2 and the first line of *message* on stderr (argparse calls it on bad usage).
+
+        Parameters
+        ----------
+        message : str
+            argparse's message.
+        """
         first = message.splitlines()[0] if message else "bad arguments"
         self.exit(EXIT_INPUT, f"{self.prog}: error: {first} (see '{self.prog} --help')\n")
 
 
 def out_path(text: str) -> Path:
-    """argparse type of an output path: an empty one is refused (``Path("")`` would be the current directory)."""
+    """argparse type of an output path: an empty one is refused (``Path("")`` would be the current directory).
+
+    Parameters
+    ----------
+    text : str
+        The option's value.
+
+    Returns
+    -------
+    pathlib.Path
+        The path.
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        An empty or blank value.
+    """
     if not text.strip():
         raise argparse.ArgumentTypeError("an empty path; give a file or directory name")
     return Path(text)
@@ -69,7 +100,13 @@ def _join_dash_values(argv: list[str]) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every available sub-command."""
+    """The top-level parser with every available sub-command.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        A :class:`OneLineParser` with the sub-commands' parsers.
+    """
     parser = OneLineParser(
         prog="pileimg",
         description="Surface profiles of 2-D sand heaps, tail fits (Alonso & Herrmann 1996) and a lattice-gas heap simulator.",
@@ -84,14 +121,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def add_common(parser: argparse.ArgumentParser) -> None:
-    """Add the ``-q/-v`` options every sub-command has."""
+    """Add the ``-q/-v`` options every sub-command has.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        A sub-command's parser.
+    """
     group = parser.add_mutually_exclusive_group()
     group.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     group.add_argument("-q", "--quiet", action="store_true", help="only errors; no progress bars")
 
 
 def add_output_policy(parser: argparse.ArgumentParser, *, resume: bool = False) -> None:
-    """Add ``--force`` (and ``--fresh`` where a run can be resumed) for commands writing a directory."""
+    """Add ``--force`` (and ``--fresh`` where a run can be resumed) for commands writing a directory.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        A sub-command's parser.
+    resume : bool
+        The command can resume an interrupted run (adds ``--fresh``).
+    """
     parser.add_argument("--force", action="store_true",
                         help="replace the outputs of another command's run in DIR (refused otherwise)")
     if resume:
@@ -139,7 +190,18 @@ def _configure_logging(args: argparse.Namespace) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``pileimg`` command; returns the exit code."""
+    """Entry point of the ``pileimg`` command.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit code: 0 done, 1 internal error, 2 bad input (one line on stderr), 130 interrupted.
+    """
     parser = build_parser()
     args = parser.parse_args(_join_dash_values(list(sys.argv[1:] if argv is None else argv)))
     _configure_logging(args)

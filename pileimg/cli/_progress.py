@@ -17,7 +17,18 @@ __all__ = ["show_progress", "progress_bar", "stage_progress", "dask_client"]
 
 
 def show_progress(args: argparse.Namespace) -> bool:
-    """Whether progress bars are wanted (not with ``-q``, and only on a terminal)."""
+    """Whether progress bars are wanted (not with ``-q``, and only on a terminal).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments (``quiet``).
+
+    Returns
+    -------
+    bool
+        True when bars are to be drawn.
+    """
     return not getattr(args, "quiet", False) and sys.stderr.isatty()
 
 
@@ -60,6 +71,11 @@ def stage_progress(args: argparse.Namespace, names: Sequence[str], desc: str) ->
         The stages, in the order they run (their count is the bar's total).
     desc : str
         The bar's label.
+
+    Yields
+    ------
+    callable or None
+        ``on_stage(name)``: advances the bar past the stage *name*; None without a bar.
     """
     with progress_bar(args, total=len(names), desc=desc, unit="stage", leave=False) as bar:
         if bar is None:
@@ -88,6 +104,11 @@ def dask_client(backend: str, scheduler: str | None, *, n_workers: int) -> Itera
         ``--dask-scheduler`` address; ``None`` starts a local cluster.
     n_workers : int
         Workers of a local cluster.
+
+    Yields
+    ------
+    dask.distributed.Client or None
+        The client (closed, with a local cluster, when the block ends); None for other backends.
     """
     if backend != "dask":
         yield None

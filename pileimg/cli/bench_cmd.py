@@ -15,7 +15,13 @@ _EXAMPLES = """examples:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the ``bench`` sub-command."""
+    """Add the ``bench`` sub-command.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
+    """
     p = sub.add_parser("bench", help="error-against-run-time tables of every method", epilog=_EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description="Run the fit, image and simulator benchmarks at a size that takes a few minutes; write CSV tables and PNG plots.")

@@ -22,7 +22,13 @@ _EXAMPLES = """examples:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the ``compare`` sub-command."""
+    """Add the ``compare`` sub-command.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
+    """
     p = sub.add_parser("compare", help="fit an experiment and a simulation side by side", epilog=_EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description="Run the same fitter on an experiment and a simulation; write a side-by-side table (γ, θ, l_e, r, c') with CIs and an overlay of δ(h), heights normalised by grain size.")

@@ -18,7 +18,13 @@ _EXAMPLES = """examples:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the ``demo`` sub-command."""
+    """Add the ``demo`` sub-command.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
+    """
     p = sub.add_parser("demo", help="run the whole flow on the bundled data_samples", epilog=_EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description="Analyse the bundled sample video (--model auto), run a small simulation, compare them and write DIR/report.html.")

@@ -58,7 +58,13 @@ def _finite(text: str) -> float:
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the ``fit`` sub-command."""
+    """Add the ``fit`` sub-command.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
+    """
     p = subparsers.add_parser(
         "fit",
         help="fit the tail model (dry eq. 3 / wet eq. 6) to a profile table",
@@ -86,7 +92,18 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run_fit(args: argparse.Namespace) -> int:
-    """Run ``pileimg fit``; returns the exit code (errors are raised as PileimgError)."""
+    """Run ``pileimg fit`` (errors are raised as PileimgError).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments of ``pileimg fit``.
+
+    Returns
+    -------
+    int
+        The exit code (0).
+    """
     from pileimg.fit import fit_profiles
     from pileimg.io.atomic import write_json_atomic
     from pileimg.io.outdir import check_out_file

@@ -55,6 +55,21 @@ def parse_frames(text: str | None) -> tuple[int, int | None, int]:
 
     START and STOP may be negative, counted from the end as in Python (``-5:`` is the last five
     frames); :func:`pileimg.runs.batch.resolve_frames` resolves them against the input's frame count.
+
+    Parameters
+    ----------
+    text : str or None
+        The ``--frames`` value; None or blank: every frame.
+
+    Returns
+    -------
+    (start, stop, step)
+        The selection; ``stop`` None: to the end.
+
+    Raises
+    ------
+    InputError
+        Not integers, ``STEP < 1``, or ``STOP < START`` (both non-negative).
     """
     if text is None or text.strip() == "":
         return 0, None, 1
@@ -78,7 +93,13 @@ def parse_frames(text: str | None) -> tuple[int, int | None, int]:
 
 
 def register(subparsers: Any) -> None:
-    """Add the ``profiles`` and ``analyze`` sub-commands (one module: they share every option but the fit's)."""
+    """Add the ``profiles`` and ``analyze`` sub-commands (one module: they share every option but the fit's).
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
+    """
     for name, helptext, epilog in (
         ("profiles", "frames -> surface y(column) and profiles x(h) per side (cm)", _PROFILES_EPILOG),
         ("analyze", "profiles + alignment, averaging delta(h) and the tail fit", _ANALYZE_EPILOG),

@@ -19,7 +19,13 @@ _EXAMPLES = """examples:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the ``report`` sub-command."""
+    """Add the ``report`` sub-command.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
+    """
     p = sub.add_parser("report", help="build an HTML report from earlier run directories", epilog=_EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description="Build one self-contained HTML report (figures embedded) from the outputs of earlier runs, without recomputing.")

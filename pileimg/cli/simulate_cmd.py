@@ -99,7 +99,13 @@ def estimate_memory(L: int, *, samples: int, jobs: int, snapshots: int) -> int:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the ``simulate`` sub-command."""
+    """Add the ``simulate`` sub-command.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
+    """
     p = sub.add_parser(
         "simulate",
         help="run the lattice-gas heap simulator (ensembles, checkpoints)",
@@ -154,7 +160,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def params_from_args(args: argparse.Namespace) -> Any:
-    """The :class:`sim.params.SimParams` of parsed arguments (validated there)."""
+    """The :class:`sim.params.SimParams` of parsed arguments (validated there).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments of ``pileimg simulate``.
+
+    Returns
+    -------
+    sim.params.SimParams
+        The simulation's parameters.
+    """
     from sim.params import SimParams
 
     return SimParams(

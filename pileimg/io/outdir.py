@@ -83,8 +83,17 @@ _RESUMABLE_OUTPUTS = ("checkpoints",)
 def check_resumable(saved: Any, current: dict[str, Any], source: Any, where: Any) -> None:
     """Refuse to resume from a checkpoint whose input file changed (size, time or content of its head).
 
-    *saved* and *current* are fingerprints holding ``input_file``
-    (:func:`pileimg.io.files.input_fingerprint`); the other keys are compared by the caller.
+    Parameters
+    ----------
+    saved : dict
+        The checkpoint's fingerprint (not a dict: not a checkpoint of this program).
+    current : dict
+        The fingerprint of the input now. Both hold ``input_file``
+        (:func:`pileimg.io.files.input_fingerprint`); the other keys are compared by the caller.
+    source : object
+        The input, named in messages.
+    where : object
+        The checkpoint, named in messages.
 
     Raises
     ------
@@ -101,7 +110,18 @@ def check_resumable(saved: Any, current: dict[str, Any], source: Any, where: Any
 
 
 def stage_dir(directory: str | os.PathLike[str]) -> Path:
-    """Where a run into *directory* stages its outputs (and an interrupted run keeps its checkpoint)."""
+    """Where a run into *directory* stages its outputs (and an interrupted run keeps its checkpoint).
+
+    Parameters
+    ----------
+    directory : str or os.PathLike
+        The output directory.
+
+    Returns
+    -------
+    pathlib.Path
+        ``DIR/.pileimg/stage``.
+    """
     return Path(directory) / _META / _STAGE
 
 
@@ -135,6 +155,18 @@ def _make_dir(directory: Path, option: str, shown: Path) -> None:
 def check_out_dir(path: str | os.PathLike[str], *, option: str = "--out") -> Path:
     """Make sure *path* is (or can be made) a writable directory; create it.
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The output directory.
+    option : str
+        The option name used in messages.
+
+    Returns
+    -------
+    pathlib.Path
+        *path*.
+
     Raises
     ------
     InputError
@@ -149,6 +181,18 @@ def check_out_dir(path: str | os.PathLike[str], *, option: str = "--out") -> Pat
 
 def check_out_file(path: str | os.PathLike[str], *, option: str = "--out") -> Path:
     """Make sure the file *path* can be written (atomically, beside itself); create its parent.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The output file.
+    option : str
+        The option name used in messages.
+
+    Returns
+    -------
+    pathlib.Path
+        *path*.
 
     Raises
     ------
@@ -170,7 +214,19 @@ def check_out_file(path: str | os.PathLike[str], *, option: str = "--out") -> Pa
 def clean_stale_temps(directory: str | os.PathLike[str], *, depth: int = 1) -> list[Path]:
     """Remove the temporaries of atomic writes that a killed process left (see :mod:`pileimg.io.atomic`).
 
-    Only files whose writer process is gone are removed. Returns the removed paths.
+    Only files whose writer process is gone are removed.
+
+    Parameters
+    ----------
+    directory : str or os.PathLike
+        The directory searched.
+    depth : int
+        Levels of sub-directories searched below the directory's own files.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The removed files.
     """
     from pileimg.io.atomic import is_stale_temp
 
@@ -192,6 +248,13 @@ def clean_stale_temps(directory: str | os.PathLike[str], *, depth: int = 1) -> l
 class DirLock:
     """An exclusive, non-blocking lock on a directory (released when the process ends, even by kill -9).
 
+    Use it as a context manager, or call :meth:`acquire` and :meth:`release`.
+
+    Parameters
+    ----------
+    directory : str or os.PathLike
+        The directory to lock (the lock file lives in its ``.pileimg`` folder).
+
     Raises
     ------
     InputError
@@ -203,6 +266,18 @@ class DirLock:
         self._fh: IO[str] | None = None
 
     def acquire(self) -> "DirLock":
+        """Take the lock.
+
+        Returns
+        -------
+        DirLock
+            This lock, held.
+
+        Raises
+        ------
+        InputError
+            Another process holds it.
+        """
         import fcntl
 
         meta = self.directory / _META
@@ -224,6 +299,7 @@ class DirLock:
         return self
 
     def release(self) -> None:
+        """Release the lock (nothing happens if it is not held)."""
         if self._fh is not None:
             import fcntl
 
@@ -250,7 +326,18 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 
 def existing_command(directory: str | os.PathLike[str]) -> str | None:
-    """The command whose run *directory* holds (from its manifest, else its ``run.json``), or None."""
+    """The command whose run *directory* holds (from its manifest, else its ``run.json``), or None.
+
+    Parameters
+    ----------
+    directory : str or os.PathLike
+        The output directory.
+
+    Returns
+    -------
+    str or None
+        The command (``"profiles"``, ``"simulate"``, ...); None for a directory without a run.
+    """
     d = Path(directory)
     manifest = _read_json(d / _META / _MANIFEST)
     if manifest is not None and isinstance(manifest.get("command"), str):
@@ -300,7 +387,18 @@ class Stage:
     keep: set[str] = field(default_factory=set)
 
     def shown(self, path: str | os.PathLike[str]) -> Path:
-        """Where a path inside the stage will be once the run is committed."""
+        """Where a path inside the stage will be once the run is committed.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            A path inside :attr:`Stage.path` (others are returned as they are).
+
+        Returns
+        -------
+        pathlib.Path
+            The same path inside :attr:`Stage.target`.
+        """
         p = Path(path)
         try:
             return self.target / p.relative_to(self.path)
@@ -392,6 +490,11 @@ def staged_output(
     resumable : bool
         False for a command that cannot continue a checkpoint (``demo``): its stage is never
         kept, and one that an interrupted run left is discarded.
+
+    Yields
+    ------
+    Stage
+        The staging directory: write the run's outputs into ``stage.path``.
 
     Raises
     ------

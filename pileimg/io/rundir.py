@@ -26,7 +26,31 @@ __all__ = ["RunOutputs", "load_run_dir", "read_run_json", "validate_run_json", "
 
 @dataclass
 class RunOutputs:
-    """What one run directory holds. Absent files are ``None`` (or empty)."""
+    """What one run directory holds. Absent files are ``None`` (or empty).
+
+    Attributes
+    ----------
+    path : Path
+        The run directory.
+    run : dict
+        Its validated ``run.json`` (``{}`` without one).
+    profiles, profiles_aligned : ProfileTable or None
+        ``profiles.csv`` (or ``.parquet``) and ``profiles_aligned.csv``.
+    surface : DataFrame or None
+        ``surface.csv``: frame, column, y_px (px).
+    frame : ndarray or None
+        ``frame.png``: grey (H, W) or RGB (H, W, 3) pixels.
+    alignment, deviation, residuals : DataFrame or None
+        ``alignment.csv``, ``deviation.csv`` (h, mean, std) and ``residuals.csv`` (h, residual).
+    fits : dict of str to dict
+        Validated ``fit*.json`` documents by file stem (``"fit"``, ``"fit_wet"``, ...).
+    kinks : DataFrame or None
+        ``kinks.csv`` of a simulation (h, rho).
+    compare, compare_deviation : DataFrame or None
+        ``compare.csv`` and ``compare_deviation.csv`` of a comparison.
+    bench : dict of str to DataFrame
+        ``bench_NAME.csv`` tables by NAME.
+    """
 
     path: Path
     run: dict[str, Any] = field(default_factory=dict)
@@ -94,6 +118,18 @@ def _where(path: Path, key: str) -> str:
 
 def validate_run_json(doc: Any, path: str | os.PathLike[str] = "run.json") -> dict[str, Any]:
     """Check the shape of a ``run.json`` document (what a report reads of it) and return it.
+
+    Parameters
+    ----------
+    doc : object
+        The parsed JSON document.
+    path : str or os.PathLike
+        The file it came from, named in messages (default ``"run.json"``).
+
+    Returns
+    -------
+    dict
+        *doc* itself, once checked.
 
     Raises
     ------
@@ -187,6 +223,18 @@ def _check_systematics(sysm: Any, p: Path, prefix: str) -> None:
 def validate_fit_json(doc: Any, path: str | os.PathLike[str] = "fit.json") -> dict[str, Any]:
     """Check the shape of a fit JSON (``FitResult.summary()``, or ``{"by", "fits"}``) and return it.
 
+    Parameters
+    ----------
+    doc : object
+        The parsed JSON document.
+    path : str or os.PathLike
+        The file it came from, named in messages (default ``"fit.json"``).
+
+    Returns
+    -------
+    dict
+        *doc* itself, once checked.
+
     Raises
     ------
     InputError
@@ -265,7 +313,23 @@ def _read_json_file(path: Path) -> Any:
 
 
 def read_run_json(directory: str | os.PathLike[str]) -> dict[str, Any]:
-    """The validated ``run.json`` of a run directory (``{}`` when it has none)."""
+    """The validated ``run.json`` of a run directory (``{}`` when it has none).
+
+    Parameters
+    ----------
+    directory : str or os.PathLike
+        The run directory.
+
+    Returns
+    -------
+    dict
+        The document (:func:`validate_run_json`).
+
+    Raises
+    ------
+    InputError
+        ``run.json`` is not valid JSON or not of the expected shape.
+    """
     path = Path(directory) / "run.json"
     if not path.is_file():
         return {}
@@ -274,6 +338,16 @@ def read_run_json(directory: str | os.PathLike[str]) -> dict[str, Any]:
 
 def load_run_dir(path: str | os.PathLike[str]) -> RunOutputs:
     """Read every known output file of a run directory.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The run directory.
+
+    Returns
+    -------
+    RunOutputs
+        Its outputs, each checked for the columns a report needs.
 
     Raises
     ------

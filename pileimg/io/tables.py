@@ -168,11 +168,19 @@ def read_table(path: str | os.PathLike[str], *, columns: Sequence[str] | None = 
     Parameters
     ----------
     path : path
+        A ``.csv`` (metadata from its sidecar :func:`meta_path`, or an old ``# pileimg-meta`` first line) or ``.parquet`` file.
     columns : sequence of str, optional
         Read only these columns (those present; the others are simply absent).
     dtypes : mapping, optional
         dtype per column for the CSV parser (e.g. ``float64``, ``"category"``); a column that does
         not parse as asked is read as pandas would guess it, for the caller to report.
+
+    Returns
+    -------
+    df : DataFrame
+        The table.
+    meta : dict
+        Its pileimg metadata (``{}`` when it has none).
 
     Raises
     ------
@@ -277,6 +285,22 @@ def read_profiles(path: str | os.PathLike[str]) -> ProfileTable:
     Only the profile columns are read, as float64 arrays and categorical keys (about 26 bytes a
     row). Logs a warning for a table without pileimg metadata (its units are unknown) and for
     duplicated rows (they would count twice in a fit and shrink its uncertainties).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.csv`` (plain, or the older form with a ``# pileimg-meta`` first line) or ``.parquet`` file.
+
+    Returns
+    -------
+    ProfileTable
+        The profiles and their metadata.
+
+    Raises
+    ------
+    InputError
+        The file is not a readable table, or its columns are not a profile table's
+        (:func:`pileimg.profiles.validate_profile_frame`).
     """
     p = Path(path)
     df, meta = read_table(p, columns=COLUMNS, dtypes=_PROFILE_DTYPES)
@@ -296,6 +320,16 @@ def count_duplicate_rows(df: pd.DataFrame) -> int:
 
     A polynomial hash of each row's column values is sorted in place (8 bytes a row); only when
     two hashes agree are the candidate rows compared exactly.
+
+    Parameters
+    ----------
+    df : DataFrame
+        The table.
+
+    Returns
+    -------
+    int
+        Rows equal to an earlier row in every column (0 when all rows differ).
     """
     n = len(df)
     if n < 2:
@@ -328,7 +362,20 @@ def count_duplicate_rows(df: pd.DataFrame) -> int:
 
 
 def write_profiles(table: ProfileTable, path: str | os.PathLike[str]) -> Path:
-    """Write a profile table to CSV or Parquet (chosen by suffix), atomically."""
+    """Write a profile table to CSV or Parquet (chosen by suffix), atomically.
+
+    Parameters
+    ----------
+    table : ProfileTable
+        The profiles; their metadata (units, scene) goes with them (:func:`write_table`).
+    path : str or os.PathLike
+        A ``.csv`` or ``.parquet`` file.
+
+    Returns
+    -------
+    pathlib.Path
+        *path*.
+    """
     return write_table(table.data, path, meta=table.meta)
 
 
@@ -366,13 +413,25 @@ class CsvTableWriter:
         self._fh.write(",".join(self.columns) + "\n")
 
     def write(self, df: pd.DataFrame) -> None:
-        """Append the rows of *df* (its columns in the writer's order)."""
+        """Append the rows of *df* (its columns in the writer's order).
+
+        Parameters
+        ----------
+        df : DataFrame
+            Rows to append; it must have the writer's columns (others are ignored).
+        """
         if len(df):
             df[self.columns].to_csv(self._fh, header=False, index=False, lineterminator="\n")
             self.n_rows += len(df)
 
     def close(self) -> Path:
-        """Finish the file and move it into place."""
+        """Finish the file and move it into place.
+
+        Returns
+        -------
+        pathlib.Path
+            The table's path.
+        """
         self._stack.close()
         return self.path
 

@@ -54,6 +54,13 @@ class AnalyzeRun:
 
     ``run["fit"]`` and the other keys of the dict this used to be (``fits``, ``alignment``,
     ``aligned``, ``deviation``, ``fit_warnings``, ``profiles_run``) still read.
+
+    Attributes
+    ----------
+    analysis : Analysis
+        Alignment, fits, deviation and selection (:func:`pileimg.analysis.analyze`).
+    profiles_run : ProfilesRun
+        The profiles run analysed (:func:`~pileimg.runs.profiles.run_profiles`).
     """
 
     analysis: Analysis
@@ -82,6 +89,7 @@ def edge_frames(frames: pd.DataFrame, n: int = EDGE_FRAMES) -> list[int]:
     frames : DataFrame
         ``frames.csv`` (columns frame, status).
     n : int
+        Frames wanted.
 
     Returns
     -------
@@ -108,11 +116,13 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
     source : str or path
         The run's input.
     scene : Scene
+        The run's scene.
     options : ExtractOptions
         The run's options (its ``method`` is the reference).
     pr : ProfilesRun
         The run (its frames table, profile table and calibration).
     systematics : Systematics
+        The run's systematics (:func:`pileimg.analysis.analysis_systematics`).
     record : RunRecord
         Gets the ``edge-spread`` stage.
 
@@ -188,15 +198,30 @@ def run_analyze(
 
     Parameters
     ----------
-    source, scene, out_dir, options, progress, resume, checkpoint_every
-        As for :func:`~pileimg.runs.profiles.run_profiles`.
+    source : str or path
+        Video, image, image directory or multi-page TIFF.
+    scene : Scene
+        Scale, brightness, region of interest, base and sides of the input.
+    out_dir : str or path
+        The run directory.
+    options : ExtractOptions, optional
+        Frame selection, sub-pixel method, h_min, apex method.
     model : {"auto", "dry", "wet"}
+        Tail model (``"auto"``: chosen by :func:`pileimg.fit.select.select_model`).
     bin_width : float, optional
         Bin width of δ(h) (cm).
+
+    progress : callable, optional
+        Called with 1 after each frame or field (for progress bars).
+    resume : bool
+        Continue an interrupted run from its checkpoint (same input, scene and options).
+    checkpoint_every : int, optional
+        Frames per checkpoint part; default: a part about every 30 s.
 
     Returns
     -------
     AnalyzeRun
+        The analysis and the profiles run.
     """
     record = RunRecord(command="analyze", parameters={"model": model, "bin_width": bin_width})
     pr = run_profiles(source, scene, out_dir, options=options, command="analyze", keep_table=True,

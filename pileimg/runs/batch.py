@@ -25,6 +25,22 @@ log = logging.getLogger(__name__)
 def resolve_frames(source: str | os.PathLike[str], start: int, stop: int | None, step: int) -> tuple[int, int | None, int]:
     """Resolve negative START/STOP (counted from the end, as a Python slice) against the input's frame count.
 
+    Parameters
+    ----------
+    source : str or os.PathLike
+        The input.
+    start : int
+        First frame; negative: counted from the end.
+    stop : int or None
+        End of the selection (exclusive); negative: counted from the end; None: to the end.
+    step : int
+        Frames between two selected frames.
+
+    Returns
+    -------
+    (start, stop, step)
+        The selection with non-negative indices (unchanged when they were non-negative already).
+
     Raises
     ------
     InputError
@@ -49,6 +65,15 @@ def preflight(source: str | os.PathLike[str], scene: Any, options: Any) -> None:
 
     Errors: a region of interest, base line or background image that does not fit the frame.
     Warnings: a region of interest clipped to the frame.
+
+    Parameters
+    ----------
+    source : str or os.PathLike
+        The input.
+    scene : Scene
+        Its scene.
+    options : ExtractOptions
+        Frame selection (its first frame is read).
 
     Raises
     ------
@@ -83,7 +108,22 @@ def preflight(source: str | os.PathLike[str], scene: Any, options: Any) -> None:
 
 
 def brightness_hint(source: str | os.PathLike[str], scene: Any, options: Any) -> str:
-    """A hint for "no heap found": whether the first frame shows a heap edge across it with the brightness swapped."""
+    """A hint for "no heap found": whether the first frame shows a heap edge across it with the brightness swapped.
+
+    Parameters
+    ----------
+    source : str or os.PathLike
+        The input.
+    scene : Scene
+        Its scene (brightness, region of interest, grain size).
+    options : ExtractOptions
+        Frame selection (its first frame is read) and sub-pixel method.
+
+    Returns
+    -------
+    str
+        ``"; the heap is found with heap_brightness = ..."`` to append to the message, or ``""``.
+    """
     from pileimg.io.frames import FrameReader
     from pileimg.surface import extract_surface
 
@@ -142,10 +182,13 @@ def process_input(
     out_dir : path
         Output directory of this input.
     command : {"profiles", "analyze"}
+        The run made of the input.
     options : mapping, optional
         :class:`pileimg.extraction.ExtractOptions` fields.
-    model, bin_width
-        For ``analyze``: tail model and δ(h) bin width (cm).
+    model : {"auto", "dry", "wet"}
+        For ``analyze``: the tail model.
+    bin_width : float, optional
+        For ``analyze``: the bin width of δ(h) (cm).
     resume : bool
         Continue from ``out_dir/.partial``.
     progress : callable, optional
@@ -213,7 +256,20 @@ def _run_one(command: str, source: str, scene: Any, out: str, opts: Any, *, mode
 
 
 def unique_out_dirs(inputs: Sequence[str | os.PathLike[str]], out_dir: str | os.PathLike[str]) -> list[Path]:
-    """One sub-directory of *out_dir* per input, named by its stem and made unique."""
+    """One sub-directory of *out_dir* per input, named by its stem and made unique.
+
+    Parameters
+    ----------
+    inputs : sequence of path
+        The inputs.
+    out_dir : str or os.PathLike
+        The batch directory.
+
+    Returns
+    -------
+    list of pathlib.Path
+        ``out_dir/<stem>``, with ``_2``, ``_3``, ... appended to repeated stems.
+    """
     outs, seen = [], set()
     for src in inputs:
         stem = Path(src).stem or Path(src).name
@@ -275,14 +331,30 @@ def run_batch(
     ----------
     inputs : sequence of path
         The inputs.
+    scene_path : path
+        The scene TOML (one for all inputs).
+    out_dir : path
+        The batch directory: one sub-directory per input (:func:`unique_out_dirs`) and the batch ``run.json``.
+    command : {"profiles", "analyze"}
+        The run made of each input.
+    options : mapping, optional
+        :class:`pileimg.extraction.ExtractOptions` fields.
+    model : {"auto", "dry", "wet"}
+        For ``analyze``: the tail model.
+    bin_width : float, optional
+        For ``analyze``: the bin width of δ(h) (cm).
     jobs : int
         Parallel workers (1: in this process); capped at the number of inputs and of cores.
     backend : {"sequential", "loky", "dask"}
         joblib backend; ``"dask"`` needs *client* (see :func:`pileimg.parallel.dask_cluster`).
+    client : dask.distributed.Client, optional
+        The client of the ``"dask"`` backend.
+    resume : bool
+        Continue each input's interrupted run from its checkpoint.
+    checkpoint_every : int, optional
+        Frames per checkpoint (default: about every 30 s).
     on_result : callable, optional
         Called with each input's result as it arrives.
-
-    Other parameters are those of :func:`process_input`.
 
     Returns
     -------

@@ -75,6 +75,7 @@ class ProfilesRun:
     Attributes
     ----------
     out_dir : Path
+        The run directory.
     sample : str
         The input's name (stem), the profile table's ``sample``.
     n_frames, n_ok, n_skipped, n_touching : int
@@ -84,8 +85,11 @@ class ProfilesRun:
     frames : DataFrame
         ``frames.csv``.
     record : RunRecord
+        The run's record (``run.json``).
     truncated : bool
-        The video ended early (damaged); ``last_good_index`` is its last decoded frame.
+        The video ended early (damaged).
+    last_good_index : int or None
+        The last decoded frame of a truncated video.
     calibration : Calibration
         The run's base, tilt, pivot and fields.
     """
@@ -110,7 +114,9 @@ def record_stages(record: RunRecord, stages: Iterable[Stage]) -> None:
     Parameters
     ----------
     record : RunRecord
+        The run's record.
     stages : iterable of Stage
+        Decisions to copy (:class:`pileimg.calibration.Stage`).
     """
     for s in stages:
         (record.ran if s.ran else record.skipped)(s.name, s.why)
@@ -124,6 +130,7 @@ def calibrate_input(source: str | Path, scene: Scene, options: ExtractOptions) -
     source : str or path
         Video, image, image directory or multi-page TIFF.
     scene : Scene
+        Scale, brightness, region of interest, base and field settings.
     options : ExtractOptions
         Its frame selection picks the frames read.
 
@@ -417,8 +424,11 @@ def run_profiles(
     source : str or path
         Video, image, image directory or multi-page TIFF.
     scene : Scene
+        Scale, brightness, region of interest, base and sides of the input.
     out_dir : str or path
+        The run directory (``surface.csv``, ``profiles.csv``, ``frames.csv``, ``frame.png``, ``run.json``).
     options : ExtractOptions, optional
+        Frame selection, sub-pixel method, h_min, apex method; default :class:`~pileimg.extraction.ExtractOptions`.
     command : str
         Name recorded in ``run.json``.
     keep_table : bool
@@ -440,6 +450,7 @@ def run_profiles(
     Returns
     -------
     ProfilesRun
+        Counts, frames table, record and calibration of the run.
 
     Raises
     ------
