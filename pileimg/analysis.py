@@ -72,7 +72,7 @@ RMS_LIMIT_PX = 1.5
 EDGE_METHODS = ("linear", "area", "parabola", "erf", "mass")
 #: Frames re-extracted with each method for the spread.
 EDGE_FRAMES = 3
-#: Columns of :attr:`Analysis.alignment` (``alignment.csv``).
+#: Columns of ``Analysis.alignment`` (``alignment.csv``).
 ALIGNMENT_COLUMNS = ("frame", "sample", "time", "side", "shift_cm", "residual_rms_cm", "n_points")
 
 
@@ -129,7 +129,7 @@ class Analysis:
         Returns
         -------
         DataFrame
-            label, side, offset, shift (length unit; positive away from the axis, as in :attr:`alignment`).
+            label, side, offset, shift (length unit; positive away from the axis, as in ``alignment``).
         """
         a = np.atleast_1d(np.asarray(self.fit.coef["A"], dtype=float))
         df = pd.DataFrame({"label": list(self.fit.groups), "offset": a})
@@ -188,7 +188,7 @@ def edge_method_spread(tables: Mapping[str, ProfileTable], systematics: Systemat
     systematics : Systematics
         Its ``hmin`` is the fitted window's lower end (length unit).
     reference : str
-        The run's own method; the spread is the median |change| when it is replaced by the others.
+        The run's own method; the spread is the median ``|change|`` when it is replaced by the others.
     grain_size : float, optional
         Grain diameter (length unit), for ``r = grain / l_e``.
 

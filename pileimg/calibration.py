@@ -104,7 +104,7 @@ class Calibration:
     base_why : str
         Where the base came from.
     correct_tilt : bool
-        Rotate the surface points about :attr:`pivot_column` into the base's frame.
+        Rotate the surface points about ``pivot_column`` into the base's frame.
     pivot_column : float or None
         Column (px) the tilt correction turns about: the middle of the region of interest.
     fields : bool
@@ -153,7 +153,7 @@ class Calibration:
         Returns
         -------
         Calibration
-            The ``base`` and ``tilt`` entries of :attr:`stages` replaced in place.
+            The ``base`` and ``tilt`` entries of ``stages`` replaced in place.
         """
         got = _base_stages(base, why, scene, tilt_threshold_deg)
         correct, new = got[0], {s.name: s for s in got[1:]}

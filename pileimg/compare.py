@@ -21,7 +21,7 @@ one way:
    wet fit are dropped from an **experiment** (stray edges of the image chain:
    :func:`pileimg.fit.budget.drop_outliers`, as ``analyze`` does). A simulation's
    profiles are lattice rows without stray edges, so that stage is left out for it, as
-   ``simulate`` leaves it out; :attr:`Comparison.stages` says which ran.
+   ``simulate`` leaves it out; ``Comparison.stages`` says which ran.
 
 Two shift algorithms, and why
 -----------------------------
@@ -202,7 +202,7 @@ def compare_tables(
     models : tuple of {"dry", "wet", "auto"}
         ``("auto",)`` fits both models of each dataset with their error budgets
         (:func:`pileimg.fit.select.select_model`): the ci95 are the totals, a ``verdict`` row
-        gives each dataset's choice, and :attr:`Comparison.budget` the components.
+        gives each dataset's choice, and ``Comparison.budget`` the components.
     bootstrap : int
         Resamples of whole profiles for the ci95 (0: the fitter's covariance, which assumes
         independent residuals and is too narrow when points along a profile are correlated).

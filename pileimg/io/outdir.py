@@ -366,7 +366,7 @@ def _remove(path: Path) -> None:
 
 @dataclass
 class Stage:
-    """A run's staging directory (write outputs into :attr:`path`) and the directory it replaces.
+    """A run's staging directory (write outputs into ``path``) and the directory it replaces.
 
     Attributes
     ----------
@@ -392,12 +392,12 @@ class Stage:
         Parameters
         ----------
         path : str or os.PathLike
-            A path inside :attr:`Stage.path` (others are returned as they are).
+            A path inside ``Stage.path`` (others are returned as they are).
 
         Returns
         -------
         pathlib.Path
-            The same path inside :attr:`Stage.target`.
+            The same path inside ``Stage.target``.
         """
         p = Path(path)
         try:

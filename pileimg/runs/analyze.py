@@ -68,7 +68,7 @@ class AnalyzeRun:
 
     @property
     def fit(self) -> Any:
-        """The chosen fit (:attr:`pileimg.analysis.Analysis.fit`)."""
+        """The chosen fit (``fit`` of :class:`pileimg.analysis.Analysis`)."""
         return self.analysis.fit
 
     def __getitem__(self, key: str) -> Any:
