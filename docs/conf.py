@@ -166,10 +166,7 @@ def _resolve_reexport(app, env, node, contnode):
 # Pages whose docstrings, owned by other branches of the current redesign (issue 11), still hold
 # references that do not resolve. Their unresolved references are not reported until the merge;
 # every other page is held to nitpicky. Empty this set after the merge.
-WAIVED_REFERENCE_PAGES = {
-    "api/generated/pileimg.fit.select",  # FitResult.selection
-    "api/generated/pileimg.fit.budget",  # pileimg.pipeline.analyze_table, run_analyze (the module is gone)
-}
+WAIVED_REFERENCE_PAGES: set[str] = set()
 
 
 def _waive(app, domain, node):

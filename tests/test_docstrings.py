@@ -21,13 +21,9 @@ numpydoc_validate = pytest.importorskip("numpydoc.validate")
 
 REPO = Path(__file__).resolve().parent.parent
 
-# Modules not yet held to the rule, with the reason. Every other module of pileimg is checked
-# (a new module is checked from the start). sim joins when its branch of issue 11 is merged.
-NOT_YET_CHECKED: dict[str, str] = {
-    "pileimg.fit.budget": "being rewritten on another branch of issue 11 (helper honest)",
-    "pileimg.fit.select": "being rewritten on another branch of issue 11 (helper honest)",
-    "pileimg.fit.rounding": "being rewritten on another branch of issue 11 (helper honest)",
-}
+# Modules not held to the rule, with the reason. Every other module of pileimg and sim is
+# checked (a new module is checked from the start).
+NOT_YET_CHECKED: dict[str, str] = {}
 
 
 def _modules(pkg: str) -> list[str]:
@@ -39,7 +35,7 @@ def _modules(pkg: str) -> list[str]:
     return names
 
 
-CHECKED_MODULES: tuple[str, ...] = tuple(m for m in _modules("pileimg") if m not in NOT_YET_CHECKED)
+CHECKED_MODULES: tuple[str, ...] = tuple(m for m in (*_modules("pileimg"), *_modules("sim")) if m not in NOT_YET_CHECKED)
 
 # GL08 no docstring; PR01 argument not documented; PR02 documented argument that does not
 # exist; PR04 argument without a type; PR07 argument without a description; RT01 no Returns
