@@ -408,7 +408,7 @@ def run_ensemble(
         The cluster for ``"dask"`` (default: the current client).
     loky_backend : joblib backend, optional
         What ``"loky"`` runs on: a joblib backend name or instance (default ``"loky"``), e.g.
-        one whose workers exit with their parent (``pileimg.parallel.loky_backend()``).
+        one whose workers exit with their parent (``pileimg._parallel.loky_backend()``).
     on_sample : callable, optional
         Called with each :class:`SampleResult` as it arrives (in index order), e.g. a progress bar.
     on_progress : callable, optional

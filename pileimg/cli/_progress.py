@@ -113,7 +113,7 @@ def dask_client(backend: str, scheduler: str | None, *, n_workers: int) -> Itera
     if backend != "dask":
         yield None
         return
-    from pileimg.parallel import dask_cluster
+    from pileimg._parallel import dask_cluster
 
     with dask_cluster(scheduler, n_workers=n_workers) as client:
         yield client

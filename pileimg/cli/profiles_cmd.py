@@ -141,7 +141,7 @@ def register(subparsers: Any) -> None:
 def _run(args: argparse.Namespace) -> int:
     from pileimg.runs.batch import process_input, run_batch, unique_out_dirs
     from pileimg.io.outdir import staged_output
-    from pileimg.parallel import cap_jobs
+    from pileimg._parallel import cap_jobs
     from pileimg.extraction import ExtractOptions
     from pileimg.scene import load_scene
 

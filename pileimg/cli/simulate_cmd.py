@@ -60,7 +60,7 @@ def _snapshot_list(text: str) -> tuple[int, ...]:
 
 
 def _memory_size(text: str) -> int:
-    from pileimg.parallel import parse_bytes
+    from pileimg._parallel import parse_bytes
 
     try:
         return parse_bytes(text)
@@ -206,7 +206,7 @@ def _say_ignored_wet_options(args: argparse.Namespace, params: Any) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from pileimg.io.outdir import staged_output
-    from pileimg.parallel import cap_jobs, check_memory
+    from pileimg._parallel import cap_jobs, check_memory
     from pileimg.runs.simulation import simulate_to_dir
 
     params = params_from_args(args)

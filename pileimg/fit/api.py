@@ -13,10 +13,10 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from pileimg.errors import InputError
-from pileimg.fit.derived import derive_params
-from pileimg.fit.bootstrap import bootstrap_params
-from pileimg.fit.coef import CoefOpts, fit_coef
-from pileimg.fit.linear import CoefFit
+from pileimg.fit._derived import derive_params
+from pileimg.fit._bootstrap import bootstrap_params
+from pileimg.fit._coef import CoefOpts, fit_coef
+from pileimg.fit._linear import CoefFit
 from pileimg.fit.result import FitResult, FitWarning, UncertaintyWarning
 from pileimg.models import turning_points_coef
 from pileimg.profiles import ProfileTable, profile_groups, profile_labels, time_label

@@ -54,8 +54,8 @@ from scipy.special import stdtrit
 
 from pileimg.errors import FitError, InputError
 from pileimg.fit.api import fit_profiles
-from pileimg.fit.derived import derive_params
-from pileimg.fit.linear import CoefFit, basis
+from pileimg.fit._derived import derive_params
+from pileimg.fit._linear import CoefFit, basis
 from pileimg.fit.result import FitResult, Param
 from pileimg.profiles import ProfileTable
 

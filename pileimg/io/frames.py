@@ -47,7 +47,7 @@ import numpy as np
 
 from pileimg.errors import InputError
 from pileimg.io.atomic import write_bytes_atomic
-from pileimg.io.native_log import NativeStderr
+from pileimg.io._native_log import NativeStderr
 
 __all__ = [
     "Frame",

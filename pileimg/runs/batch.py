@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from pileimg.errors import InputError, PileimgError
-from pileimg.parallel import BACKENDS
+from pileimg._parallel import BACKENDS
 
 __all__ = ["process_input", "run_batch", "unique_out_dirs", "resolve_frames", "preflight", "brightness_hint"]
 
@@ -287,7 +287,7 @@ def _dispatch(jobs_in: list[tuple[Any, Path]], scene_path: Any, kw: dict[str, An
     """:func:`process_input` on each ``(input, out)``, in this process or through joblib; results in input order."""
     import joblib
 
-    from pileimg.parallel import loky_backend
+    from pileimg._parallel import loky_backend
 
     results: list[dict[str, Any]] = []
 
@@ -346,7 +346,7 @@ def run_batch(
     jobs : int
         Parallel workers (1: in this process); capped at the number of inputs and of cores.
     backend : {"sequential", "loky", "dask"}
-        joblib backend; ``"dask"`` needs *client* (see :func:`pileimg.parallel.dask_cluster`).
+        joblib backend; ``"dask"`` needs *client* (see :func:`pileimg._parallel.dask_cluster`).
     client : dask.distributed.Client, optional
         The client of the ``"dask"`` backend.
     resume : bool
@@ -361,7 +361,7 @@ def run_batch(
     list of dict
         One result per input, in input order.
     """
-    from pileimg.parallel import cap_jobs
+    from pileimg._parallel import cap_jobs
     from pileimg.provenance import RunRecord
 
     if jobs < 1:

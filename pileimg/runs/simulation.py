@@ -29,7 +29,7 @@ from pileimg.fit import fit_profiles
 from pileimg.io.atomic import write_json_atomic
 from pileimg.io.files import save_npz
 from pileimg.io.tables import write_profiles, write_table
-from pileimg.parallel import loky_backend
+from pileimg._parallel import loky_backend
 from pileimg.profiles import ProfileTable, validate_profile_frame
 from pileimg.provenance import RunRecord
 from sim.ensembles import EnsembleResult, SampleResult, run_ensemble

@@ -277,13 +277,13 @@ def test_truncated_checkpoint_is_exit_2_naming_it(tmp_path: Path, capsys: pytest
 
 def test_jobs_capped_at_tasks_and_cores(lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                         monkeypatch: pytest.MonkeyPatch) -> None:
-    from pileimg.parallel import cap_jobs
+    from pileimg._parallel import cap_jobs
 
     assert cap_jobs(1000, 2, cores=2)[0] == 2 and "capped to 2" in cap_jobs(1000, 2, cores=2)[1]
     assert cap_jobs(1000, 50, cores=4) == (4, "capped to 4 worker(s) (4 core(s))")
     assert cap_jobs(3, 50, cores=4) == (3, "")
     assert cap_jobs(-1, 2, cores=8)[0] == 2
-    monkeypatch.setattr("pileimg.parallel.available_cores", lambda: 1)  # one core: no worker processes at all
+    monkeypatch.setattr("pileimg._parallel.available_cores", lambda: 1)  # one core: no worker processes at all
     out = tmp_path / "many"
     rc = main(["profiles", str(lab / "seq"), str(lab / "seq2"), "--scene", str(lab / "scene.toml"), "--out", str(out),
                "--jobs", "1000"])
@@ -741,7 +741,7 @@ def _gone(pid: int) -> bool:
 def test_workers_exit_with_a_killed_parent(tmp_path: Path) -> None:
     code = textwrap.dedent(f"""
         import joblib
-        from pileimg.parallel import loky_backend
+        from pileimg._parallel import loky_backend
         from tests.pileimg.cli.test_hostile import _sleepy
         joblib.Parallel(n_jobs=2, backend=loky_backend())(joblib.delayed(_sleepy)({str(tmp_path)!r}) for _ in range(2))
     """)

@@ -298,7 +298,7 @@ def test_fitted_overhang_inside_data_is_reported():
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from pileimg.fit.linear import within_cov, within_fast, within_solve  # noqa: E402
+from pileimg.fit._linear import within_cov, within_fast, within_solve  # noqa: E402
 
 
 @settings(max_examples=30, deadline=None)

@@ -11,7 +11,7 @@ from pileimg.runs.batch import run_batch, unique_out_dirs
 from pileimg.errors import InputError
 from pileimg.io.frames import write_frames
 from pileimg.io.tables import read_table
-from pileimg.parallel import dask_cluster
+from pileimg._parallel import dask_cluster
 from pileimg.synthetic import HeapScene, render_sequence
 
 SCENE = '[scene]\npx_per_cm = 40.0\nheap_brightness = "brighter"\n'

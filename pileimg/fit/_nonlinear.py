@@ -9,7 +9,7 @@
   import, so it is not used).
 - :func:`fit_nls`: nonlinear least squares of ``h`` against the stable inverse ``h(x)``.
 
-All return a :class:`~pileimg.fit.linear.CoefFit` in the coefficients of
+All return a :class:`~pileimg.fit._linear.CoefFit` in the coefficients of
 ``x = A_g + B s + C s**2 + D ln s``.
 """
 
@@ -23,7 +23,7 @@ from scipy.linalg import svd
 from scipy.optimize import least_squares, minimize_scalar
 
 from pileimg.errors import FitError
-from pileimg.fit.linear import CoefFit, basis, noise_scale, within_cov, within_solve
+from pileimg.fit._linear import CoefFit, basis, noise_scale, within_cov, within_solve
 from pileimg.models import dxdh_coef, h_of_x_coef, turning_points_coef, x_of_h_coef
 
 __all__ = ["fit_h0_varpro", "fit_odr", "fit_nls"]

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtri, stdtrit, wrightomega
 
-from pileimg.fit.linear import CoefFit
+from pileimg.fit._linear import CoefFit
 from pileimg.fit.result import Param
 from pileimg.models import dxdh_coef, zero_crossings_coef
 

@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 
 from pileimg.errors import FitError
-from pileimg.fit.coef import fit_coef
-from pileimg.fit.derived import derive_params
+from pileimg.fit._coef import fit_coef
+from pileimg.fit._derived import derive_params
 from pileimg.fit.result import Param
 
 __all__ = ["bootstrap_params"]

@@ -3,7 +3,7 @@
 :func:`fit_coef` fits ``x = A_g + B s + C s**2 + D ln s`` (``s = h - h0``) to validated points
 by the chosen method (linear least squares, ``h0`` variable projection, orthogonal distance or
 nonlinear least squares in ``h(x)``); :func:`pileimg.fit.api.fit_tail` calls it on its input and
-:func:`pileimg.fit.bootstrap.bootstrap_params` on each resample.
+:func:`pileimg.fit._bootstrap.bootstrap_params` on each resample.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Protocol, TypedDict
 import numpy as np
 from numpy.typing import NDArray
 
-from pileimg.fit.linear import CoefFit, linear_fit
+from pileimg.fit._linear import CoefFit, linear_fit
 
 __all__ = ["fit_coef", "FitInput", "CoefOpts"]
 
@@ -100,7 +100,7 @@ def fit_coef(
         The coefficients with their covariance blocks.
     """
     if fit_h0:
-        from pileimg.fit.nonlinear import fit_h0_varpro  # scipy.optimize: only when used
+        from pileimg.fit._nonlinear import fit_h0_varpro  # scipy.optimize: only when used
 
         return fit_h0_varpro(data.h, data.x, data.gidx, data.G, data.w, wet=wet, B_fixed=B_fixed, absolute_sigma=absolute_sigma)
     w_const = getattr(data, "w_const", None)
@@ -108,7 +108,7 @@ def fit_coef(
                      B_fixed=B_fixed, absolute_sigma=absolute_sigma, w_const=w_const)
     if method == "linear":
         return lin
-    from pileimg.fit import nonlinear
+    import pileimg.fit._nonlinear as nonlinear
 
     if method == "odr":
         # A missing one of sigma / sigma_h defaults to the other (geometric orthogonal distance).
