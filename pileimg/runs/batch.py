@@ -346,7 +346,7 @@ def run_batch(
     jobs : int
         Parallel workers (1: in this process); capped at the number of inputs and of cores.
     backend : {"sequential", "loky", "dask"}
-        joblib backend; ``"dask"`` needs *client* (see :func:`pileimg._parallel.dask_cluster`).
+        joblib backend; ``"dask"`` needs *client* (see ``pileimg._parallel.dask_cluster``).
     client : dask.distributed.Client, optional
         The client of the ``"dask"`` backend.
     resume : bool
