@@ -74,6 +74,13 @@ SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", 
 #: method for fits that use the foot below 6 px.
 DEFAULT_METHOD = "linear"
 
+#: Above a known plate, a valid column's heap/background contrast is at least this fraction of the
+#: median over the frame's valid columns. The noise criterion alone fails on compressed video:
+#: the codec flattens the background (measured noise 0, floored at 0.5 grey level), and its
+#: 2-3 grey-level ringing just above a bare plate then passed as surface 3-10 px above the base
+#: (seed-13 calibration scenes 11 and 117: their contrast 1.8-3.1, the heap's 58-120).
+_MIN_RELATIVE_CONTRAST = 0.25
+
 
 @dataclass(frozen=True)
 class Surface:
@@ -1151,6 +1158,8 @@ def extract_surface(
     if floor is not None:
         # the plate itself is not surface; a crossing below the base row is a misfit
         valid &= ~(y > floor + 0.5)
+        if valid.any():
+            valid &= contrast >= _MIN_RELATIVE_CONTRAST * float(np.median(contrast[valid]))
     valid &= _consistent(y, valid, tol=max(8.0, 2.0 * f))
     y = np.where(valid, y, np.nan)
     if not valid.any():

@@ -415,3 +415,23 @@ def test_mass_keeps_the_foot_over_a_plate_a_few_rows_tall(plate, field):
     assert s.valid[foot].mean() >= 0.75
     assert np.abs((s.y - yt)[foot & s.valid]).max() <= 0.03
 
+
+
+def test_faint_ringing_above_a_bare_tilted_plate_is_not_surface():
+    # a codec flattens the background (measured noise 0) and rings 2-3 grey levels just above the
+    # plate; with a tilted plate those columns lie in the heap mask, and without the relative
+    # contrast cut 84 of them passed as surface 6 px above the base (seed-13 calibration scenes 11, 117)
+    sc = HeapScene(width=800, height=300, h_m_cm=4.0, base_y_px=262.5, l_e_cm=0.1, grain_size_cm=0.2, tilt_deg=-1.0,
+                   texture_contrast=0.35, blur_sigma_px=1.0, cell_x_px=(20.0, 780.0))
+    img, truth = render_frame(sc, 0.0, rng=np.random.default_rng(1))
+    img = img.astype(np.float32)
+    j = np.arange(sc.width)
+    heap_h = truth.base_y_of_x - truth.y_true_px
+    bare = (np.isnan(truth.y_true_px) | (heap_h < 0.5)) & (j > 40) & (j < 760)
+    img[np.rint(truth.base_y_of_x[bare]).astype(int) - 6, j[bare]] += 3.0
+    s = extract_surface(img, base_y=truth.base_y_of_x, grain_px=8.0)
+    assert s.noise == 0.0
+    assert not s.valid[bare[s.columns]].any()
+    # the heap itself keeps its columns (above 2.5 px, where the plate leaves room for its level)
+    heap = np.isfinite(heap_h) & (heap_h > 3.0)
+    assert s.valid[heap[s.columns]].mean() >= 0.95
