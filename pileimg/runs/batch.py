@@ -14,8 +14,18 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import joblib
+
+from pileimg._parallel import BACKENDS, cap_jobs, loky_backend
 from pileimg.errors import InputError, PileimgError
-from pileimg._parallel import BACKENDS
+from pileimg.extraction import ExtractOptions
+from pileimg.fit.rounding import closing_line
+from pileimg.io.frames import FrameReader
+from pileimg.provenance import RunRecord
+from pileimg.runs.analyze import run_analyze
+from pileimg.runs.profiles import run_profiles
+from pileimg.scene import load_scene
+from pileimg.surface import extract_surface
 
 __all__ = ["process_input", "run_batch", "unique_out_dirs", "resolve_frames", "preflight", "brightness_hint"]
 
@@ -48,7 +58,6 @@ def resolve_frames(source: str | os.PathLike[str], start: int, stop: int | None,
     """
     if start >= 0 and (stop is None or stop >= 0):
         return start, stop, step
-    from pileimg.io.frames import FrameReader
 
     n = FrameReader(source).expected_count
     if n is None:
@@ -80,7 +89,6 @@ def preflight(source: str | os.PathLike[str], scene: Any, options: Any) -> None:
     InputError
         Naming the setting and the frame size.
     """
-    from pileimg.io.frames import FrameReader
 
     reader = FrameReader(source, start=options.start, stop=options.start + 1, gray=True)
     first = next(iter(reader), None)
@@ -124,8 +132,6 @@ def brightness_hint(source: str | os.PathLike[str], scene: Any, options: Any) ->
     str
         ``"; the heap is found with heap_brightness = ..."`` to append to the message, or ``""``.
     """
-    from pileimg.io.frames import FrameReader
-    from pileimg.surface import extract_surface
 
     try:
         with warnings.catch_warnings():
@@ -205,8 +211,6 @@ def process_input(
     dict
         ``input, out, ok`` and either ``error`` or the frame counts (and ``gamma``, ``l_e``).
     """
-    from pileimg.extraction import ExtractOptions
-    from pileimg.scene import load_scene
 
     if log_level is not None:
         logging.getLogger("pileimg").setLevel(log_level)
@@ -241,15 +245,12 @@ def _run_one(command: str, source: str, scene: Any, out: str, opts: Any, *, mode
              checkpoint_every: int | None) -> tuple[Any, dict[str, Any]]:
     """One ``profiles`` or ``analyze`` run: its :class:`~pileimg.runs.profiles.ProfilesRun` and, for
     ``analyze``, the fit's gamma, l_e and closing line."""
-    from pileimg.runs.analyze import run_analyze
-    from pileimg.runs.profiles import run_profiles
 
     ck: dict[str, Any] = {} if checkpoint_every is None else {"checkpoint_every": checkpoint_every}
     if command != "analyze":
         return run_profiles(source, scene, out, options=opts, progress=progress, resume=resume, **ck), {}
     res = run_analyze(source, scene, out, options=opts, model=model, bin_width=bin_width, progress=progress,
                       resume=resume, **ck)
-    from pileimg.fit.rounding import closing_line
 
     return res.profiles_run, {"gamma": float(res.fit.params["gamma"].value),
                               "l_e": float(res.fit.params["l_e"].value), "closing": closing_line(res.fit)}
@@ -285,10 +286,6 @@ def unique_out_dirs(inputs: Sequence[str | os.PathLike[str]], out_dir: str | os.
 def _dispatch(jobs_in: list[tuple[Any, Path]], scene_path: Any, kw: dict[str, Any], *, jobs: int, backend: str,
               client: Any, on_result: Callable[[dict[str, Any]], None] | None) -> list[dict[str, Any]]:
     """:func:`process_input` on each ``(input, out)``, in this process or through joblib; results in input order."""
-    import joblib
-
-    from pileimg._parallel import loky_backend
-
     results: list[dict[str, Any]] = []
 
     def collect(stream: Any) -> None:
@@ -361,8 +358,6 @@ def run_batch(
     list of dict
         One result per input, in input order.
     """
-    from pileimg._parallel import cap_jobs
-    from pileimg.provenance import RunRecord
 
     if jobs < 1:
         raise InputError(f"jobs (--jobs) must be >= 1, got {jobs}")

@@ -99,6 +99,16 @@ def _snapshot(d: Path) -> dict[str, bytes]:
 
 # --- 1. output paths, checked before the work ------------------------------------------------------------------
 
+# Where the commands reach the extraction: the batch layer's references and analyze's own.
+EXTRACTION_ENTRIES = ("pileimg.runs.batch.run_profiles", "pileimg.runs.batch.run_analyze",
+                      "pileimg.runs.analyze.run_profiles")
+
+
+def _forbid_extraction(monkeypatch: pytest.MonkeyPatch) -> None:
+    for target in EXTRACTION_ENTRIES:
+        _forbid(monkeypatch, target)
+
+
 def _forbid(monkeypatch: pytest.MonkeyPatch, target: str) -> None:
     def boom(*a: object, **k: object) -> None:
         raise AssertionError(f"{target} ran although the output cannot be written")
@@ -113,7 +123,7 @@ def test_unwritable_out_dir_is_exit_2_before_work(where: str, command: str, lab:
     out = {"file": tmp_path / "afile", "proc": Path("/proc/pileimg-hostile/x"), "sys": Path("/sys/pileimg-hostile")}[where]
     if where == "file":
         out.write_text("not a directory")
-    for target in ("pileimg.runs.profiles.run_profiles", "pileimg.runs.simulation.simulate_to_dir", "pileimg.runs.demo.run_demo",
+    for target in (*EXTRACTION_ENTRIES, "pileimg.runs.simulation.simulate_to_dir", "pileimg.runs.demo.run_demo",
                    "pileimg.runs.bench.run_benchmarks", "pileimg.runs.compare.compare_run_dirs"):
         _forbid(monkeypatch, target)
     argv = {
@@ -590,7 +600,7 @@ def test_failed_run_leaves_nothing_like_a_result(scene: str, src: str, extra: li
 
 def test_bad_option_rejected_before_the_extraction(lab: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
-    _forbid(monkeypatch, "pileimg.runs.profiles.run_profiles")
+    _forbid_extraction(monkeypatch)
     assert _profiles(lab, tmp_path / "bw", "--bin-width", "-1", cmd="analyze") == 2
     assert "--bin-width" in _err_line(capsys)
     _forbid(monkeypatch, "pileimg.runs.demo.run_demo")
@@ -611,7 +621,7 @@ def test_bad_option_rejected_before_the_extraction(lab: Path, tmp_path: Path, mo
 )
 def test_new_scene_keys_are_checked_before_the_work(extra: str, message: str, lab: Path, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
-    _forbid(monkeypatch, "pileimg.runs.profiles.run_profiles")
+    _forbid_extraction(monkeypatch)
     scene = _scene(tmp_path, extra=extra)
     argv = ["analyze", str(lab / "seq"), "--scene", str(scene), "--model", "auto", "--out", str(tmp_path / "o")]
     assert main(argv) == 2
