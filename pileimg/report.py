@@ -19,7 +19,8 @@ from typing import Any, cast
 import numpy as np
 import pandas as pd
 
-from pileimg import plots
+from pileimg import __version__, plots
+from pileimg.fit.rounding import format_measurement
 from pileimg.io.rundir import RunOutputs
 
 __all__ = ["render_report", "fit_deviation_curve", "params_table", "budget_table", "summary_box", "dry_wet_pairs",
@@ -94,8 +95,6 @@ def params_table(fit: Mapping[str, Any], *, per_profile: bool = True) -> pd.Data
         Columns ``parameter``, ``value ± total`` (text with unit), ``value``, ``stderr``,
         ``ci95 low``, ``ci95 high`` (the parameter's unit).
     """
-    from pileimg.fit.rounding import format_measurement
-
     units = fit.get("units") or {}
     rows = []
     for name, p in (fit.get("params") or {}).items():
@@ -175,8 +174,6 @@ def summary_box(fit: Mapping[str, Any], *, title: str = "Result") -> str:
     str
         An HTML fragment (``<div class="summary">``).
     """
-    from pileimg.fit.rounding import format_measurement
-
     units = fit.get("units") or {}
     items = []
     largest: dict[str, str] = {}
@@ -226,8 +223,6 @@ def dry_wet_pairs(runs: Sequence[RunOutputs]) -> list[tuple[RunOutputs, RunOutpu
 
 
 def _dry_wet_section(dry: RunOutputs, wet: RunOutputs) -> str:
-    from pileimg.fit.rounding import format_measurement
-
     fd, fw = _main_fit(dry), _main_fit(wet)
     assert fd is not None and fw is not None
     d, w = fd[1], fw[1]
@@ -484,8 +479,6 @@ def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: s
     str
         The HTML document, figures embedded as data URIs (opens offline).
     """
-    from pileimg import __version__
-
     runs = list(runs)
     body = [f"<h1>{_e(title)}</h1>", f'<p class="muted">pileimg {_e(__version__)}; {len(runs)} run(s).</p>']
     pairs = dry_wet_pairs(runs)
