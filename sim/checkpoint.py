@@ -40,7 +40,24 @@ _STATE_KEYS = ("cells", "flags", "step", "next_injection", "counters", "counter_
 
 @dataclass
 class Checkpoint:
-    """What a checkpoint file holds."""
+    """What a checkpoint file holds.
+
+    Attributes
+    ----------
+    state : SimState
+        The whole state of the heap at the checkpoint (lattice ``cells``, ``flags`` uint8 (L, L),
+        step, next injection, counters).
+    params : SimParams
+        The model the run was started with.
+    seed : int
+        Seed of this sample, ``0 <= seed < 2**64``.
+    kernel : {"fast", "dense"}
+        Kernel that wrote the checkpoint (a resumed run may use the other one).
+    snapshot_at : tuple of int
+        Particle counts at which the run keeps a snapshot, sorted, each in [1, N].
+    snapshots : list of Snapshot
+        The snapshots already taken, in the order of ``snapshot_at``.
+    """
 
     state: SimState
     params: SimParams

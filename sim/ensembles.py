@@ -402,8 +402,13 @@ def run_ensemble(
         Worker processes for ``"loky"`` (joblib convention, -1 = all cores).
     snapshot_at : sequence of int
         Particle counts at which every sample keeps a lattice snapshot.
-    checkpoint_dir, checkpoint_every, resume
-        Per-sample checkpoints ``checkpoint_dir/checkpoint_<k>.npz`` (see :func:`sim.checkpoint.run_resumable`).
+    checkpoint_dir : path, optional
+        Directory of the per-sample checkpoints ``checkpoint_dir/checkpoint_<k>.npz`` (see
+        :func:`sim.checkpoint.run_resumable`); None: no checkpoints.
+    checkpoint_every : int, optional
+        Steps between a sample's checkpoints; needs ``checkpoint_dir``.
+    resume : bool
+        Continue each sample from its checkpoint in ``checkpoint_dir`` where one exists.
     client : dask.distributed.Client, optional
         The cluster for ``"dask"`` (default: the current client).
     loky_backend : joblib backend, optional

@@ -13,7 +13,7 @@ Whenever a site's rest bit or flags change, ``_touch`` re-evaluates it and the t
 it (the only sites whose gravity condition reads it). Random numbers come from
 ``rng_uniform(seed, step, site, purpose)``, so the visiting order cannot change results; the
 step's part of the hash (seed, step) is computed once per step. Cost per step is
-O(|M| + |G| + |F| + hops), not O(L^2); each call starts with one O(L^2) scan that builds the
+``O(|M| + |G| + |F| + hops)``, not ``O(L^2)``; each call starts with one O(L^2) scan that builds the
 lists from the state, so the state stays plain arrays.
 
 ``fast_advance`` is a loop over phase helpers (``_inject``, ``_gravity``, ``_steer_collide``,
@@ -86,7 +86,39 @@ _NM, _NG, _NF, _NX, _NP, _NC, _ND, _NN = range(8)
 
 
 class KernelParams(NamedTuple):
-    """The resolved options of one run, as the kernel reads them (see ``sim.params.SimParams``)."""
+    """The resolved options of one run, as the kernel reads them (see ``sim.params.SimParams``).
+
+    Attributes
+    ----------
+    L : int
+        Box size in sites (L x L).
+    source : int
+        Flat index ``row * L + column`` of the injection site.
+    n_particles : int
+        Number N of particles to inject.
+    inject_every : int
+        Steps between injections.
+    p : float
+        Dissipation probability (free collisions, bottom plate).
+    g : float
+        Gravity: a rest particle starts to fall with probability g/2 along each lower direction.
+    eta : float
+        Wet sand: probability of blocking on landing (MODEL.md step 10).
+    eta_event : float
+        ``wet_kappa * eta``, the wet rule's event probability (0 for ``"landing"``).
+    s_steer : float
+        Free-flight steering probability per step of down-left/-right movers (``SimParams.s``).
+    g_up : float
+        Steering probability per step of upward movers into the mirrored downward direction.
+    redist_rule : int
+        Code of the redistribution target rule (``sim.rules.REDISTRIBUTION_RULES``).
+    wet_rule : int
+        Code of the wet-sand blocking rule (``sim.rules.WET_BLOCKING_RULES``).
+    supported_join : bool
+        Reconstructed rule 11 on: a supported non-heap rest particle joins the heap.
+    max_hops : int
+        Cap on the hops of one redistributed particle (status ``STATUS_MAX_HOPS`` when hit).
+    """
 
     L: int
     source: int
@@ -105,7 +137,27 @@ class KernelParams(NamedTuple):
 
 
 class KernelTables(NamedTuple):
-    """Read-only tables: geometry codes and offsets, wall reflections, the collision table."""
+    """Read-only tables: geometry codes and offsets, wall reflections, the collision table.
+
+    Attributes
+    ----------
+    geo : ndarray of uint8, shape (L*L,)
+        Bit k set when the neighbour along k is outside the box, bit 6 on odd rows
+        (:func:`geometry_codes`).
+    offs : ndarray of int64, shape (12,)
+        Flat-index offset of the neighbour along k, indexed ``parity * 6 + k``.
+    refl : ndarray of int8, shape (6, L*L)
+        New direction of a particle whose next site along k is outside the box, or ``REMOVE``
+        (``sim.lattice.reflection_table``).
+    n_out : ndarray of int64, shape (128,)
+        Number of outcomes of each 7-bit site configuration (``sim.rules.CompiledTable``).
+    out_cell : ndarray of uint8, shape (128, MAX_OUTCOMES)
+        Site configuration after the collision.
+    out_extra : ndarray of int64, shape (128, MAX_OUTCOMES)
+        Extra rest particles beyond the one the rest bit holds.
+    cum : ndarray of float64, shape (128, MAX_OUTCOMES)
+        Cumulative outcome probabilities; outcome = first index with ``u < cum``.
+    """
 
     geo: np.ndarray  # uint8 (L*L,): bit k = neighbour along k outside the box, bit 6 = odd row
     offs: np.ndarray  # int64 (12,): site offset of the neighbour along k, [parity * 6 + k]

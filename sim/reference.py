@@ -106,7 +106,41 @@ def _bit(c: np.ndarray, k: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Prepared:
-    """Tables derived from the parameters, shared by both kernels (read-only arrays; built by ``sim.engine.prepare``)."""
+    """Tables derived from the parameters, shared by both kernels (read-only arrays; built by ``sim.engine.prepare``).
+
+    Sites are flat indices ``row * L + column`` (row 0 on the plate); k = 0..5 are the six
+    lattice directions.
+
+    Attributes
+    ----------
+    params : SimParams
+        The options these tables were built from.
+    L : int
+        Box size in sites (L x L).
+    nbr : ndarray of int32, shape (6, L*L)
+        Flat index of the neighbour along k, -1 outside the box (``sim.lattice.neighbour_table``).
+    inbox : ndarray of bool, shape (6, L*L)
+        True where the neighbour along k is inside the box.
+    safe_nbr : ndarray of int32, shape (6, L*L)
+        ``nbr`` with 0 outside the box, for indexing; masked by ``inbox``.
+    refl : ndarray of int8, shape (6, L*L)
+        New direction of a particle whose next site along k is outside the box, or ``REMOVE``
+        (``sim.lattice.reflection_table``).
+    sites : ndarray of int64, shape (L*L,)
+        ``arange(L*L)``.
+    source : int
+        Flat index of the injection site (top row, column ``L // 2``, ``source_drop`` rows lower).
+    table : CompiledTable
+        The free-collision table compiled for dissipation p (``sim.rules.compile_table``).
+    redist_rule : int
+        Code of the redistribution target rule (``sim.rules.REDISTRIBUTION_RULES``).
+    wet_rule : int
+        Code of the wet-sand blocking rule (``sim.rules.WET_BLOCKING_RULES``).
+    g_up : float
+        Steering probability per step of upward movers (``SimParams.g_up_value``).
+    eta_event : float
+        The wet rule's event probability ``wet_kappa * eta`` (0 for ``"landing"``).
+    """
 
     params: SimParams
     L: int

@@ -182,6 +182,7 @@ def seed_from_sequence(ss: np.random.SeedSequence) -> int:
     Parameters
     ----------
     ss : numpy.random.SeedSequence
+        The sequence to draw the seed from; the same sequence always gives the same seed.
 
     Returns
     -------

@@ -23,7 +23,8 @@ DOCS = REPO / "docs"
 # Public modules left out of the reference on purpose, with the reason. Every other public
 # module of pileimg and sim (no "_" in its path, not the CLI) must be listed in docs/api/*.rst.
 NOT_IN_REFERENCE: dict[str, str] = {
-    "sim.kernels": "module docstring uses |M| |G| |F|, read by reST as undefined substitutions",
+    "sim.kernels": "its NamedTuple fields crash docs/conf.py's _drop_type_docstring "
+                   "(type(field).__doc__ is a member_descriptor, not a str)",
 }
 
 

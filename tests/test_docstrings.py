@@ -21,13 +21,9 @@ numpydoc_validate = pytest.importorskip("numpydoc.validate")
 
 REPO = Path(__file__).resolve().parent.parent
 
-# Modules not yet held to the rule, with the reason. Every other module of pileimg is checked
-# (a new module is checked from the start). sim joins when its branch of issue 11 is merged.
-NOT_YET_CHECKED: dict[str, str] = {
-    "pileimg.fit.budget": "being rewritten on another branch of issue 11 (helper honest)",
-    "pileimg.fit.select": "being rewritten on another branch of issue 11 (helper honest)",
-    "pileimg.fit.rounding": "being rewritten on another branch of issue 11 (helper honest)",
-}
+# Modules not yet held to the rule, with the reason. Every other module of pileimg and sim is checked
+# (a new module is checked from the start).
+NOT_YET_CHECKED: dict[str, str] = {}
 
 
 def _modules(pkg: str) -> list[str]:
@@ -39,7 +35,9 @@ def _modules(pkg: str) -> list[str]:
     return names
 
 
-CHECKED_MODULES: tuple[str, ...] = tuple(m for m in _modules("pileimg") if m not in NOT_YET_CHECKED)
+CHECKED_MODULES: tuple[str, ...] = tuple(
+    m for pkg in ("pileimg", "sim") for m in _modules(pkg) if m not in NOT_YET_CHECKED
+)
 
 # GL08 no docstring; PR01 argument not documented; PR02 documented argument that does not
 # exist; PR04 argument without a type; PR07 argument without a description; RT01 no Returns
@@ -112,7 +110,8 @@ def test_public_callables_have_numpydoc_sections(modname: str) -> None:
 
 def test_the_exemptions_name_modules_that_exist() -> None:
     assert set(NOT_YET_CHECKED) <= set(_modules("pileimg"))
-    assert {"pileimg", "pileimg.fit.api", "pileimg.io.atomic", "pileimg.runs.profiles"} <= set(CHECKED_MODULES)
+    expected = {"pileimg", "pileimg.fit.api", "pileimg.io.atomic", "pileimg.runs.profiles", "sim.kernels"}
+    assert expected <= set(CHECKED_MODULES)
 
 
 def test_the_check_finds_a_missing_section() -> None:

@@ -115,7 +115,13 @@ class Systematics:
     top_cuts: tuple[float, ...] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (recorded in ``info["systematics"]``)."""
+        """JSON-ready form (recorded in ``info["systematics"]``).
+
+        Returns
+        -------
+        dict
+            One entry per field, tuples as lists; a JSON serialiser takes it as it is.
+        """
         return {"base_sigma": self.base_sigma, "base_note": self.base_note, "scale_rel": self.scale_rel,
                 "hmin": self.hmin, "rms_limit": self.rms_limit,
                 "hmin_alternatives": None if self.hmin_alternatives is None else list(self.hmin_alternatives),
@@ -615,7 +621,10 @@ def drop_outliers(table: ProfileTable, *, n_mad: float = OUTLIER_MADS, **kw: Any
     Parameters
     ----------
     table : ProfileTable
+        The profiles, shape (n rows); ``h`` and ``x`` in the table's length unit (cm, px or
+        lattice units).
     n_mad : float
+        Threshold in robust standard deviations of the wet fit's residuals (dimensionless).
     **kw
         Passed to :func:`pileimg.fit.fit_profiles` (``hmin``, ``grain_size``...).
 

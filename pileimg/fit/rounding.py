@@ -44,7 +44,23 @@ def round_to_uncertainty(value: float, error: float, *, digits: int = 2) -> tupl
 
 
 def format_measurement(value: float, error: float, unit: str = "", *, digits: int = 2) -> str:
-    """``"0.1509 +/- 0.0012 cm"`` (the unit left out when empty or ``"1"``)."""
+    """``"0.1509 +/- 0.0012 cm"`` (the unit left out when empty or ``"1"``).
+
+    Parameters
+    ----------
+    value, error : float
+        Estimate and its (total) standard uncertainty, in *unit*.
+    unit : str
+        Unit appended after a space (``"cm"``, ``"px"``...); ``""`` or ``"1"``: none.
+    digits : int
+        Significant digits of the error (:func:`round_to_uncertainty`).
+
+    Returns
+    -------
+    str
+        ``"value +/- error unit"``, both rounded to the error's last kept digit (a non-finite or
+        zero error as in :func:`round_to_uncertainty`).
+    """
     v, e = round_to_uncertainty(value, error, digits=digits)
     u = "" if unit in ("", "1") else f" {unit}"
     return f"{v} +/- {e}{u}"
@@ -54,6 +70,17 @@ def closing_line(fit: "FitResult") -> str:
     """One line for the CLI: verdict and the main parameters rounded to their total uncertainty.
 
     E.g. ``"dry; gamma = 0.9802 +/- 0.0011, l_e = 0.1509 +/- 0.0012 cm"``.
+
+    Parameters
+    ----------
+    fit : FitResult
+        A fit; its ``gamma``, ``l_e`` and ``c`` (those present) are shown in their units, and the
+        verdict comes from ``FitResult.selection`` when set.
+
+    Returns
+    -------
+    str
+        The line, without a newline; ``(at the bound)`` follows a parameter held at its bound.
     """
     parts = []
     for k in ("gamma", "l_e", "c"):

@@ -55,6 +55,20 @@ def bound_wet(wet: FitResult, dry: FitResult) -> FitResult:
     For ``c >= 0`` it is *wet*, its ci95 cut at 0. For ``c < 0`` the constrained optimum is the dry
     curve (``c = 0``): the dry fit's parameters, plus ``c = 0`` with ``ci95 = [0, q sigma_c]``
     (``q`` and ``sigma_c`` of the unconstrained wet budget) and ``at_bound`` recorded.
+
+    Parameters
+    ----------
+    wet : FitResult
+        The unconstrained wet fit (eq. (6)), with its budget.
+    dry : FitResult
+        The dry fit (eq. (3)) of the same table, with its budget.
+
+    Returns
+    -------
+    FitResult
+        *wet* itself when it has no ``c`` or its ci95 lies in ``c >= 0``; *wet* with the ci95
+        cut at 0 when only the interval crosses 0; else the dry parameters with ``model="wet"``
+        and ``c = 0``.
     """
     c = wet.params.get("c")
     if c is None:
@@ -76,7 +90,19 @@ def bound_wet(wet: FitResult, dry: FitResult) -> FitResult:
 
 
 def physics_flags(fit: FitResult) -> list[str]:
-    """Plain sentences for results a physicist must not quote blindly (``r > 1``, ``c`` at the bound)."""
+    """Plain sentences for results a physicist must not quote blindly (``r > 1``, ``c`` at the bound).
+
+    Parameters
+    ----------
+    fit : FitResult
+        A dry or wet fit; a wet one held at ``c >= 0`` by :func:`bound_wet` records ``at_bound``
+        in the budget of ``c``.
+
+    Returns
+    -------
+    list of str
+        One sentence per flag raised; empty when none.
+    """
     out = []
     r = fit.params.get("r")
     if r is not None and math.isfinite(r.value) and r.value > 1.0:
@@ -98,7 +124,11 @@ def select_model(
     Parameters
     ----------
     table : ProfileTable
+        The profiles (length unit of the table: cm, px or lattice units); the ``sample``
+        column names the independent heaps.
     systematics : Systematics, optional
+        Known systematic errors of the measurement chain, for both budgets; default: none
+        included (``Systematics()``).
     **kw
         Passed to :func:`pileimg.fit.budget.fit_with_budget`.
 
