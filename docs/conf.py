@@ -176,7 +176,7 @@ def _waive(app, domain, node):
 def _drop_type_docstring(app, what, name, obj, options, lines):
     """A constant without a ``#:`` comment would show its type's docstring ("int([x]) -> integer")."""
     doc = type(obj).__doc__
-    if what in ("data", "attribute") and doc:
+    if what in ("data", "attribute") and isinstance(doc, str):
         if [ln.strip() for ln in lines if ln.strip()] == [ln.strip() for ln in doc.splitlines() if ln.strip()]:
             lines.clear()
 

@@ -22,10 +22,7 @@ DOCS = REPO / "docs"
 
 # Public modules left out of the reference on purpose, with the reason. Every other public
 # module of pileimg and sim (no "_" in its path, not the CLI) must be listed in docs/api/*.rst.
-NOT_IN_REFERENCE: dict[str, str] = {
-    "sim.kernels": "its NamedTuple fields crash docs/conf.py's _drop_type_docstring "
-                   "(type(field).__doc__ is a member_descriptor, not a str)",
-}
+NOT_IN_REFERENCE: dict[str, str] = {}
 
 
 def _sphinx_build(src: Path, out: Path) -> subprocess.CompletedProcess[str]:

@@ -243,7 +243,7 @@ def change_cov(fit: FitResult, subsets: list[np.ndarray], signs: list[float], *,
     on a few points (the dropped foot), and the residuals there are the very ones a foot bias
     moves, so neither a sandwich of ``d`` (about ``d d'`` itself) nor ``var(sub) - var(full)``
     (often negative) measures its scatter. Assuming the noise is stationary along ``h`` up to a
-    scale that grows on the shallow foot (:func:`_noise_scale`, measured on the points every
+    scale that grows on the shallow foot (``_noise_scale``, measured on the points every
     refit keeps), the weights are applied instead to the scaled residuals shifted along every
     profile by ``m`` points (all profiles by the same ``m``, circularly, so that frames and sides
     keep their mutual correlation at equal height), scaled back at the target point:

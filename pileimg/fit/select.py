@@ -135,7 +135,7 @@ def select_model(
     Returns
     -------
     chosen : FitResult
-        The chosen model's result (the wet one held at ``c >= 0``), with :attr:`FitResult.selection`.
+        The chosen model's result (the wet one held at ``c >= 0``), with ``FitResult.selection``.
     fits : dict
         ``{"dry": FitResult, "wet": FitResult}`` (wet held at the bound), both with the selection.
     """
