@@ -212,6 +212,80 @@ def simulate_to_dir(
         )
 
 
+def _check_options(params: SimParams, *, samples: int, seed: int, n_jobs: int, kink_bin: float,
+                   checkpoint_every: int | None, snapshot_at: Sequence[int]) -> None:
+    """One clear error for the first option out of range (named as on the command line)."""
+    if samples < 1:
+        raise InputError(f"samples (--samples) must be >= 1, got {samples}")
+    if not 0 <= seed < 2**64:
+        raise InputError(f"seed (--seed) must be in [0, 2**64), got {seed}")
+    if n_jobs == 0:
+        raise InputError("n_jobs (--jobs) must be a positive number or -1 (all cores), got 0")
+    if kink_bin <= 0:
+        raise InputError(f"kink_bin (--kink-bin) must be > 0, got {kink_bin}")
+    if checkpoint_every is not None and checkpoint_every < 1:
+        raise InputError(f"checkpoint_every (--checkpoint-every) must be >= 1 step, got {checkpoint_every}")
+    bad = [n for n in snapshot_at if not 1 <= n <= params.particles]
+    if bad:
+        raise InputError(f"snapshot_at (--snapshots) must be particle counts in [1, {params.particles}], got {bad[0]}")
+
+
+def _run_record(params: SimParams, *, seed: int, options: dict[str, Any]) -> RunRecord:
+    """The ``run.json`` record of a simulation: the model, the run's options and the conventions."""
+    return RunRecord(
+        command="simulate",
+        parameters={
+            **params.to_dict(),
+            "g_up_value": params.g_up_value,
+            "max_steps_value": params.max_steps_value,
+            **options,
+            "h_origin": "plate; row j at h = (j + 1) * sqrt(3)/2",
+            "x_origin": "source column (row L-1, column L//2)",
+        },
+        seed=seed,
+    )
+
+
+def _measure_and_write(ens: EnsembleResult, out: Path, record: RunRecord, params: SimParams, *,
+                       kink_bin: float) -> pd.DataFrame:
+    """Profiles, kink densities, counters and lattices of the ensemble, written into *out*; the counters."""
+    with record.timer.stage("measure"):
+        table = profile_table(ens.profiles())
+        try:
+            kinks = ens.kinks(bin_width=kink_bin)
+        except SimError as exc:  # a heap too small to have two adjacent surface rows
+            kinks = None
+            record.skipped("kinks", str(exc))
+        counters = ens.counters()
+    with record.timer.stage("write"):
+        write_profiles(table, out / "profiles.csv")
+        write_profiles(table, out / "profiles.parquet")
+        if kinks is not None:
+            write_table(kinks, out / "kinks.csv", meta={"units": {"h": "lattice", "rho": "1/lattice", "rho0": "1/lattice"}, "bin_width": kink_bin})
+            record.ran("kinks", f"rho(h), rho0(h) in bins of {kink_bin} lattice units")
+        write_table(counters, out / "counters.csv")
+        for s in ens.samples:
+            write_lattice(out / f"lattice_{s.index}.npz", s, params)
+    return counters
+
+
+def _record_samples(ens: EnsembleResult, counters: pd.DataFrame, record: RunRecord) -> None:
+    """Seeds, counters, completion and timings of every sample into ``run.json``'s extra block."""
+    totals = {k: int(counters[k].sum()) for k in (*COUNTERS, "steps")}
+    record.extra.update(
+        {
+            "numba_version": metadata.version("numba"),
+            "sample_seeds": [str(s.seed) for s in ens.samples],
+            "counters": {"total": totals, "per_sample": [{"sample": s.index, **s.counters} for s in ens.samples]},
+            "completed": [s.completed for s in ens.samples],
+            "sample_wall_s": [s.wall_s for s in ens.samples],
+            "resumed_from_step": [s.resumed_from_step for s in ens.samples],
+            "cpu_s_total": float(sum(s.wall_s for s in ens.samples)),
+            "conservation": "injected == on lattice + removed for every sample",
+        }
+    )
+
+
 def _simulate_to_dir(
     params: SimParams,
     out_dir: str | os.PathLike[str],
@@ -229,19 +303,8 @@ def _simulate_to_dir(
     on_sample: Callable[[SampleResult], None] | None,
     on_progress: Callable[[int, SimState], None] | None,
 ) -> EnsembleResult:
-    if samples < 1:
-        raise InputError(f"samples (--samples) must be >= 1, got {samples}")
-    if not 0 <= seed < 2**64:
-        raise InputError(f"seed (--seed) must be in [0, 2**64), got {seed}")
-    if n_jobs == 0:
-        raise InputError("n_jobs (--jobs) must be a positive number or -1 (all cores), got 0")
-    if kink_bin <= 0:
-        raise InputError(f"kink_bin (--kink-bin) must be > 0, got {kink_bin}")
-    if checkpoint_every is not None and checkpoint_every < 1:
-        raise InputError(f"checkpoint_every (--checkpoint-every) must be >= 1 step, got {checkpoint_every}")
-    bad = [n for n in snapshot_at if not 1 <= n <= params.particles]
-    if bad:
-        raise InputError(f"snapshot_at (--snapshots) must be particle counts in [1, {params.particles}], got {bad[0]}")
+    _check_options(params, samples=samples, seed=seed, n_jobs=n_jobs, kink_bin=kink_bin,
+                   checkpoint_every=checkpoint_every, snapshot_at=snapshot_at)
     if backend == "auto":
         backend = "sequential" if n_jobs == 1 or samples == 1 else "loky"
     out = Path(out_dir)
@@ -251,26 +314,9 @@ def _simulate_to_dir(
     ckpt_dir = out / "checkpoints" if (checkpoint_every is not None or resume) else None
     if resume and not (ckpt_dir is not None and ckpt_dir.is_dir()):
         log.warning("resume: no checkpoints in %s; starting afresh", out / "checkpoints")
-
-    record = RunRecord(
-        command="simulate",
-        parameters={
-            **params.to_dict(),
-            "g_up_value": params.g_up_value,
-            "max_steps_value": params.max_steps_value,
-            "samples": samples,
-            "kernel": kernel,
-            "backend": backend,
-            "jobs": n_jobs,
-            "snapshots": list(snapshot_at),
-            "kink_bin": kink_bin,
-            "checkpoint_every": checkpoint_every,
-            "resume": resume,
-            "h_origin": "plate; row j at h = (j + 1) * sqrt(3)/2",
-            "x_origin": "source column (row L-1, column L//2)",
-        },
-        seed=seed,
-    )
+    record = _run_record(params, seed=seed, options={
+        "samples": samples, "kernel": kernel, "backend": backend, "jobs": n_jobs, "snapshots": list(snapshot_at),
+        "kink_bin": kink_bin, "checkpoint_every": checkpoint_every, "resume": resume})
 
     def each(sample: SampleResult) -> None:
         log.info("sample %d done: %d steps, %.2f s", sample.index, sample.step, sample.wall_s)
@@ -289,44 +335,13 @@ def _simulate_to_dir(
         record.ran("resume", f"samples {resumed} resumed from checkpoints" if resumed else "no checkpoint found; ran afresh")
     else:
         record.skipped("resume", "not asked for")
-
-    with record.timer.stage("measure"):
-        table = profile_table(ens.profiles())
-        try:
-            kinks = ens.kinks(bin_width=kink_bin)
-        except SimError as exc:  # a heap too small to have two adjacent surface rows
-            kinks = None
-            record.skipped("kinks", str(exc))
-        counters = ens.counters()
-    with record.timer.stage("write"):
-        write_profiles(table, out / "profiles.csv")
-        write_profiles(table, out / "profiles.parquet")
-        if kinks is not None:
-            write_table(kinks, out / "kinks.csv", meta={"units": {"h": "lattice", "rho": "1/lattice", "rho0": "1/lattice"}, "bin_width": kink_bin})
-            record.ran("kinks", f"rho(h), rho0(h) in bins of {kink_bin} lattice units")
-        write_table(counters, out / "counters.csv")
-        for s in ens.samples:
-            write_lattice(out / f"lattice_{s.index}.npz", s, params)
-
+    counters = _measure_and_write(ens, out, record, params, kink_bin=kink_bin)
     with record.timer.stage("fit"):
         _fit_final_profiles(ens, out, record, bin_width=kink_bin, seed=seed)
-
     errors = ens.conservation_errors()
     if errors:
         raise RuntimeError("conservation broken: " + "; ".join(errors))
-    totals = {k: int(counters[k].sum()) for k in (*COUNTERS, "steps")}
-    record.extra.update(
-        {
-            "numba_version": metadata.version("numba"),
-            "sample_seeds": [str(s.seed) for s in ens.samples],
-            "counters": {"total": totals, "per_sample": [{"sample": s.index, **s.counters} for s in ens.samples]},
-            "completed": [s.completed for s in ens.samples],
-            "sample_wall_s": [s.wall_s for s in ens.samples],
-            "resumed_from_step": [s.resumed_from_step for s in ens.samples],
-            "cpu_s_total": float(sum(s.wall_s for s in ens.samples)),
-            "conservation": "injected == on lattice + removed for every sample",
-        }
-    )
+    _record_samples(ens, counters, record)
     record.write(out)
     if not all(s.completed for s in ens.samples):
         log.warning("some samples hit the step cap before the heap settled: see run.json 'completed'")
