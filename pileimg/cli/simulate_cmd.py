@@ -23,8 +23,7 @@ from pileimg.cli import add_common, add_output_policy, out_path
 from pileimg.cli._progress import dask_client, progress_bar
 from pileimg.errors import InputError
 
-__all__ = ["register", "params_from_args", "estimate_memory", "COLLISION_TABLES", "REDISTRIBUTION_RULES",
-           "WET_BLOCKING_RULES"]
+__all__ = ["register", "params_from_args", "COLLISION_TABLES", "REDISTRIBUTION_RULES", "WET_BLOCKING_RULES"]
 
 log = logging.getLogger(__name__)
 
@@ -66,36 +65,6 @@ def _memory_size(text: str) -> int:
         return parse_bytes(text)
     except InputError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-#: Working memory of one running sample per lattice site (bytes): the neighbour and reflection
-#: tables (30 B) and the fast kernel's active-set lists (about 35 B) plus copies; measured as
-#: 88 B/site from the peak RSS of L = 512 and L = 2048 runs (resource.getrusage), rounded up.
-BYTES_PER_SITE_RUNNING = 110
-#: Base memory of a worker (interpreter, numpy, numba, compiled kernels), bytes.
-BYTES_PER_WORKER = 400 * 1024**2
-
-
-def estimate_memory(L: int, *, samples: int, jobs: int, snapshots: int) -> int:
-    """Bytes a simulate run needs at its peak.
-
-    Parameters
-    ----------
-    L : int
-        Lattice size (sites per side).
-    samples, jobs, snapshots : int
-        Samples, samples running at once, snapshots per sample.
-
-    Returns
-    -------
-    int
-        ``jobs`` running samples plus every finished sample's lattice and snapshots (2 bytes per
-        site each, held twice while written) plus the per-process base.
-    """
-    sites = int(L) * int(L)
-    running = jobs * (sites * BYTES_PER_SITE_RUNNING + BYTES_PER_WORKER)
-    kept = samples * (1 + snapshots) * sites * 2 * 2
-    return running + kept
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -206,31 +175,14 @@ def _say_ignored_wet_options(args: argparse.Namespace, params: Any) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from pileimg.io.outdir import staged_output
-    from pileimg._parallel import cap_jobs, check_memory
-    from pileimg.runs.simulation import simulate_to_dir
+    from pileimg.runs.simulation import plan_resources, simulate_to_dir
 
     params = params_from_args(args)
     _say_ignored_wet_options(args, params)
     if args.resume and args.fresh:
         raise InputError("--resume and --fresh exclude each other")
-    if args.samples < 1:
-        raise InputError(f"samples (--samples) must be >= 1, got {args.samples}")
-    if args.jobs == 0 or args.jobs < -1:
-        raise InputError(f"--jobs must be a positive number or -1 (all cores), got {args.jobs}")
-    backend = args.backend
-    if backend == "auto":
-        backend = "sequential" if args.jobs == 1 or args.samples == 1 else "loky"
-    jobs = args.jobs
-    if backend in ("loky", "sequential"):
-        jobs, note = cap_jobs(args.jobs, args.samples)
-        if note and args.jobs > 1:
-            log.warning("--jobs %d: %s", args.jobs, note)
-        if backend == "loky" and jobs == 1:
-            backend = "sequential"
-    at_once = 1 if backend == "sequential" else jobs if backend == "loky" else 1
-    need = estimate_memory(params.L, samples=args.samples, jobs=at_once, snapshots=len(set(args.snapshots)))
-    check_memory(need, what=f"simulate --size {params.L} with {args.samples} sample(s), {at_once} at once",
-                 limit=args.max_memory)
+    backend, jobs = plan_resources(params, samples=args.samples, jobs=args.jobs, backend=args.backend,
+                                   snapshots=len(set(args.snapshots)), max_memory=args.max_memory)
     with (progress_bar(args, total=args.samples * params.particles, unit="particle", desc="simulate", leave=False) as bar,
           staged_output(args.out, command="simulate", force=args.force, resume=args.resume, fresh=args.fresh) as stage,
           dask_client(backend, args.dask_scheduler, n_workers=jobs) as client):

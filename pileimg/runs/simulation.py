@@ -29,7 +29,7 @@ from pileimg.fit import fit_profiles
 from pileimg.io.atomic import write_json_atomic
 from pileimg.io.files import save_npz
 from pileimg.io.tables import write_profiles, write_table
-from pileimg._parallel import loky_backend
+from pileimg._parallel import cap_jobs, check_memory, loky_backend
 from pileimg.profiles import ProfileTable, validate_profile_frame
 from pileimg.provenance import RunRecord
 from sim.ensembles import EnsembleResult, SampleResult, run_ensemble
@@ -38,9 +38,90 @@ from sim.errors import SimError
 from sim.lattice import COUNTERS, SimState
 from sim.params import SimParams
 
-__all__ = ["simulate_to_dir", "write_lattice", "profile_table"]
+__all__ = ["simulate_to_dir", "write_lattice", "profile_table", "plan_resources", "estimate_memory",
+           "BYTES_PER_SITE_RUNNING", "BYTES_PER_WORKER"]
 
 log = logging.getLogger(__name__)
+
+
+#: Working memory of one running sample per lattice site (bytes): the neighbour and reflection
+#: tables (30 B) and the fast kernel's active-set lists (about 35 B) plus copies; measured as
+#: 88 B/site from the peak RSS of L = 512 and L = 2048 runs (resource.getrusage), rounded up.
+BYTES_PER_SITE_RUNNING = 110
+#: Base memory of a worker (interpreter, numpy, numba, compiled kernels), bytes.
+BYTES_PER_WORKER = 400 * 1024**2
+
+
+def estimate_memory(L: int, *, samples: int, jobs: int, snapshots: int) -> int:
+    """Bytes a simulate run needs at its peak.
+
+    Parameters
+    ----------
+    L : int
+        Lattice size (sites per side).
+    samples, jobs, snapshots : int
+        Samples, samples running at once, snapshots per sample.
+
+    Returns
+    -------
+    int
+        ``jobs`` running samples plus every finished sample's lattice and snapshots (2 bytes per
+        site each, held twice while written) plus the per-process base.
+    """
+    sites = int(L) * int(L)
+    running = jobs * (sites * BYTES_PER_SITE_RUNNING + BYTES_PER_WORKER)
+    kept = samples * (1 + snapshots) * sites * 2 * 2
+    return running + kept
+
+
+def plan_resources(params: SimParams, *, samples: int, jobs: int, backend: str, snapshots: int,
+                   max_memory: int | None = None) -> tuple[str, int]:
+    """The backend and worker count a run will use, checked against the memory it needs.
+
+    Parameters
+    ----------
+    params : SimParams
+        The model (its lattice size sets the memory).
+    samples : int
+        Samples to run, >= 1.
+    jobs : int
+        Workers asked for (-1: all cores); capped at the cores and the samples.
+    backend : {"auto", "sequential", "loky", "dask"}
+        ``"auto"``: sequential for one job or one sample, else loky.
+    snapshots : int
+        Snapshots kept per sample.
+    max_memory : int, optional
+        Bytes the run may use (default: what the machine has available).
+
+    Returns
+    -------
+    backend : str
+        The backend to use.
+    jobs : int
+        Workers (1 for ``"sequential"``).
+
+    Raises
+    ------
+    InputError
+        Bad *samples* or *jobs*, or more memory needed than allowed (one line naming both).
+    """
+    if samples < 1:
+        raise InputError(f"samples (--samples) must be >= 1, got {samples}")
+    if jobs == 0 or jobs < -1:
+        raise InputError(f"--jobs must be a positive number or -1 (all cores), got {jobs}")
+    asked = jobs
+    if backend == "auto":
+        backend = "sequential" if jobs == 1 or samples == 1 else "loky"
+    if backend in ("loky", "sequential"):
+        jobs, note = cap_jobs(asked, samples)
+        if note and asked > 1:
+            log.warning("--jobs %d: %s", asked, note)
+        if backend == "loky" and jobs == 1:
+            backend = "sequential"
+    at_once = 1 if backend == "sequential" else jobs if backend == "loky" else 1
+    need = estimate_memory(params.L, samples=samples, jobs=at_once, snapshots=snapshots)
+    check_memory(need, what=f"simulate --size {params.L} with {samples} sample(s), {at_once} at once", limit=max_memory)
+    return backend, jobs
 
 
 def write_lattice(path: str | os.PathLike[str], sample: SampleResult, params: SimParams) -> Path:
