@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -139,7 +138,7 @@ def register(subparsers: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from pileimg.runs.batch import process_input, run_batch, unique_out_dirs
+    from pileimg.runs.batch import discard_failed, process_input, run_batch
     from pileimg.io.outdir import staged_output
     from pileimg._parallel import cap_jobs
     from pileimg.extraction import ExtractOptions
@@ -189,10 +188,8 @@ def _run(args: argparse.Namespace) -> int:
             print(f"pileimg {name}: error: {r['error']}", file=sys.stderr)
         if len(failed) == len(results):
             raise InputError(f"none of the {len(results)} inputs gave profiles; {args.out} is left as it was")
-        for r, sub in zip(results, unique_out_dirs(args.inputs, stage.path)):
-            if not r["ok"]:  # its earlier outputs (if any) stay; nothing of this failed run
-                stage.keep.add(sub.name)
-                shutil.rmtree(sub, ignore_errors=True)
+        discard_failed(results, args.inputs, stage)
+        for r in results:
             r["out"] = str(stage.shown(r["out"]))
     for r in results:
         if r["ok"]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -27,7 +28,7 @@ from pileimg.runs.profiles import run_profiles
 from pileimg.scene import load_scene
 from pileimg.surface import extract_surface
 
-__all__ = ["process_input", "run_batch", "unique_out_dirs", "resolve_frames", "preflight", "brightness_hint"]
+__all__ = ["process_input", "run_batch", "unique_out_dirs", "resolve_frames", "preflight", "brightness_hint", "discard_failed"]
 
 log = logging.getLogger(__name__)
 
@@ -383,3 +384,22 @@ def run_batch(
     record.extra["results"] = [{**r, "out": Path(r["out"]).name} for r in results]
     record.write(out_dir)
     return results
+
+
+def discard_failed(results: Sequence[Mapping[str, Any]], inputs: Sequence[str | os.PathLike[str]], stage: Any) -> None:
+    """Remove the staged sub-directories of the inputs that failed, keeping their earlier outputs.
+
+    Parameters
+    ----------
+    results : sequence of mapping
+        :func:`run_batch`'s results, in input order (``"ok"`` says whether each succeeded).
+    inputs : sequence of path
+        The inputs, in the same order (their sub-directory names come from :func:`unique_out_dirs`).
+    stage : Stage
+        The staged output directory (``pileimg.io.outdir.staged_output``): a failed input's
+        name goes into its ``keep`` set, so that what an earlier run wrote there stays.
+    """
+    for r, sub in zip(results, unique_out_dirs(inputs, stage.path)):
+        if not r["ok"]:  # its earlier outputs (if any) stay; nothing of this failed run
+            stage.keep.add(sub.name)
+            shutil.rmtree(sub, ignore_errors=True)
