@@ -396,8 +396,17 @@ class CsvTableWriter:
 
     Examples
     --------
-    >>> with CsvTableWriter(path, columns=["frame", "y"]) as w:  # doctest: +SKIP
-    ...     w.write(pd.DataFrame({"frame": [0], "y": [1.5]}))
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     path = Path(tmp) / "frames.csv"
+    ...     with CsvTableWriter(path, columns=["frame", "y"], meta={"units": {"y": "px"}}) as w:
+    ...         w.write(pd.DataFrame({"frame": [0], "y": [1.5]}))
+    ...         w.write(pd.DataFrame({"frame": [1], "y": [2.0]}))
+    ...     print(path.read_text().splitlines())
+    ...     print(read_table(path)[1]["units"])
+    ['frame,y', '0,1.5', '1,2.0']
+    {'y': 'px'}
     """
 
     def __init__(self, path: str | os.PathLike[str], *, columns: list[str] | tuple[str, ...],
