@@ -1,4 +1,4 @@
-"""``pileimg profiles`` and ``pileimg analyze``: lab frames to surface profiles, and on to the tail fit."""
+"""``pileimg profiles``: lab frames to surface profiles; the options and run it shares with ``pileimg analyze``."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pileimg.cli import add_common, add_output_policy, out_path
 from pileimg.cli._progress import dask_client, progress_bar
 from pileimg.errors import InputError
 
-__all__ = ["register", "parse_frames", "SUBPIXEL_METHODS", "DEFAULT_METHOD"]
+__all__ = ["register", "add_extraction_options", "run_extraction", "parse_frames", "SUBPIXEL_METHODS", "DEFAULT_METHOD"]
 
 log = logging.getLogger(__name__)
 
@@ -35,19 +35,6 @@ examples:
   pileimg profiles a.avi b.avi c.avi --scene scene.toml --out batch --jobs 3
   pileimg analyze *.avi --scene scene.toml --out batch --jobs 8 --backend dask --dask-scheduler tcp://10.0.0.5:8786
 """
-
-_ANALYZE_EPILOG = """\
-outputs: those of 'pileimg profiles' plus
-  alignment.csv        frame, sample, time, side, shift_cm, residual_rms_cm (shift vs the first frame)
-  profiles_aligned.csv the profiles shifted onto the first frame's
-  deviation.csv        side, h, mean, std, count: delta(h) = x - (h_m - h)/gamma (the paper's Fig. 1c)
-  fit.json             the fit, as 'pileimg fit --json' writes it (cm)
-
-examples:
-  pileimg analyze data_samples/heap.avi --scene data_samples/scene.toml --out lead
-  pileimg analyze heap.avi --scene scene.toml --out wet --model wet --frames ::2
-"""
-
 
 def parse_frames(text: str | None) -> tuple[int, int | None, int]:
     """Parse ``START:STOP:STEP`` (parts optional, like a Python slice; ``N`` alone is frame N).
@@ -91,53 +78,66 @@ def parse_frames(text: str | None) -> tuple[int, int | None, int]:
     return start, stop, step
 
 
+def add_extraction_options(p: argparse.ArgumentParser) -> None:
+    """The options ``profiles`` and ``analyze`` share: inputs, scene, frames, sub-pixel method, jobs, resume.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The command's parser.
+    """
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="video (avi, mp4, mkv, mpg, dv, ...), image, image directory or multi-page TIFF")
+    p.add_argument("--scene", required=True, metavar="TOML", help="scene file ([scene] px_per_cm, heap_brightness, ...)")
+    p.add_argument("--out", type=out_path, required=True, metavar="DIR", help="output directory (created)")
+    p.add_argument("--frames", metavar="START:STOP:STEP", default=None,
+                   help="frame selection by index, like a Python slice (default: all)")
+    p.add_argument("--method", choices=SUBPIXEL_METHODS, default=DEFAULT_METHOD,
+                   help=f"sub-pixel surface method (default: {DEFAULT_METHOD})")
+    p.add_argument("--h-min-px", type=float, default=1.0, metavar="PX",
+                   help="points less than this above the base are plate, not heap (default: 1)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="inputs processed in parallel through joblib (default: 1)")
+    p.add_argument("--backend", choices=("loky", "dask"), default="loky",
+                   help="where parallel inputs run: joblib worker processes here, or a Dask cluster (default: loky)")
+    p.add_argument("--dask-scheduler", default=None, metavar="ADDRESS",
+                   help="scheduler address for --backend dask (default: a local cluster of --jobs workers)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run from its checkpoint in DIR")
+    p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                   help="checkpoint every N frames (default: about every 30 s)")
+    add_output_policy(p, resume=True)
+
+
 def register(subparsers: Any) -> None:
-    """Add the ``profiles`` and ``analyze`` sub-commands (one module: they share every option but the fit's).
+    """Add the ``profiles`` sub-command.
 
     Parameters
     ----------
     subparsers : argparse._SubParsersAction
         The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
     """
-    for name, helptext, epilog in (
-        ("profiles", "frames -> surface y(column) and profiles x(h) per side (cm)", _PROFILES_EPILOG),
-        ("analyze", "profiles + alignment, averaging delta(h) and the tail fit", _ANALYZE_EPILOG),
-    ):
-        p = subparsers.add_parser(
-            name, help=helptext, description=helptext[0].upper() + helptext[1:] + ".", epilog=epilog,
-            formatter_class=argparse.RawDescriptionHelpFormatter,
-        )
-        p.add_argument("inputs", nargs="+", metavar="INPUT",
-                       help="video (avi, mp4, mkv, mpg, dv, ...), image, image directory or multi-page TIFF")
-        p.add_argument("--scene", required=True, metavar="TOML", help="scene file ([scene] px_per_cm, heap_brightness, ...)")
-        p.add_argument("--out", type=out_path, required=True, metavar="DIR", help="output directory (created)")
-        p.add_argument("--frames", metavar="START:STOP:STEP", default=None,
-                       help="frame selection by index, like a Python slice (default: all)")
-        p.add_argument("--method", choices=SUBPIXEL_METHODS, default=DEFAULT_METHOD,
-                       help=f"sub-pixel surface method (default: {DEFAULT_METHOD})")
-        p.add_argument("--h-min-px", type=float, default=1.0, metavar="PX",
-                       help="points less than this above the base are plate, not heap (default: 1)")
-        p.add_argument("--jobs", type=int, default=1, metavar="N",
-                       help="inputs processed in parallel through joblib (default: 1)")
-        p.add_argument("--backend", choices=("loky", "dask"), default="loky",
-                       help="where parallel inputs run: joblib worker processes here, or a Dask cluster (default: loky)")
-        p.add_argument("--dask-scheduler", default=None, metavar="ADDRESS",
-                       help="scheduler address for --backend dask (default: a local cluster of --jobs workers)")
-        p.add_argument("--resume", action="store_true",
-                       help="continue an interrupted run from its checkpoint in DIR")
-        p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
-                       help="checkpoint every N frames (default: about every 30 s)")
-        add_output_policy(p, resume=True)
-        if name == "analyze":
-            p.add_argument("--model", choices=("auto", "dry", "wet"), default="auto",
-                           help="tail model: auto fits both and chooses with a test robust to correlated residuals (default: auto)")
-            p.add_argument("--bin-width", type=float, default=None, metavar="CM",
-                           help="bin width of delta(h) in cm (default: half a grain, else 1/50 of the height)")
-        add_common(p)
-        p.set_defaults(func=_run, command_name=name)
+    helptext = "frames -> surface y(column) and profiles x(h) per side (cm)"
+    p = subparsers.add_parser("profiles", help=helptext, description=helptext[0].upper() + helptext[1:] + ".",
+                              epilog=_PROFILES_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_extraction_options(p)
+    add_common(p)
+    p.set_defaults(func=run_extraction, command_name="profiles")
 
 
-def _run(args: argparse.Namespace) -> int:
+def run_extraction(args: argparse.Namespace) -> int:
+    """Run ``profiles`` or ``analyze`` (``args.command_name``) on one input or a batch.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        Exit status: 0, or 2 when some inputs of a batch failed.
+    """
     from pileimg.runs.batch import discard_failed, process_input, run_batch
     from pileimg.io.outdir import staged_output
     from pileimg._parallel import cap_jobs
