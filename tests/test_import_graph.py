@@ -131,8 +131,7 @@ def test_the_library_does_not_import_the_runs_layer_or_the_cli() -> None:
 
 
 def test_the_runs_layer_does_not_import_the_cli() -> None:
-    offenders = [o for o in _layer_offenders("pileimg/runs", ("pileimg.cli",))]
-    assert offenders == []
+    assert _layer_offenders("pileimg/runs", ("pileimg.cli",)) == []
 
 
 def test_the_cycle_finder_finds_a_cycle() -> None:

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 from typing import Any
 
 from pileimg.cli import add_common
-from pileimg.cli.profiles_cmd import add_extraction_options, run_extraction
+from pileimg.cli.profiles_cmd import add_extraction_parser
 
 __all__ = ["register"]
 
@@ -23,7 +22,6 @@ examples:
 """
 
 
-
 def register(subparsers: Any) -> None:
     """Add the ``analyze`` sub-command (the options of ``profiles`` plus the fit's).
 
@@ -32,13 +30,10 @@ def register(subparsers: Any) -> None:
     subparsers : argparse._SubParsersAction
         The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
     """
-    helptext = "profiles + alignment, averaging delta(h) and the tail fit"
-    p = subparsers.add_parser("analyze", help=helptext, description=helptext[0].upper() + helptext[1:] + ".",
-                              epilog=_ANALYZE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_extraction_options(p)
+    p = add_extraction_parser(subparsers, "analyze", "profiles + alignment, averaging delta(h) and the tail fit",
+                              _ANALYZE_EPILOG)
     p.add_argument("--model", choices=("auto", "dry", "wet"), default="auto",
                    help="tail model: auto fits both and chooses with a test robust to correlated residuals (default: auto)")
     p.add_argument("--bin-width", type=float, default=None, metavar="CM",
                    help="bin width of delta(h) in cm (default: half a grain, else 1/50 of the height)")
     add_common(p)
-    p.set_defaults(func=run_extraction, command_name="analyze")

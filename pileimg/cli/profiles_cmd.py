@@ -13,7 +13,7 @@ from pileimg.cli import add_common, add_output_policy, out_path
 from pileimg.cli._progress import dask_client, progress_bar
 from pileimg.errors import InputError
 
-__all__ = ["register", "add_extraction_options", "run_extraction", "parse_frames", "SUBPIXEL_METHODS", "DEFAULT_METHOD"]
+__all__ = ["register", "add_extraction_parser", "run_extraction", "parse_frames", "SUBPIXEL_METHODS", "DEFAULT_METHOD"]
 
 log = logging.getLogger(__name__)
 
@@ -78,14 +78,30 @@ def parse_frames(text: str | None) -> tuple[int, int | None, int]:
     return start, stop, step
 
 
-def add_extraction_options(p: argparse.ArgumentParser) -> None:
-    """The options ``profiles`` and ``analyze`` share: inputs, scene, frames, sub-pixel method, jobs, resume.
+def add_extraction_parser(subparsers: Any, name: str, helptext: str, epilog: str) -> argparse.ArgumentParser:
+    """A sub-command that extracts profiles (``profiles``, ``analyze``), with the options they share.
+
+    The options are the inputs, scene, frames, sub-pixel method, jobs and resume; the command
+    runs :func:`run_extraction`.
 
     Parameters
     ----------
-    p : argparse.ArgumentParser
-        The command's parser.
+    subparsers : argparse._SubParsersAction
+        The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
+    name : str
+        The command's name.
+    helptext : str
+        One line for ``pileimg --help`` (also the description, capitalised).
+    epilog : str
+        Outputs and examples, shown after the options.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The command's parser, for its own options and :func:`pileimg.cli.add_common`.
     """
+    p = subparsers.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:] + ".",
+                              epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("inputs", nargs="+", metavar="INPUT",
                    help="video (avi, mp4, mkv, mpg, dv, ...), image, image directory or multi-page TIFF")
     p.add_argument("--scene", required=True, metavar="TOML", help="scene file ([scene] px_per_cm, heap_brightness, ...)")
@@ -107,6 +123,8 @@ def add_extraction_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
                    help="checkpoint every N frames (default: about every 30 s)")
     add_output_policy(p, resume=True)
+    p.set_defaults(func=run_extraction, command_name=name)
+    return p
 
 
 def register(subparsers: Any) -> None:
@@ -117,12 +135,9 @@ def register(subparsers: Any) -> None:
     subparsers : argparse._SubParsersAction
         The top-level parser's sub-commands (:func:`pileimg.cli.build_parser`).
     """
-    helptext = "frames -> surface y(column) and profiles x(h) per side (cm)"
-    p = subparsers.add_parser("profiles", help=helptext, description=helptext[0].upper() + helptext[1:] + ".",
-                              epilog=_PROFILES_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_extraction_options(p)
+    p = add_extraction_parser(subparsers, "profiles", "frames -> surface y(column) and profiles x(h) per side (cm)",
+                              _PROFILES_EPILOG)
     add_common(p)
-    p.set_defaults(func=run_extraction, command_name="profiles")
 
 
 def run_extraction(args: argparse.Namespace) -> int:

@@ -138,7 +138,8 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
     t0 = _time.perf_counter()
     cal = pr.calibration
     reader = FrameReader(source, start=pick[0], stop=pick[-1] + 1, fields=cal.fields, gray=True)
-    frames = [f for f in reader if f.index in set(pick)]
+    wanted = set(pick)
+    frames = [f for f in reader if f.index in wanted]
     tables: dict[str, ProfileTable] = {}
     for method in EDGE_METHODS:
         opts = dataclasses.replace(options, method=method)
