@@ -49,6 +49,7 @@ from pileimg.errors import InputError
 from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
 from pileimg.fit.result import FitResult
 from pileimg.profiles import ProfileTable
+from pileimg.progress import Progress
 from pileimg.scene import Scene
 
 __all__ = ["Analysis", "analyze", "analysis_systematics", "edge_method_spread", "SCENE_BASE_SIGMA_PX", "HMIN_PX",
@@ -269,7 +270,7 @@ def _align(aligned: pd.DataFrame, h_range: tuple[float, float] | None,
 
 
 def _fit(table: ProfileTable, model: str, grain_size: float | None,
-         systematics: Systematics | None) -> tuple[FitResult, dict[str, FitResult], tuple[str, ...], int, list[Stage]]:
+         systematics: Systematics | None, progress: Progress | None = None) -> tuple[FitResult, dict[str, FitResult], tuple[str, ...], int, list[Stage]]:
     """Outliers dropped, both models fitted and one chosen; the warnings the fit raised."""
     from pileimg.fit.select import select_model
 
@@ -289,7 +290,7 @@ def _fit(table: ProfileTable, model: str, grain_size: float | None,
         else:
             stages.append(log_stage("outliers", False, f"no point more than {OUTLIER_MADS:g} robust sigma from "
                                                        "the wet fit"))
-        fit, fits = select_model(clean, systematics=systematics, **kw)
+        fit, fits = select_model(clean, systematics=systematics, progress=progress, **kw)
         if model != "auto":
             fit = fits[model]
             fits = {model: fit}
@@ -334,6 +335,7 @@ def analyze(
     grain_size: float | None = None,
     apex: pd.DataFrame | None = None,
     systematics: Systematics | None = None,
+    progress: Progress | None = None,
 ) -> Analysis:
     """Fit with its error budget, deviation profile and alignment diagnostic of one sample's profiles.
 
@@ -358,6 +360,8 @@ def analyze(
     systematics : Systematics, optional
         Systematic uncertainties of the measurement chain for the error budget
         (:func:`pileimg.fit.budget.fit_with_budget`); its ``hmin`` is the fit window's lower end.
+    progress : callable, optional
+        :data:`pileimg.progress.Progress` callback for the fit (stage ``"fit"``).
 
     Returns
     -------
@@ -390,7 +394,7 @@ def analyze(
     unit = table.length_unit
     shifted, stages = _common_axis(df, apex, unit)
     alignment, shifted, st = _align(shifted, h_range, unit)
-    fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics)
+    fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics, progress)
     fit, fits = _flag_scatter(fit, fits, systematics, unit)
     sel = fit.selection or {}
     stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")

@@ -26,6 +26,7 @@ import numpy as np
 from pileimg.fit.budget import Systematics, fit_with_budget
 from pileimg.fit.result import FitResult, Param
 from pileimg.profiles import ProfileTable
+from pileimg.progress import Progress, report
 
 __all__ = ["select_model", "bound_wet", "physics_flags", "Z_CRIT", "FLOOR_MIN", "CRITERION"]
 
@@ -117,7 +118,7 @@ def physics_flags(fit: FitResult) -> list[str]:
 
 
 def select_model(
-    table: ProfileTable, *, systematics: Systematics | None = None, **kw: Any
+    table: ProfileTable, *, systematics: Systematics | None = None, progress: Progress | None = None, **kw: Any
 ) -> tuple[FitResult, dict[str, FitResult]]:
     """Fit dry and wet with budgets and choose (module docstring for the criterion).
 
@@ -129,6 +130,8 @@ def select_model(
     systematics : Systematics, optional
         Known systematic errors of the measurement chain, for both budgets; default: none
         included (``Systematics()``).
+    progress : callable, optional
+        :data:`pileimg.progress.Progress` callback: stage ``"fit"``, one unit per model.
     **kw
         Passed to :func:`pileimg.fit.budget.fit_with_budget`.
 
@@ -139,8 +142,11 @@ def select_model(
     fits : dict
         ``{"dry": FitResult, "wet": FitResult}`` (wet held at the bound), both with the selection.
     """
+    report(progress, "fit", 0, 2)
     dry = fit_with_budget(table, model="dry", systematics=systematics, **kw)
+    report(progress, "fit", 1, 2)
     wet_free = fit_with_budget(table, model="wet", systematics=systematics, **kw)
+    report(progress, "fit", 2, 2)
     c = wet_free.params["c"]
     sig = c.stderr
     z = c.value / sig if sig > 0 and math.isfinite(sig) else math.nan

@@ -33,3 +33,19 @@ def test_auto_bars_follow_the_stages(capsys: pytest.CaptureFixture[str]) -> None
     bars("fit", 0, 2)  # a new stage closes the old bar
     assert getattr(bars, "_stage") == "fit"
     getattr(bars, "close")()
+
+
+def test_analyze_reports_the_fit_stage() -> None:
+    import numpy as np
+
+    from pileimg.analysis import analyze
+    from pileimg.models import DryTail
+    from pileimg.profiles import make_profile_table
+
+    h = np.linspace(0.02, 2.9, 150)
+    x = np.concatenate([DryTail(0.98, 0.15, 3.0).x_of_h(h) + 0.01 * t for t in range(3)])
+    table = make_profile_table(np.tile(h, 3), x, time=np.repeat([0.0, 1.0, 2.0], h.size))
+    seen: list[tuple[str, int, int | None]] = []
+    analyze(table, model="auto", grain_size=0.05, progress=lambda s, d, t: seen.append((s, d, t)))
+    fit_calls = [c for c in seen if c[0] == "fit"]
+    assert fit_calls[0] == ("fit", 0, 2) and fit_calls[-1] == ("fit", 2, 2)
