@@ -28,6 +28,9 @@ __all__ = [
     "plot_overlay_deviation",
     "plot_deviation_models",
     "plot_blocked_density",
+    "plot_scan_series",
+    "plot_deviation_between_samples",
+    "plot_blocked_density_between_samples",
     "figure_png",
 ]
 
@@ -420,4 +423,133 @@ def plot_blocked_density(
     ax.set_xlabel("h (lattice units)")
     ax.set_ylabel("density per unit height")
     ax.legend(fontsize="small")
+    return ax
+
+
+def plot_scan_series(
+    x: np.ndarray,
+    y: np.ndarray,
+    yerr: np.ndarray | None = None,
+    *,
+    label: str = "",
+    marker: str = "o",
+    filled: bool = True,
+    color: Any = None,
+    ax: Axes | None = None,
+) -> Axes:
+    """One measured quantity against a scanned parameter, with error bars (a scan or map).
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (n,)
+        Parameter values and the quantity; NaN points are left out.
+    yerr : ndarray, shape (n,), optional
+        Half-widths of the error bars (NaN: no bar).
+    label : str
+        Legend label.
+    marker : str
+        Matplotlib marker.
+    filled : bool
+        Filled or open markers.
+    color : matplotlib colour, optional
+        Colour of the series (default: the axes' next colour).
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
+    """
+    ax = ax or new_axes()
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    err = None if yerr is None else np.nan_to_num(np.asarray(yerr, float), nan=0.0)
+    keep = np.isfinite(x) & np.isfinite(y)
+    line = ax.errorbar(x[keep], y[keep], yerr=None if err is None else err[keep], fmt=f"{marker}-", ms=4, lw=0.8,
+                       capsize=2, label=label, color=color)
+    if not filled:
+        line[0].set_markerfacecolor("none")
+    return ax
+
+
+def plot_deviation_between_samples(
+    deviation: pd.DataFrame,
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    *,
+    unit: str = "lattice units",
+    label: str = "simulated",
+    ax: Axes | None = None,
+) -> Axes:
+    """δ(h) averaged over samples with between-sample error bars, next to model curves (the paper's Figs. 3 and 4).
+
+    Parameters
+    ----------
+    deviation : DataFrame
+        Columns ``h``, ``mean`` and ``ci95_samples`` (half-width of the 95 % interval of the
+        mean between samples), in *unit*.
+    curves : mapping of label to (h, delta)
+        Model curves, two arrays of shape (n,) each, in *unit*.
+    unit : str
+        Length unit for the axis labels.
+    label : str
+        Legend label of the data.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
+    """
+    ax = ax or new_axes()
+    d = deviation.sort_values("h")
+    ax.errorbar(d["mean"], d["h"], xerr=np.nan_to_num(d["ci95_samples"].to_numpy(float)), fmt="o", ms=3, capsize=2, lw=0.8,
+                label=f"{label} (bars: 95 % between samples)")
+    for name, (h, delta) in curves.items():
+        ax.plot(np.asarray(delta, float), np.asarray(h, float), "-", lw=1.2, label=name)
+    ax.set_xlabel(f"δ = x − (h_m − h)/√3 ({unit})")
+    ax.set_ylabel(f"h ({unit})")
+    ax.legend(fontsize="x-small")
+    return ax
+
+
+def plot_blocked_density_between_samples(
+    kinks: pd.DataFrame,
+    *,
+    paper_h: np.ndarray | None = None,
+    paper_rho0: np.ndarray | None = None,
+    paper_label: str = "paper",
+    label: str = "ρ0(h)",
+    ax: Axes | None = None,
+) -> Axes:
+    """Blocked surface density ρ0(h) with between-sample error bars, next to the paper's ρ0(h) (linear axes).
+
+    Parameters
+    ----------
+    kinks : DataFrame
+        Columns ``h``, ``rho0`` and ``rho0_ci95`` (half-width of the 95 % interval between
+        samples), lattice units.
+    paper_h, paper_rho0 : ndarray, shape (n,), optional
+        The paper's ρ0(h), drawn as a line.
+    paper_label : str
+        Legend label of that line.
+    label : str
+        Legend label of the data.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
+    """
+    ax = ax or new_axes()
+    d = kinks.sort_values("h")
+    ax.errorbar(d["h"], d["rho0"], yerr=np.nan_to_num(d["rho0_ci95"].to_numpy(float)), fmt="o", ms=3, capsize=2, lw=0.8,
+                label=f"{label} (bars: 95 % between samples)")
+    if paper_h is not None and paper_rho0 is not None:
+        ax.plot(np.asarray(paper_h, float), np.asarray(paper_rho0, float), "--", color="tab:red", lw=1.0, label=paper_label)
+    ax.set_xlabel("h (lattice units)")
+    ax.set_ylabel("blocked outermost particles per unit height")
+    ax.legend(fontsize="x-small")
     return ax
