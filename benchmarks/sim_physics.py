@@ -53,7 +53,7 @@ def _configs(quick: bool) -> list[tuple[str, dict, int]]:
         ("p=0.8", {"p": 0.8}, small),
         ("g=0.25", {"g": 0.25}, small),
         ("g=1", {"g": 1.0}, small),
-        # the other reconstructed rules (MODEL.md steps 5, 6, 8, 11)
+        # the other reconstructed rules (docs/model.md rules 5, 6, 8, 11)
         ("redistribution=free-not-up", {"redistribution": "free-not-up"}, small),
         ("collision_table=none", {"collision_table": "none"}, small),
         ("no supported-rest join", {"supported_rest_joins_heap": False}, small),

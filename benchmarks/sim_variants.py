@@ -1,4 +1,4 @@
-"""Reconstructions of the redistribution rule (MODEL.md step 6) against the paper's numbers.
+"""Reconstructions of the redistribution rule (docs/model.md rule 6) against the paper's numbers.
 
 ``python benchmarks/sim_variants.py [--quick] [--jobs J] [--out DIR]`` prints two tables
 (written as CSV with ``--out``) behind the section "Variants closer to the paper" of
@@ -115,7 +115,7 @@ def heap_configs(quick: bool) -> list[tuple[str, dict, int]]:
         ("blind-walk, eta=0.002", {"redistribution": "blind-walk", "eta": 0.002}, small),
         ("blind-walk, eta=0.005", {"redistribution": "blind-walk", "eta": 0.005}, small),
         ("free-not-down, eta=0.005", {"redistribution": "free-not-down", "eta": 0.005}, small),
-        # the wet blocking variant of MODEL.md step 10 (sim.rules.WET_BLOCKING_RULES)
+        # the wet blocking variant of docs/model.md rule 10 (sim.rules.WET_BLOCKING_RULES)
         ("contact, eta=0.002", {"wet_blocking": "contact", "eta": 0.002}, small),
         ("contact, eta=0.0005", {"wet_blocking": "contact", "eta": 0.0005}, small),
     ]

@@ -30,7 +30,7 @@ __all__ = [
     "plot_blocked_density",
     "plot_scan_series",
     "plot_deviation_between_samples",
-    "plot_blocked_density_between_samples",
+    "plot_density_between_samples",
     "figure_png",
 ]
 
@@ -513,28 +513,30 @@ def plot_deviation_between_samples(
     return ax
 
 
-def plot_blocked_density_between_samples(
-    kinks: pd.DataFrame,
+def plot_density_between_samples(
+    h: np.ndarray,
+    density: np.ndarray,
+    ci95: np.ndarray,
     *,
-    paper_h: np.ndarray | None = None,
-    paper_rho0: np.ndarray | None = None,
-    paper_label: str = "paper",
-    label: str = "ρ0(h)",
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    label: str = "simulated",
+    ylabel: str = "density per unit height",
     ax: Axes | None = None,
 ) -> Axes:
-    """Blocked surface density ρ0(h) with between-sample error bars, next to the paper's ρ0(h) (linear axes).
+    """A surface density against h (ρ0(h) or ρ(h)) with between-sample error bars, next to model curves (linear axes).
 
     Parameters
     ----------
-    kinks : DataFrame
-        Columns ``h``, ``rho0`` and ``rho0_ci95`` (half-width of the 95 % interval between
-        samples), lattice units.
-    paper_h, paper_rho0 : ndarray, shape (n,), optional
-        The paper's ρ0(h), drawn as a line.
-    paper_label : str
-        Legend label of that line.
+    h, density : ndarray, shape (n,)
+        Bin centres (lattice units) and the density per unit height.
+    ci95 : ndarray, shape (n,)
+        Half-widths of the 95 % interval between samples (NaN: no bar).
+    curves : mapping of label to (h, density), optional
+        The paper's curves, each two arrays of shape (m,), drawn as dashed lines.
     label : str
         Legend label of the data.
+    ylabel : str
+        Label of the vertical axis.
     ax : matplotlib.axes.Axes, optional
         Axes to draw on; a new one (:func:`new_axes`) when None.
 
@@ -544,12 +546,13 @@ def plot_blocked_density_between_samples(
         The axes drawn on.
     """
     ax = ax or new_axes()
-    d = kinks.sort_values("h")
-    ax.errorbar(d["h"], d["rho0"], yerr=np.nan_to_num(d["rho0_ci95"].to_numpy(float)), fmt="o", ms=3, capsize=2, lw=0.8,
-                label=f"{label} (bars: 95 % between samples)")
-    if paper_h is not None and paper_rho0 is not None:
-        ax.plot(np.asarray(paper_h, float), np.asarray(paper_rho0, float), "--", color="tab:red", lw=1.0, label=paper_label)
+    order = np.argsort(np.asarray(h, float))
+    hh = np.asarray(h, float)[order]
+    ax.errorbar(hh, np.asarray(density, float)[order], yerr=np.nan_to_num(np.asarray(ci95, float)[order]), fmt="o", ms=3,
+                capsize=2, lw=0.8, label=f"{label} (bars: 95 % between samples)")
+    for name, (ch, cy) in (curves or {}).items():
+        ax.plot(np.asarray(ch, float), np.asarray(cy, float), "--", lw=1.0, label=name)
     ax.set_xlabel("h (lattice units)")
-    ax.set_ylabel("blocked outermost particles per unit height")
+    ax.set_ylabel(ylabel)
     ax.legend(fontsize="x-small")
     return ax

@@ -24,7 +24,7 @@ from pileimg.fit.rounding import format_measurement
 from pileimg.io.rundir import RunOutputs
 
 __all__ = ["render_report", "fit_deviation_curve", "params_table", "budget_table", "summary_box", "dry_wet_pairs",
-           "simulation_curves"]
+           "simulation_curves", "preset_paper_curves", "preset_figures"]
 
 log = logging.getLogger(__name__)
 
@@ -422,6 +422,7 @@ def _run_section(r: RunOutputs, index: int) -> str:
         figs.append(_img(plots.plot_kink_density(r.kinks["h"].to_numpy(), r.kinks["rho"].to_numpy(), rho0=rho0), "Kink density ρ(h) against 1/(r h)"))
     if r.run.get("command") == "simulate":
         figs.extend(_simulation_paper_figures(r))
+        figs.extend(preset_figures(r))
     if r.compare_deviation is not None and len(r.compare_deviation):
         curves = {str(k): g for k, g in r.compare_deviation.groupby("label", sort=False)}
         figs.append(_img(plots.plot_overlay_deviation(curves), "δ(h) of experiment and simulation, normalised by grain size"))
@@ -556,4 +557,83 @@ def _simulation_paper_figures(r: RunOutputs) -> list[str]:
                                         level=0.28 if eta > 0 else None)
         figs.append(_img(ax, "Blocked surface density ρ0(h) and kink density ρ(h), linear axes "
                              "(paper's Fig. 4: ρ0 ∝ h below h ≈ 100, then ≈ 0.28)"))
+    return figs
+
+
+# The paper's constants its figures are drawn with (Fig. 3: eq. 3; Fig. 4: eq. 6 and rho0).
+_PAPER_L_E, _PAPER_C_PRIME, _PAPER_R, _PAPER_RHO0_LEVEL = 3.0, 0.39, 0.35, 0.28
+
+
+def preset_paper_curves(r: RunOutputs) -> dict[str, Any]:
+    """The paper's curves for a run made with ``pileimg simulate --preset``: δ(h) and the density.
+
+    Dry (Fig. 3): eq. (3) with γ = √3, l_e = 3, and the kink density ρ = 1/(r h) with r = 1/3.
+    Wet (Fig. 4): eq. (6) with c′ = 0.39, r = 0.35 at the run's η, and ρ0 = c′ η h (the paper's
+    argument, below h = 100) with its saturation level 0.28 above h = 100.
+
+    Parameters
+    ----------
+    r : RunOutputs
+        A ``pileimg simulate`` run directory whose ``run.json`` names a preset.
+
+    Returns
+    -------
+    dict
+        ``{}`` for a run without a preset or without δ(h); else ``preset`` (name), ``eta``,
+        ``h_m`` (median of the eq.-(3) fit's apex heights, the curves' h_m), ``delta``
+        (``{label: (h, δ)}``) and ``density`` (``{label: (h, ρ)}``), arrays in lattice units.
+    """
+    params = r.run.get("parameters") or {}
+    name = params.get("preset")
+    if not name or r.deviation is None or not len(r.deviation):
+        return {}
+    eta = float(params.get("eta") or 0.0)
+    h_m = _deviation_h_m(r, r.fits.get("fit"))
+    if h_m is None or not math.isfinite(h_m) or h_m <= 0:
+        return {}
+    sqrt3 = math.sqrt(3.0)
+    hh = np.linspace(max(float(r.deviation["h"].min()), 1e-9 * h_m), float(r.deviation["h"].max()), 200)
+    if eta > 0:
+        model = {"model": "wet", "params": {"gamma": sqrt3, "l_e": 1 / _PAPER_R, "c": sqrt3 / 2 * _PAPER_C_PRIME * eta}}
+        delta = {f"paper, eq. (6): c′ = {_PAPER_C_PRIME}, r = {_PAPER_R}": (hh, fit_deviation_curve(model, hh, h_m=h_m))}
+        low = hh[hh <= 100.0]
+        density = {f"paper: ρ0 = c′ η h, c′ = {_PAPER_C_PRIME} (h < 100)": (low, _PAPER_C_PRIME * eta * low),
+                   f"paper: saturation ρ0 ≈ {_PAPER_RHO0_LEVEL} (h > 100)": (
+                       np.array([100.0, hh.max()]), np.full(2, _PAPER_RHO0_LEVEL))}
+    else:
+        model = {"model": "dry", "params": {"gamma": sqrt3, "l_e": _PAPER_L_E}}
+        delta = {f"paper, eq. (3): γ = √3, l_e = {_PAPER_L_E:g}": (hh, fit_deviation_curve(model, hh, h_m=h_m))}
+        density = {"paper: ρ = 1/(r h), r = 1/3": (hh, _PAPER_L_E / hh)}
+    return {"preset": str(name), "eta": eta, "h_m": float(h_m), "delta": delta, "density": density}
+
+
+def preset_figures(r: RunOutputs) -> list[str]:
+    """Figures of a preset run next to the paper's curves: δ(h) and ρ0(h) (ρ(h) when dry), between-sample error bars.
+
+    Parameters
+    ----------
+    r : RunOutputs
+        A ``pileimg simulate`` run directory; runs without a preset give no figure.
+
+    Returns
+    -------
+    list of str
+        HTML ``<figure>`` elements (empty without a preset or the data).
+    """
+    curves = preset_paper_curves(r)
+    if not curves or r.deviation is None or "ci95_samples" not in r.deviation:
+        return []
+    name, eta, h_m = curves["preset"], curves["eta"], curves["h_m"]
+    n = int(r.deviation["n_samples"].max()) if "n_samples" in r.deviation else 0
+    figs = [_img(plots.plot_deviation_between_samples(r.deviation, curves["delta"], label=f"preset {name}, {n} samples"),
+                 f"Preset {name}: δ(h), mean over samples with 95 % between-sample intervals, against the paper's curve "
+                 f"(h_m of each profile from the eq.-(3) fit; curve drawn with the median h_m = {h_m:.4g})")]
+    col = "rho0" if eta > 0 else "rho"
+    k = r.kinks
+    if k is not None and len(k) and {"h", col, f"{col}_ci95"} <= set(k.columns):
+        what = "blocked surface density ρ0(h)" if eta > 0 else "kink density ρ(h)"
+        ax = plots.plot_density_between_samples(k["h"].to_numpy(float), k[col].to_numpy(float), k[f"{col}_ci95"].to_numpy(float),
+                                                curves=curves["density"], label=f"preset {name}",
+                                                ylabel=f"{'ρ0' if eta > 0 else 'ρ'} per unit height")
+        figs.append(_img(ax, f"Preset {name}: {what} with 95 % between-sample intervals, against the paper"))
     return figs

@@ -1,6 +1,6 @@
 """sim: the lattice-gas automaton for 2-D granular heaps (Alonso & Herrmann 1996; Peng & Herrmann 1994).
 
-The specification is ``MODEL.md`` (see ``docs/simulator.md``). ``sim`` imports nothing from
+The specification is ``docs/model.md`` (see ``docs/simulator.md``). ``sim`` imports nothing from
 ``pileimg``; the run directory of ``pileimg simulate`` is ``pileimg.runs.simulation``.
 
 The names below are loaded on first use (module ``__getattr__``), so ``import sim.rng`` or
@@ -31,6 +31,9 @@ _WHERE = {
     "sample_seeds": "sim.ensembles",
     "SampleResult": "sim.ensembles",
     "EnsembleResult": "sim.ensembles",
+    "Preset": "sim.presets",
+    "PRESETS": "sim.presets",
+    "get_preset": "sim.presets",
     # parameters, lattice state, rules, the driver
     "SimParams": "sim.params",
     "SimState": "sim.lattice",

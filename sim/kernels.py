@@ -103,7 +103,7 @@ class KernelParams(NamedTuple):
     g : float
         Gravity: a rest particle starts to fall with probability g/2 along each lower direction.
     eta : float
-        Wet sand: probability of blocking on landing (MODEL.md step 10).
+        Wet sand: probability of blocking on landing (docs/model.md rule 10).
     eta_event : float
         ``wet_kappa * eta``, the wet rule's event probability (0 for ``"landing"``).
     s_steer : float
@@ -126,7 +126,7 @@ class KernelParams(NamedTuple):
     inject_every: int
     p: float
     g: float
-    eta: float  # blocking on landing (MODEL.md step 10)
+    eta: float  # blocking on landing (docs/model.md rule 10)
     eta_event: float  # kappa * eta: the wet rule's event probability
     s_steer: float
     g_up: float
@@ -663,7 +663,7 @@ def _plate(c, f, counters, key, w, prm, tab):
 
 @jit(**JIT_INNER)
 def _walk(c, f, counters, key, origin, e, kind, w, prm, tab):
-    """Release extra number e of site origin (MODEL.md step 6, 10); False if max_hops was hit."""
+    """Release extra number e of site origin (docs/model.md rule 6, 10); False if max_hops was hit."""
     cur = origin
     hop = 0
     rule = prm.redist_rule

@@ -1,6 +1,6 @@
 """Measurements on simulated heaps: surface profiles x(h), kink densities, horizontal-shift check.
 
-Geometry (``MODEL.md``): triangular lattice with unit nearest-neighbour distance, stored as
+Geometry (``docs/model.md``): triangular lattice with unit nearest-neighbour distance, stored as
 offset rows in arrays indexed ``[j, i]`` (row ``j = 0`` is the bottom row, next to the plate;
 odd rows are shifted by +1/2). Site ``(j, i)`` has
 
@@ -270,12 +270,16 @@ def kink_density(
         error over row steps), ``rho_net`` (mean signed excess per unit height, i.e.
         ``rho - rho_0`` in eq. (4)), ``rho0`` (blocked outermost particles per unit height),
         ``n_steps`` and ``n_rows`` (counts behind ``rho`` and ``rho0``; a bin with rows but no
-        row step has NaN ``rho``). Bins without data are left out.
+        row step has NaN ``rho``), and the spread **between surfaces** (samples):
+        ``rho_ci95`` and ``rho0_ci95``, half-widths of the 95 % Student interval of the mean
+        of the per-surface values of the bin (both sides of a surface together; NaN where fewer
+        than two surfaces have data), ``n_surfaces`` (surfaces with rows in the bin). Bins
+        without data are left out.
     """
     if not bin_width > 0:
         raise InputError(f"bin_width must be > 0, got {bin_width}")
-    step_h, step_e, row_h, row_b = [], [], [], []
-    for surf in surfaces:
+    step_h, step_e, row_h, row_b, step_s, row_s = [], [], [], [], [], []
+    for k, surf in enumerate(surfaces):
         for side in sides:
             hm, ex, _ = _row_steps(surf, side)
             h, _, b = surf.side(side)
@@ -283,14 +287,17 @@ def kink_density(
             step_e.append(ex)
             row_h.append(h)
             row_b.append(b)
+            step_s.append(np.full(hm.shape, k, dtype=np.int64))
+            row_s.append(np.full(h.shape, k, dtype=np.int64))
     if not step_h:
         raise InputError("kink_density needs at least one surface")
+    ss, rs = np.concatenate(step_s), np.concatenate(row_s)
     sh, se = np.concatenate(step_h), np.concatenate(step_e)
     rh, rb = np.concatenate(row_h), np.concatenate(row_b).astype(float)
     if h_max is not None:
         keep, keep_r = sh <= h_max, rh <= h_max
-        sh, se = sh[keep], se[keep]
-        rh, rb = rh[keep_r], rb[keep_r]  # rows and steps are different arrays
+        sh, se, ss = sh[keep], se[keep], ss[keep]
+        rh, rb, rs = rh[keep_r], rb[keep_r], rs[keep_r]  # rows and steps are different arrays
     if sh.size == 0:
         raise InputError("kink_density: no pair of adjacent surface rows to measure")
     n_bins = int(np.floor(max(sh.max(), rh.max()) / bin_width)) + 1
@@ -318,7 +325,31 @@ def kink_density(
                 "n_rows": n_rows,
             }
         )
+    n_surf = int(max(ss.max(initial=-1), rs.max(initial=-1))) + 1
+    out["rho_ci95"] = _between_surfaces(sb, ss, kinks, n_bins, n_surf)[0] / ROW_HEIGHT
+    out["rho0_ci95"], out["n_surfaces"] = _between_surfaces(rbin, rs, rb, n_bins, n_surf)
+    out["rho0_ci95"] /= ROW_HEIGHT
     return out.loc[(out["n_steps"] > 0) | (out["n_rows"] > 0)].reset_index(drop=True)
+
+
+def _between_surfaces(bins: np.ndarray, owner: np.ndarray, values: np.ndarray, n_bins: int,
+                      n_surf: int) -> tuple[np.ndarray, np.ndarray]:
+    """Half-width of the 95 % Student interval of the per-surface bin means, and the surfaces per bin."""
+    from scipy import stats
+
+    flat = owner * n_bins + bins
+    count = np.bincount(flat, minlength=n_surf * n_bins).reshape(n_surf, n_bins)
+    total = np.bincount(flat, weights=values, minlength=n_surf * n_bins).reshape(n_surf, n_bins)
+    has = count > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        means = np.where(has, total / np.maximum(count, 1), np.nan)
+    m = has.sum(axis=0)
+    half = np.full(n_bins, np.nan)
+    ok = m >= 2
+    if ok.any():
+        sd = np.nanstd(means[:, ok], axis=0, ddof=1)
+        half[ok] = stats.t.ppf(0.975, m[ok] - 1) * sd / np.sqrt(m[ok])
+    return half, m
 
 
 def shift_collapse(

@@ -1,8 +1,9 @@
 """Parameters of one simulated heap (``SimParams``), validated on construction.
 
-Defaults follow ``MODEL.md``; the reconstructed rules are named options (see ``sim.rules``).
+Defaults follow ``docs/model.md``; the reconstructed rules are named options (see ``sim.rules``).
 The paper does not state p and g; the defaults p = 0.5, g = 0.5 are our choice (documented
-in ``docs/CONTRACTS.md``), they put dissipation and gravity half-way in their ranges.
+in ``docs/model.md``, "Options and defaults"), they put dissipation and gravity half-way in
+their ranges.
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ class SimParams:
         Name of the redistribution target rule in ``sim.rules.REDISTRIBUTION_RULES``.
     wet_blocking : str
         Name of the wet-sand blocking rule in ``sim.rules.WET_BLOCKING_RULES`` (acts only when
-        eta > 0): ``"landing"`` (default, MODEL.md step 10), ``"contact"``, ``"collision"``,
+        eta > 0): ``"landing"`` (default, docs/model.md rule 10), ``"contact"``, ``"collision"``,
         ``"contact-mark"`` or ``"hop"``. Every rule keeps the blocking on landing with probability eta;
         the others add one event with probability ``wet_kappa * eta`` (see ``sim.rules``).
     wet_kappa : float

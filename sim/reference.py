@@ -1,10 +1,11 @@
-"""The dense reference kernel: every site, every step, in plain numpy, mirroring MODEL.md.
+"""The dense reference kernel: every site, every step, in plain numpy, mirroring docs/model.md.
 
 One time step t (``state.step``) is the following sequence of sub-steps. Each sub-step acts
 on all sites at once and sees the lattice as the previous sub-step left it (this is how the
-synchronous update is made exact); the numbers in brackets are MODEL.md's steps. Every random
-number is ``u(seed, t, site, purpose)`` from ``sim.rng``, so no visiting order matters except
-where the spec fixes one (redistribution, in increasing site index).
+synchronous update is made exact); the numbers in brackets are the rule numbers of
+docs/model.md. Every random number is ``u(seed, t, site, purpose)`` from ``sim.rng``, so no
+visiting order matters except where the spec fixes one (redistribution, in increasing site
+index).
 
 1. [1] Injection. If all N are not yet injected and ``t >= next_injection``: if the source
    site (top row, column L // 2) holds no particle at all, a non-heap rest particle is put
@@ -49,8 +50,6 @@ where the spec fixes one (redistribution, in increasing site index).
    that site holds no rest particle, else repeats from there. The lattice is updated as each
    particle lands. A heap-collision or plate extra lands as a heap particle (sustained if it
    lands in row 0); a heap-collision extra is blocked if u(origin, ``block_purpose(e)``) < eta.
-   Option ``wet_blocking="hop"``: a heap-collision extra not blocked so is blocked if
-   u(origin, P_EVENT + ((1 + e + 16 h) << 8)) < kappa * eta for one of its hops h = 0 .. hops - 1.
    Option ``wet_blocking="hop"``: a heap-collision extra not blocked so is blocked if
    u(origin, P_EVENT + ((1 + e + 16 h) << 8)) < kappa * eta for one of its hops h = 0 .. hops - 1.
    A free extra lands as a non-heap rest particle. More than ``max_hops`` hops -> error.

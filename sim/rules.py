@@ -1,7 +1,7 @@
-"""The reconstructed rules of the automaton, kept as data (MODEL.md steps 5 and 6).
+"""The reconstructed rules of the automaton, kept as data (docs/model.md rules 5 and 6).
 
 The free-collision table of the paper's Fig. 2 is not available; ``COLLISION_TABLES`` holds
-the reconstruction of MODEL.md step 5 (``"reconstructed"``, the default) and variants. Each
+the reconstruction of docs/model.md rule 5 (``"reconstructed"``, the default) and variants. Each
 entry of a table is::
 
     (input moving directions, input rest particles,
@@ -10,7 +10,7 @@ entry of a table is::
 with the probability of an outcome ``a + b * p``. A site configuration that no entry lists
 passes unchanged. ``compile_table`` turns a table into the arrays both kernels read.
 
-The redistribution target rules (MODEL.md step 6) are named in ``REDISTRIBUTION_RULES``:
+The redistribution target rules (docs/model.md rule 6) are named in ``REDISTRIBUTION_RULES``:
 
 ``"uniform-free"`` (default)
     the extra particle hops to a neighbour chosen uniformly among the in-box neighbours that
@@ -37,8 +37,8 @@ The redistribution target rules (MODEL.md step 6) are named in ``REDISTRIBUTION_
     neighbours with probability 1/6 and walks into the heap with probability 1/2, from where
     it comes out at an empty site next to the surface.
 
-The wet-sand blocking rules (MODEL.md step 10) are named in ``WET_BLOCKING_RULES``. Every
-rule keeps MODEL.md's blocking on landing (probability eta); the others add one *event* at
+The wet-sand blocking rules (docs/model.md rule 10) are named in ``WET_BLOCKING_RULES``. Every
+rule keeps docs/model.md's blocking on landing (probability eta); the others add one *event* at
 which a particle is blocked with probability ``kappa * eta`` (``SimParams.wet_kappa``, one
 dimensionless constant per rule, the same for every eta). Motivation: the paper's argument
 for eq. (5), rho0 = c' eta h, needs rho0 ∝ eta Phi, i.e. blocking that acts on the passing
@@ -48,7 +48,7 @@ per unit height), so rho0 cannot grow with h.
 
 ``"landing"`` (default)
     a particle that joins the heap after a heap collision is blocked with probability eta
-    when it lands (MODEL.md step 10 as written). No event, kappa unused.
+    when it lands (docs/model.md rule 10 as written). No event, kappa unused.
 ``"contact"``
     in addition, a moving particle on a site without a rest particle that has a heap
     particle as a lower neighbour (a particle sliding along the heap surface) sticks there
@@ -128,7 +128,7 @@ _MOVER_AND_REST = tuple(
 )
 # fmt: on
 
-#: Free-collision tables by name (MODEL.md step 5).
+#: Free-collision tables by name (docs/model.md rule 5).
 COLLISION_TABLES: dict[str, tuple] = {
     "reconstructed": _PAIR_AND_TRIPLE + _MOVER_AND_REST,
     "no-rest-stop": _PAIR_AND_TRIPLE,

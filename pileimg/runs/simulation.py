@@ -10,12 +10,14 @@ nothing from ``pileimg``); :func:`profile_table` turns its plain profile frames 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import math
 import os
 import warnings
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -38,7 +40,7 @@ from sim.errors import SimError
 from sim.lattice import COUNTERS, SimState
 from sim.params import SimParams
 
-__all__ = ["simulate_to_dir", "write_lattice", "profile_table", "plan_resources", "estimate_memory",
+__all__ = ["simulate_to_dir", "SimulationOptions", "write_lattice", "profile_table", "plan_resources", "estimate_memory",
            "BYTES_PER_SITE_RUNNING", "BYTES_PER_WORKER"]
 
 log = logging.getLogger(__name__)
@@ -50,6 +52,14 @@ log = logging.getLogger(__name__)
 BYTES_PER_SITE_RUNNING = 110
 #: Base memory of a worker (interpreter, numpy, numba, compiled kernels), bytes.
 BYTES_PER_WORKER = 400 * 1024**2
+
+
+def _check_counts(samples: int, jobs: int) -> None:
+    """The one check of the sample and worker counts (both entry points call it)."""
+    if samples < 1:
+        raise InputError(f"samples (--samples) must be >= 1, got {samples}")
+    if jobs == 0 or jobs < -1:
+        raise InputError(f"jobs (--jobs) must be a positive number or -1 (all cores), got {jobs}")
 
 
 def estimate_memory(L: int, *, samples: int, jobs: int, snapshots: int) -> int:
@@ -105,10 +115,7 @@ def plan_resources(params: SimParams, *, samples: int, jobs: int, backend: str, 
     InputError
         Bad *samples* or *jobs*, or more memory needed than allowed (one line naming both).
     """
-    if samples < 1:
-        raise InputError(f"samples (--samples) must be >= 1, got {samples}")
-    if jobs == 0 or jobs < -1:
-        raise InputError(f"--jobs must be a positive number or -1 (all cores), got {jobs}")
+    _check_counts(samples, jobs)
     asked = jobs
     if backend == "auto":
         backend = "sequential" if jobs == 1 or samples == 1 else "loky"
@@ -190,7 +197,8 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
         record.skipped("fit", f"dry fit of the final profiles impossible: {exc}")
         return
     assert not isinstance(fit, dict)
-    deviation = deviation_from_fit(final, fit, bin_width=bin_width)
+    deviation = _with_between_sample_interval(deviation_from_fit(final, fit, bin_width=bin_width),
+                                              deviation_from_fit(final, fit, bin_width=bin_width, by="sample"))
     write_json_atomic(out / "fit.json", fit.summary())
     write_table(fit.residual_table(), out / "residuals.csv", meta={"units": {"h": "lattice", "residual": "lattice"}})
     write_table(deviation, out / "deviation.csv", meta={"units": {"h": "lattice", "mean": "lattice", "std": "lattice"}})
@@ -213,6 +221,25 @@ def _fit_final_profiles(ens: EnsembleResult, out: Path, record: Any, *, bin_widt
                f"{' (' + '; '.join(str(w.message) for w in caught) + ')' if caught else ''}")
 
 
+def _with_between_sample_interval(deviation: pd.DataFrame, by_sample: pd.DataFrame) -> pd.DataFrame:
+    """*deviation* with ``ci95_samples`` (half-width of the 95 % Student interval of the bin's mean
+    between samples, each sample's two sides averaged) and ``n_samples``; NaN below two samples."""
+    from scipy import stats
+
+    per = by_sample.loc[by_sample["count"] > 0]
+    g = per.groupby("h")["mean"]
+    n = g.count()
+    sd = g.std(ddof=1)
+    half = pd.Series(np.nan, index=n.index)
+    ok = n >= 2
+    half[ok] = stats.t.ppf(0.975, n[ok] - 1) * sd[ok] / np.sqrt(n[ok])
+    key = deviation["h"].round(9)
+    out = deviation.copy()
+    out["ci95_samples"] = key.map(dict(zip(half.index.to_numpy().round(9), half.to_numpy()))).astype(float)
+    out["n_samples"] = key.map(dict(zip(n.index.to_numpy().round(9), n.to_numpy()))).fillna(0).astype(int)
+    return out
+
+
 @contextlib.contextmanager
 def _as_pileimg_errors() -> Iterator[None]:
     """Re-raise the simulator's errors as ``pileimg`` errors (same message), for the layers above.
@@ -226,6 +253,100 @@ def _as_pileimg_errors() -> Iterator[None]:
         raise ConfigError(str(exc)) from exc
     except SimError as exc:
         raise InputError(str(exc)) from exc
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """How an ensemble is run and written (everything but the model), checked on construction.
+
+    Attributes
+    ----------
+    samples, seed : int
+        Number of samples (>= 1) and root seed in [0, 2**64) (``SeedSequence(seed).spawn(samples)``).
+    kernel : {"fast", "dense"}
+        Same lattices either way.
+    backend : {"auto", "sequential", "loky", "dask"}
+        ``"auto"``: sequential for one job or one sample, else loky processes.
+    n_jobs : int
+        Worker processes (joblib convention: -1 = all cores).
+    snapshot_at : tuple of int
+        Particle counts at which profiles are also recorded.
+    kink_bin : float
+        Height bin of ``kinks.csv`` (lattice units, > 0).
+    checkpoint_every : int or None
+        Checkpoint each sample every this many steps into ``out_dir/checkpoints``.
+    resume : bool
+        Continue from those checkpoints.
+    preset : str or None
+        Name of the :mod:`sim.presets` preset the model came from (recorded in ``run.json``).
+
+    Raises
+    ------
+    InputError
+        The first option out of range, named as on the command line.
+    """
+
+    samples: int
+    seed: int
+    kernel: str = "fast"
+    backend: str = "auto"
+    n_jobs: int = -1
+    snapshot_at: tuple[int, ...] = ()
+    kink_bin: float = 4.0
+    checkpoint_every: int | None = None
+    resume: bool = False
+    preset: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "snapshot_at", tuple(int(n) for n in self.snapshot_at))
+        _check_counts(self.samples, self.n_jobs)
+        if not 0 <= self.seed < 2**64:
+            raise InputError(f"seed (--seed) must be in [0, 2**64), got {self.seed}")
+        if not self.kink_bin > 0:
+            raise InputError(f"kink_bin (--kink-bin) must be > 0, got {self.kink_bin}")
+        if self.checkpoint_every is not None and self.checkpoint_every < 1:
+            raise InputError(f"checkpoint_every (--checkpoint-every) must be >= 1 step, got {self.checkpoint_every}")
+
+    def check_snapshots(self, params: SimParams) -> None:
+        """Refuse snapshot counts outside ``[1, params.particles]``.
+
+        Parameters
+        ----------
+        params : SimParams
+            The model the snapshots belong to.
+
+        Raises
+        ------
+        InputError
+            The first bad count.
+        """
+        bad = [n for n in self.snapshot_at if not 1 <= n <= params.particles]
+        if bad:
+            raise InputError(f"snapshot_at (--snapshots) must be particle counts in [1, {params.particles}], got {bad[0]}")
+
+    def record(self, backend: str) -> dict[str, Any]:
+        """The options as ``run.json`` records them, with the backend actually used.
+
+        Parameters
+        ----------
+        backend : str
+            The resolved backend.
+
+        Returns
+        -------
+        dict of str to Any
+        """
+        d = dataclasses.asdict(self)
+        d.update(backend=backend, jobs=d.pop("n_jobs"), snapshots=list(d.pop("snapshot_at")))
+        return d
+
+
+@dataclass(frozen=True)
+class _Hooks:
+    """What the caller plugs into a run: a Dask client and the progress callbacks."""
+
+    client: Any = None
+    on_sample: Callable[[SampleResult], None] | None = None
+    on_progress: Callable[[int, SimState], None] | None = None
 
 
 def simulate_to_dir(
@@ -241,6 +362,7 @@ def simulate_to_dir(
     kink_bin: float = 4.0,
     checkpoint_every: int | None = None,
     resume: bool = False,
+    preset: str | None = None,
     client: Any = None,
     on_sample: Callable[[SampleResult], None] | None = None,
     on_progress: Callable[[int, SimState], None] | None = None,
@@ -268,6 +390,9 @@ def simulate_to_dir(
         Checkpoint each sample every this many steps into ``out_dir/checkpoints``.
     resume : bool
         Continue from those checkpoints.
+    preset : str, optional
+        Name of the :mod:`sim.presets` preset *params* came from; ``run.json`` records it and
+        its definition.
     client : dask.distributed.Client, optional
         For ``backend="dask"``.
     on_sample : callable, optional
@@ -286,29 +411,10 @@ def simulate_to_dir(
         Bad options (reported before anything runs).
     """
     with _as_pileimg_errors():
-        return _simulate_to_dir(
-            params, out_dir, samples=samples, seed=seed, kernel=kernel, backend=backend, n_jobs=n_jobs,
-            snapshot_at=snapshot_at, kink_bin=kink_bin, checkpoint_every=checkpoint_every, resume=resume,
-            client=client, on_sample=on_sample, on_progress=on_progress,
-        )
-
-
-def _check_options(params: SimParams, *, samples: int, seed: int, n_jobs: int, kink_bin: float,
-                   checkpoint_every: int | None, snapshot_at: Sequence[int]) -> None:
-    """One clear error for the first option out of range (named as on the command line)."""
-    if samples < 1:
-        raise InputError(f"samples (--samples) must be >= 1, got {samples}")
-    if not 0 <= seed < 2**64:
-        raise InputError(f"seed (--seed) must be in [0, 2**64), got {seed}")
-    if n_jobs == 0:
-        raise InputError("n_jobs (--jobs) must be a positive number or -1 (all cores), got 0")
-    if kink_bin <= 0:
-        raise InputError(f"kink_bin (--kink-bin) must be > 0, got {kink_bin}")
-    if checkpoint_every is not None and checkpoint_every < 1:
-        raise InputError(f"checkpoint_every (--checkpoint-every) must be >= 1 step, got {checkpoint_every}")
-    bad = [n for n in snapshot_at if not 1 <= n <= params.particles]
-    if bad:
-        raise InputError(f"snapshot_at (--snapshots) must be particle counts in [1, {params.particles}], got {bad[0]}")
+        options = SimulationOptions(
+            samples=samples, seed=seed, kernel=kernel, backend=backend, n_jobs=n_jobs, snapshot_at=tuple(snapshot_at),
+            kink_bin=kink_bin, checkpoint_every=checkpoint_every, resume=resume, preset=preset)
+        return _simulate_to_dir(params, Path(out_dir), options, _Hooks(client, on_sample, on_progress))
 
 
 def _run_record(params: SimParams, *, seed: int, options: dict[str, Any]) -> RunRecord:
@@ -367,58 +473,55 @@ def _record_samples(ens: EnsembleResult, counters: pd.DataFrame, record: RunReco
     )
 
 
-def _simulate_to_dir(
-    params: SimParams,
-    out_dir: str | os.PathLike[str],
-    *,
-    samples: int,
-    seed: int,
-    kernel: str,
-    backend: str,
-    n_jobs: int,
-    snapshot_at: Sequence[int],
-    kink_bin: float,
-    checkpoint_every: int | None,
-    resume: bool,
-    client: Any,
-    on_sample: Callable[[SampleResult], None] | None,
-    on_progress: Callable[[int, SimState], None] | None,
-) -> EnsembleResult:
-    _check_options(params, samples=samples, seed=seed, n_jobs=n_jobs, kink_bin=kink_bin,
-                   checkpoint_every=checkpoint_every, snapshot_at=snapshot_at)
+def _preset_record(name: str | None, params: SimParams) -> dict[str, Any]:
+    """The preset's definition for ``run.json``; a run whose model differs from its preset is refused."""
+    if name is None:
+        return {}
+    from sim.presets import get_preset
+
+    preset = get_preset(name)
+    if preset.params != params:
+        changed = sorted(k for k, v in params.to_dict().items() if preset.params.to_dict()[k] != v)
+        raise InputError(f"preset {name}: the model differs from the preset in {', '.join(changed)}; "
+                         "run it without the preset's name")
+    return {"preset_definition": preset.to_dict()}
+
+
+def _simulate_to_dir(params: SimParams, out: Path, opts: SimulationOptions, hooks: _Hooks) -> EnsembleResult:
+    opts.check_snapshots(params)
+    backend = opts.backend
     if backend == "auto":
-        backend = "sequential" if n_jobs == 1 or samples == 1 else "loky"
-    out = Path(out_dir)
+        backend = "sequential" if opts.n_jobs == 1 or opts.samples == 1 else "loky"
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
-    ckpt_dir = out / "checkpoints" if (checkpoint_every is not None or resume) else None
-    if resume and not (ckpt_dir is not None and ckpt_dir.is_dir()):
+    ckpt_dir = out / "checkpoints" if (opts.checkpoint_every is not None or opts.resume) else None
+    if opts.resume and not (ckpt_dir is not None and ckpt_dir.is_dir()):
         log.warning("resume: no checkpoints in %s; starting afresh", out / "checkpoints")
-    record = _run_record(params, seed=seed, options={
-        "samples": samples, "kernel": kernel, "backend": backend, "jobs": n_jobs, "snapshots": list(snapshot_at),
-        "kink_bin": kink_bin, "checkpoint_every": checkpoint_every, "resume": resume})
+    record = _run_record(params, seed=opts.seed, options={**opts.record(backend), **_preset_record(opts.preset, params)})
 
     def each(sample: SampleResult) -> None:
         log.info("sample %d done: %d steps, %.2f s", sample.index, sample.step, sample.wall_s)
-        if on_sample is not None:
-            on_sample(sample)
+        if hooks.on_sample is not None:
+            hooks.on_sample(sample)
 
     with record.timer.stage("simulate"):
         ens = run_ensemble(
-            params, n_samples=samples, seed=seed, kernel=kernel, backend=backend, n_jobs=n_jobs,
-            snapshot_at=snapshot_at, checkpoint_dir=ckpt_dir, checkpoint_every=checkpoint_every,
-            resume=resume, client=client, loky_backend=loky_backend(), on_sample=each, on_progress=on_progress,
+            params, n_samples=opts.samples, seed=opts.seed, kernel=opts.kernel, backend=backend, n_jobs=opts.n_jobs,
+            snapshot_at=opts.snapshot_at, checkpoint_dir=ckpt_dir, checkpoint_every=opts.checkpoint_every,
+            resume=opts.resume, client=hooks.client, loky_backend=loky_backend(), on_sample=each,
+            on_progress=hooks.on_progress,
         )
-    record.ran("simulate", f"{samples} sample(s), {backend} backend, {kernel} kernel")
-    if resume:
+    record.ran("simulate", f"{opts.samples} sample(s), {backend} backend, {opts.kernel} kernel"
+               + (f", preset {opts.preset}" if opts.preset else ""))
+    if opts.resume:
         resumed = [s.index for s in ens.samples if s.resumed_from_step is not None]
         record.ran("resume", f"samples {resumed} resumed from checkpoints" if resumed else "no checkpoint found; ran afresh")
     else:
         record.skipped("resume", "not asked for")
-    counters = _measure_and_write(ens, out, record, params, kink_bin=kink_bin)
+    counters = _measure_and_write(ens, out, record, params, kink_bin=opts.kink_bin)
     with record.timer.stage("fit"):
-        _fit_final_profiles(ens, out, record, bin_width=kink_bin, seed=seed)
+        _fit_final_profiles(ens, out, record, bin_width=opts.kink_bin, seed=opts.seed)
     errors = ens.conservation_errors()
     if errors:
         raise RuntimeError("conservation broken: " + "; ".join(errors))

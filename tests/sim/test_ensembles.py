@@ -110,7 +110,7 @@ def test_bad_options() -> None:
 
 
 def test_dry_repose_angle_is_60_degrees_from_the_fitter() -> None:
-    """MODEL.md: the repose angle is lattice-locked at 60 deg (gamma = sqrt 3).
+    """docs/model.md: the repose angle is lattice-locked at 60 deg (gamma = sqrt 3).
 
     The free dry fit (eq. 3, gamma free) of 4 heaps of 20 000 particles gives 59.6-59.8 deg
     (seeds 1-3); smaller heaps give less (58.5-59 deg at 4 000 particles: the log tail and the

@@ -334,14 +334,14 @@ def test_reflection_table_is_specular_on_edges_and_backwards_at_clashing_corners
     assert [refl[k, site(5, 15)] for k in (0, 1, 5)] == [3, 2, 4]  # odd row, right wall: flip x
     assert [refl[k, site(4, 0)] for k in (2, 3, 4)] == [1, 0, 5]  # even row, left wall
     assert [refl[k, site(15, 7)] for k in (1, 2)] == [5, 4]  # top wall: flip y
-    assert [refl[k, site(0, 7)] for k in (4, 5)] == [2, 1]  # bottom plate: flip y (MODEL.md step 7)
+    assert [refl[k, site(0, 7)] for k in (4, 5)] == [2, 1]  # bottom plate: flip y (docs/model.md rule 7)
     assert [refl[k, site(15, 15)] for k in (0, 1, 2, 5)] == [3, 4, 5, 2]  # top-right corner: backwards
     opened = lat.reflection_table(L, "open")
     assert [opened[k, site(5, 15)] for k in (0, 1, 5)] == [lat.REMOVE] * 3
     assert [opened[k, site(0, 7)] for k in (4, 5)] == [2, 1]
 
 
-# ---------------- redistribution rules (MODEL.md step 6 and its named variants) ----------------
+# ---------------- redistribution rules (docs/model.md rule 6 and its named variants) ----------------
 
 
 @pytest.mark.parametrize("rule", sorted(REDISTRIBUTION_RULES))
@@ -409,7 +409,7 @@ def test_an_isolated_kink_has_three_empty_neighbours_one_on_top_of_the_layer():
     assert stable == [2]
 
 
-# ---------------- wet blocking rules (MODEL.md step 10 and the "contact" variant) ----------------
+# ---------------- wet blocking rules (docs/model.md rule 10 and the "contact" variant) ----------------
 
 
 @pytest.mark.parametrize("rule", sorted(REDISTRIBUTION_RULES))

@@ -228,3 +228,29 @@ def test_kink_density_h_max_cuts_rows_and_steps_alike():
     cut = kink_density([surf], bin_width=8.0, h_max=20.0)
     assert cut["h"].max() <= 20.0 + 8.0
     np.testing.assert_allclose(cut["rho"].to_numpy(), full["rho"].to_numpy()[: len(cut)])
+
+
+def test_between_surface_interval_of_rho0_and_rho() -> None:
+    from scipy import stats
+
+    xs = source_x(L)
+    top = 10
+    x_edge = (top - np.arange(top + 1)) / 2.0
+    heap = heap_from_edges(L, x_edge, x_edge, xs)
+    fractions = []
+    surfs = []
+    for n_blocked in (0, 2, 5):  # right outermost particle of the first n rows blocked
+        blocked = np.zeros_like(heap)
+        for j in range(n_blocked):
+            blocked[j, int(np.flatnonzero(heap[j])[-1])] = True
+        surfs.append(surface(heap, blocked))
+        fractions.append(n_blocked / 22 / ROW_HEIGHT)  # of 2 * 11 outermost particles
+    out = kink_density(surfs, bin_width=100.0)
+    row = out.iloc[0]
+    f = np.array(fractions)
+    assert row["rho0"] == pytest.approx(f.mean())
+    assert row["rho0_ci95"] == pytest.approx(stats.t.ppf(0.975, 2) * f.std(ddof=1) / math.sqrt(3))
+    assert row["n_surfaces"] == 3
+    assert row["rho_ci95"] == pytest.approx(0.0)  # the same perfect facet three times: no kinks, no spread
+    one = kink_density(surfs[:1], bin_width=100.0).iloc[0]
+    assert math.isnan(one["rho0_ci95"]) and one["n_surfaces"] == 1

@@ -1,4 +1,4 @@
-"""The collision tables compiled to arrays: conservation, probabilities, the rules of MODEL.md step 5."""
+"""The collision tables compiled to arrays: conservation, probabilities, the rules of docs/model.md rule 5."""
 
 from __future__ import annotations
 

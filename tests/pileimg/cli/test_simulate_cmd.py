@@ -177,3 +177,39 @@ def test_bad_wet_event_options_are_one_line_exit_2(tmp_path: Path, capsys: pytes
     rc = main(["simulate", *ARGS, *bad, "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1, err
+
+
+def test_preset_sets_the_model_and_run_json_records_it(tmp_path: Path) -> None:
+    from sim.presets import get_preset
+
+    out = tmp_path / "fig4"
+    assert main(["simulate", "--preset", "fig4-eta0.005", "--samples", "1", "--seed", "3", "--jobs", "1", "--out", str(out), "-q"]) == 0
+    rec = json.loads((out / "run.json").read_text())
+    preset = get_preset("fig4-eta0.005")
+    assert rec["parameters"]["preset"] == "fig4-eta0.005" and rec["parameters"]["samples"] == 1 and rec["seed"] == 3
+    assert rec["parameters"]["preset_definition"] == json.loads(json.dumps(preset.to_dict()))
+    assert SimParams.from_dict({k: rec["parameters"][k] for k in preset.params.to_dict()}) == preset.params
+    assert any("preset fig4-eta0.005" in s["why"] for s in rec["stages_run"])
+    assert (out / "fit_wet.json").is_file()
+
+
+def test_preset_defaults_to_the_papers_16_samples(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: dict = {}
+
+    def fake(params: object, out: Path, **kw: object) -> None:
+        seen.update(kw, params=params)
+
+    monkeypatch.setattr("pileimg.runs.simulation.simulate_to_dir", fake)
+    assert main(["simulate", "--preset", "fig3", "--jobs", "1", "--out", str(tmp_path / "a"), "-q"]) == 0
+    assert seen["samples"] == 16 and seen["preset"] == "fig3" and seen["params"].particles == 80_000
+    assert main(["simulate", *ARGS, "--jobs", "1", "--out", str(tmp_path / "b"), "-q"]) == 0
+    assert seen["samples"] == 2 and seen["preset"] is None
+
+
+@pytest.mark.parametrize("extra", [["--size", "64"], ["--eta", "0.01"], ["--no-supported-join"]])
+def test_preset_with_a_model_option_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                        extra: list[str]) -> None:
+    rc = main(["simulate", "--preset", "fig3", *extra, "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and extra[0] in err and "--preset fig3" in err, err
+    assert not (tmp_path / "x").exists()

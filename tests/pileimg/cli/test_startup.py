@@ -34,12 +34,14 @@ def test_written_out_choices_agree_with_the_library() -> None:
     from pileimg.runs.bench import BENCHMARKS
     from pileimg.cli import build_parser, profiles_cmd, simulate_cmd
     from pileimg.surface import DEFAULT_METHOD, SUBPIXEL_METHODS
+    from sim.presets import PRESET_NAMES
     from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES, WET_BLOCKING_RULES
 
     assert profiles_cmd.SUBPIXEL_METHODS == SUBPIXEL_METHODS and profiles_cmd.DEFAULT_METHOD == DEFAULT_METHOD
     assert simulate_cmd.COLLISION_TABLES == tuple(COLLISION_TABLES)
     assert simulate_cmd.REDISTRIBUTION_RULES == tuple(REDISTRIBUTION_RULES)
     assert simulate_cmd.WET_BLOCKING_RULES == tuple(WET_BLOCKING_RULES)
+    assert simulate_cmd.PRESET_NAMES == PRESET_NAMES
     sub = next(a for a in build_parser()._actions if hasattr(a, "choices") and a.choices)
     only = next(a for a in sub.choices["bench"]._actions if a.dest == "only")
     assert tuple(only.choices) == tuple(BENCHMARKS)
