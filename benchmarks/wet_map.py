@@ -16,8 +16,10 @@ particle every 8 steps) and every wet rule of ``sim.rules.WET_BLOCKING_RULES``:
    c' and r of eq. (6) over the whole heap, over h <= 100 and over h <= 150; the free dry fit's
    angle theta; the blocked surface density rho0 (blocked fraction of each row's outermost
    particle, per unit height): its slope through 0 below h = 100 and its mean over
-   100 < h < 0.9 h_m (and over 150 < h < 0.9 h_m). Intervals: 95 % Student intervals of the
-   per-sample values (``*_w`` = half-width).
+   100 < h < 0.9 h_m (and over 150 < h < 0.9 h_m); and, not part of the test, the density that
+   eq. (4) uses, ``rho0_eff`` (the mean amount by which a row step falls short of 1/2, i.e. by
+   which a row overhangs the 60° line, per unit height), with the same slope and level.
+   Intervals: 95 % Student intervals of the per-sample values (``*_w`` = half-width).
 3. **Verdict** of the pre-registered test (``docs/simulator.md``, "Pre-registered test") at
    N = 20 000: a prediction passes when |value - paper| <= w + 0.25 * paper; a rule passes
    when all its predictions pass. The same verdict is computed at every N (the map).
@@ -157,6 +159,18 @@ def rho0_stats(surf: LatticeSurface) -> dict[str, float]:
     for name, start in (("rho0_level", 100.0), ("rho0_level150", 150.0)):
         sel = (h > start) & (h < 0.9 * h_m)
         out[name] = float(b[sel].mean()) if sel.any() else math.nan
+    # the density eq. (4) uses: steps narrower than 1/2 (a row overhanging the one below), per unit height
+    hs, neg = [], []
+    for x in (surf.x_right, surf.x_left):
+        adjacent = np.diff(surf.j) == 1
+        excess = x[:-1] - x[1:] - 0.5
+        hs.append((0.5 * (surf.h[1:] + surf.h[:-1]))[adjacent])
+        neg.append(np.clip(-excess[adjacent], 0.0, None) / ROW_HEIGHT)
+    hn, bn = np.concatenate(hs), np.concatenate(neg)
+    lo = hn < 100
+    out["rho0_eff_slope"] = float(np.sum(bn[lo] * hn[lo]) / np.sum(hn[lo] ** 2)) if lo.any() else math.nan
+    sel = (hn > 100) & (hn < 0.9 * h_m)
+    out["rho0_eff_level"] = float(bn[sel].mean()) if sel.any() else math.nan
     out["h_m"] = h_m
     return out
 
@@ -198,7 +212,7 @@ def summarise(samples: list[dict], per: pd.DataFrame, eta: float) -> dict:
     free = _fit(_table(samples), model="dry")
     row["theta"] = float(free.params["theta_deg"].value) if free is not None else math.nan
     row["theta_w"] = half_width(per["theta"])
-    for q in ("rho0_slope", "rho0_level", "rho0_level150", "h_m"):
+    for q in ("rho0_slope", "rho0_level", "rho0_level150", "rho0_eff_slope", "rho0_eff_level", "h_m"):
         row[q] = float(per[q].mean())
         row[f"{q}_w"] = half_width(per[q])
     row.update(completed=float(per["completed"].mean()), blocked=float(per["blocked"].mean()),
@@ -292,14 +306,18 @@ def draw(out: Path, table: pd.DataFrame) -> list[Path]:
     from pileimg import plots
 
     paths = []
-    specs = [("c_whole", "c′ of eq. (6), whole heap", {0.002: C_PRIME, 0.005: C_PRIME}),
-             ("r_whole", "r of eq. (6), whole heap", {0.002: R_PAPER, 0.005: R_PAPER}),
-             ("c_h150", "c′ of eq. (6), h ≤ 150", {0.002: C_PRIME, 0.005: C_PRIME}),
-             ("r_h150", "r of eq. (6), h ≤ 150", {0.002: R_PAPER, 0.005: R_PAPER}),
-             ("rho0_slope", "ρ0 slope below h = 100", {0.002: C_PRIME * 0.002, 0.005: C_PRIME * 0.005}),
-             ("rho0_level", "ρ0 level, 100 < h < 0.9 h_m", {0.005: LEVEL}),
-             ("theta", "θ of the free dry fit (°)", {})]
-    for col, label, paper in specs:
+    r_lim = (-0.5, 1.5)  # an overhanging heap's r runs off to +-10
+    specs = [("c_whole", "c′ of eq. (6), whole heap", {0.002: C_PRIME, 0.005: C_PRIME}, None),
+             ("r_whole", "r of eq. (6), whole heap", {0.002: R_PAPER, 0.005: R_PAPER}, r_lim),
+             ("c_h150", "c′ of eq. (6), h ≤ 150", {0.002: C_PRIME, 0.005: C_PRIME}, None),
+             ("r_h150", "r of eq. (6), h ≤ 150", {0.002: R_PAPER, 0.005: R_PAPER}, r_lim),
+             ("rho0_slope", "ρ0 slope below h = 100", {0.002: C_PRIME * 0.002, 0.005: C_PRIME * 0.005}, None),
+             ("rho0_level", "ρ0 level, 100 < h < 0.9 h_m", {0.005: LEVEL}, None),
+             ("rho0_eff_slope", "ρ0 of eq. (4) (overhang steps): slope below h = 100",
+              {0.002: C_PRIME * 0.002, 0.005: C_PRIME * 0.005}, None),
+             ("rho0_eff_level", "ρ0 of eq. (4) (overhang steps), 100 < h < 0.9 h_m", {0.005: LEVEL}, None),
+             ("theta", "θ of the free dry fit (°)", {}, None)]
+    for col, label, paper, ylim in specs:
         ax = plots.new_axes(figsize=(6.5, 4.5))
         for (rule, eta), g in table.groupby(["rule", "eta"], sort=False):
             g = g.sort_values("N")
@@ -310,6 +328,8 @@ def draw(out: Path, table: pd.DataFrame) -> list[Path]:
             ax.axhline(v, ls="--" if eta == 0.002 else ":", color="k", lw=0.8, label=f"paper, η = {eta:g}: {v:g}")
         ax.axvline(CHOSEN_N, color="0.6", lw=0.6)
         ax.set_xscale("log")
+        if ylim is not None:
+            ax.set_ylim(*ylim)
         ax.set_xlabel("particles N (L = 512, one every 8 steps)")
         ax.set_ylabel(label)
         ax.legend(fontsize="xx-small", ncol=2)
