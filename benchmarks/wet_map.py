@@ -29,7 +29,8 @@ under ``DIR/samples/<key>/<k>.npz`` (key = hash of the parameters and root seed)
 atomically as soon as the sample finishes. A rerun with the same ``--out`` loads what exists
 and runs only what is missing; the calibration is a deterministic function of those samples,
 so an interrupted scan resumes where it stopped and gives the same numbers. ``--no-run``
-prints the tables from what is stored, without simulating.
+prints the tables from what is stored, without simulating. ``--refine`` adds a post-hoc round
+at the pre-registered N (see :func:`refine`; not part of the test).
 
 Outputs in ``DIR``: ``map.csv`` (one row per rule, N, eta), ``calibration.csv`` (every kappa
 tried), ``verdict.csv`` (every prediction of every rule at every N), ``per_sample.csv``,
@@ -220,10 +221,15 @@ def summarise(samples: list[dict], per: pd.DataFrame, eta: float) -> dict:
     return row
 
 
-def calibrate(rule: str, n_index: int, N: int, store: Store, *, m: int, run: bool, steps: int = 3) -> tuple[float, list[dict], str]:
-    """kappa with c'(eta = 0.002, whole heap, joint) = 0.39 at this N (see the module docstring)."""
+def calibrate(rule: str, n_index: int, N: int, store: Store, *, m: int, run: bool, steps: int = 3,
+              start: float | None = None, factor: float = 2.0, root_base: int = 27_000) -> tuple[float, list[dict], str]:
+    """kappa with c'(eta = 0.002, whole heap, joint) = 0.39 at this N (see the module docstring).
+
+    Bracket from ``start`` (default: the paper-size kappa) by factors of ``factor``, then
+    ``steps`` geometric bisections, then log-linear interpolation; ``m`` samples per point.
+    """
     eta = 0.002
-    root = 27_000 + 100 * RULES.index(rule) + 10 * n_index
+    root = root_base + 100 * RULES.index(rule) + 10 * n_index
     tried: list[dict] = []
 
     def c_of(kappa: float) -> float | None:
@@ -233,13 +239,13 @@ def calibrate(rule: str, n_index: int, N: int, store: Store, *, m: int, run: boo
             return None
         cp = c_prime_joint(samples, eta)
         done = all(s["completed"] for s in samples)
-        tried.append({"rule": rule, "N": N, "kappa": kappa, "M": m, "c_prime": cp, "all_completed": done})
+        tried.append({"rule": rule, "N": N, "kappa": kappa, "M": m, "root": root, "c_prime": cp, "all_completed": done})
         print(f"    cal {rule} N={N}: kappa = {kappa:.5g} -> c' = {cp:.4g} (completed {done})", flush=True)
         return cp if math.isfinite(cp) and done else math.inf
 
     kmax = 1.0 / eta
     lo = hi = None
-    k = min(KAPPA_START[rule], kmax)
+    k = min(KAPPA_START[rule] if start is None else start, kmax)
     for _ in range(10):
         c = c_of(k)
         if c is None:
@@ -250,7 +256,7 @@ def calibrate(rule: str, n_index: int, N: int, store: Store, *, m: int, run: boo
             hi = (k, c)
         if lo is not None and hi is not None:
             break
-        nxt = min(2 * k, kmax) if hi is None else k / 2
+        nxt = min(factor * k, kmax) if hi is None else k / factor
         if nxt == k:
             break
         k = nxt
@@ -339,6 +345,71 @@ def draw(out: Path, table: pd.DataFrame) -> list[Path]:
     return paths
 
 
+def _cells(store: Store, rule: str, N: int, kappa: float, how: str, *, m: int, root: int, run: bool,
+           rows: tuple[list, list, list], t0: float) -> dict[float, dict]:
+    """The two cells (eta = 0.002, 0.005) of one rule, N and kappa; rows appended to (map, per-sample, kinks)."""
+    map_rows, per_rows, kink_rows = rows
+    cells: dict[float, dict] = {}
+    for e, eta in enumerate(ETAS):
+        base = {"rule": rule, "N": N, "eta": eta, "kappa": kappa, "calibration": how, "root": root + e}
+        if not math.isfinite(kappa):
+            map_rows.append({**base, "status": "no kappa"})
+            continue
+        if rule != "landing" and kappa * eta > 1.0:
+            map_rows.append({**base, "status": "kappa*eta > 1"})
+            continue
+        params = SimParams(L=L, particles=N, inject_every=INJECT_EVERY, eta=eta, wet_blocking=rule, wet_kappa=kappa)
+        samples = store.ensemble(params, root + e, m, run=run)
+        if samples is None:
+            map_rows.append({**base, "status": "not run"})
+            continue
+        per = per_sample(samples, eta)
+        per_rows += [{"rule": rule, "N": N, "eta": eta, "kappa": kappa, **r} for r in per.to_dict("records")]
+        cell = {**base, "status": "ok", **summarise(samples, per, eta)}
+        cells[eta] = cell
+        map_rows.append(cell)
+        kk = kink_density([s["surface"] for s in samples], bin_width=8.0)
+        kink_rows += [{"rule": rule, "N": N, "eta": eta, "kappa": kappa, **r}
+                      for r in kk[["h", "rho", "rho0", "rho0_ci95", "n_rows"]].to_dict("records")]
+        print(f"  {rule:12s} N={N:6d} eta={eta}: kappa {kappa:.4g}  c' {cell['c_whole']:.3f} ± {cell['c_whole_w']:.3f}  "
+              f"r {cell['r_whole']:.3f} ± {cell['r_whole_w']:.3f}  c'(h<=150) {cell['c_h150']:.3f}  r(h<=150) {cell['r_h150']:.3f}  "
+              f"rho0 slope {cell['rho0_slope']:.2e} level {cell['rho0_level']:.3f}  theta {cell['theta']:.1f}  "
+              f"h_m {cell['h_m']:.0f}  completed {cell['completed']:.2f}   [{time.perf_counter() - t0:.0f} s, "
+              f"{store.ran} samples run, {store.cpu_s:.0f} cpu s]", flush=True)
+    return cells
+
+
+def refine(out: Path, *, rules: tuple[str, ...], m: int, run_missing: bool) -> None:
+    """Post-hoc round at the pre-registered N (not part of the test): kappa recalibrated with m-sample points.
+
+    The first round's 8-sample calibration can miss its own target: its 16-sample cell at
+    eta = 0.002 may give c' outside 0.39 ± its interval. Here kappa is searched again from the
+    first round's value (bracket by factors of 1.2, three bisections, ``m`` samples per point,
+    root seeds 47000 + 100 i + 10 n) and both cells are run on fresh seeds
+    (57000 + 100 i + 10 n + e). Tables ``*_refined.csv``.
+    """
+    store = Store(out)
+    n_index = SIZES.index(CHOSEN_N)
+    map_rows, cal_rows, verdict_rows, per_rows, kink_rows = [], [], [], [], []
+    t0 = time.perf_counter()
+    for rule in rules:
+        if rule == "landing":
+            continue
+        first, _, _ = calibrate(rule, n_index, CHOSEN_N, store, m=8, run=False)
+        kappa, tried, how = calibrate(rule, n_index, CHOSEN_N, store, m=m, run=run_missing, start=first, factor=1.2,
+                                      root_base=47_000)
+        cal_rows += tried
+        cells = _cells(store, rule, CHOSEN_N, kappa, f"refined ({how})", m=16, root=57_000 + 100 * RULES.index(rule) + 10 * n_index,
+                       run=run_missing, rows=(map_rows, per_rows, kink_rows), t0=t0)
+        preds = predictions(cells, rule)
+        verdict_rows += [{"rule": rule, "N": CHOSEN_N, "kappa": kappa, **p} for p in preds]
+        print(f"  => refined {rule}: kappa {kappa:.4g} (first round {first:.4g}): "
+              f"{sum(p['pass'] for p in preds)}/{len(preds)} predictions", flush=True)
+        for name, rows in (("map", map_rows), ("calibration", cal_rows), ("verdict", verdict_rows),
+                           ("per_sample", per_rows), ("kinks", kink_rows)):
+            _write(out, f"{name}_refined", rows)
+
+
 def run(out: Path, *, sizes: tuple[int, ...], rules: tuple[str, ...], m: int, m_cal: int, run_missing: bool) -> dict[str, pd.DataFrame]:
     store = Store(out)
     map_rows, cal_rows, verdict_rows, per_rows, kink_rows = [], [], [], [], []
@@ -353,32 +424,8 @@ def run(out: Path, *, sizes: tuple[int, ...], rules: tuple[str, ...], m: int, m_
             else:
                 kappa, tried, how = calibrate(rule, n_index, N, store, m=m_cal, run=run_missing)
                 cal_rows += tried
-            cells: dict[float, dict] = {}
-            for e, eta in enumerate(ETAS):
-                base = {"rule": rule, "N": N, "eta": eta, "kappa": kappa, "calibration": how}
-                if not math.isfinite(kappa):
-                    map_rows.append({**base, "status": "no kappa"})
-                    continue
-                if rule != "landing" and kappa * eta > 1.0:
-                    map_rows.append({**base, "status": "kappa*eta > 1"})
-                    continue
-                params = SimParams(L=L, particles=N, inject_every=INJECT_EVERY, eta=eta, wet_blocking=rule, wet_kappa=kappa)
-                samples = store.ensemble(params, 17_000 + 100 * i + 10 * n_index + e, m, run=run_missing)
-                if samples is None:
-                    map_rows.append({**base, "status": "not run"})
-                    continue
-                per = per_sample(samples, eta)
-                per_rows += [{"rule": rule, "N": N, "eta": eta, **r} for r in per.to_dict("records")]
-                cell = {**base, "status": "ok", **summarise(samples, per, eta)}
-                cells[eta] = cell
-                map_rows.append(cell)
-                kk = kink_density([s["surface"] for s in samples], bin_width=8.0)
-                kink_rows += [{"rule": rule, "N": N, "eta": eta, **r} for r in kk[["h", "rho", "rho0", "n_rows"]].to_dict("records")]
-                print(f"  {rule:12s} N={N:6d} eta={eta}: kappa {kappa:.4g}  c' {cell['c_whole']:.3f} ± {cell['c_whole_w']:.3f}  "
-                      f"r {cell['r_whole']:.3f} ± {cell['r_whole_w']:.3f}  c'(h<=150) {cell['c_h150']:.3f}  r(h<=150) {cell['r_h150']:.3f}  "
-                      f"rho0 slope {cell['rho0_slope']:.2e} level {cell['rho0_level']:.3f}  theta {cell['theta']:.1f}  "
-                      f"h_m {cell['h_m']:.0f}  completed {cell['completed']:.2f}   [{time.perf_counter() - t0:.0f} s, "
-                      f"{store.ran} samples run, {store.cpu_s:.0f} cpu s]", flush=True)
+            cells = _cells(store, rule, N, kappa, how, m=m, root=17_000 + 100 * i + 10 * n_index, run=run_missing,
+                           rows=(map_rows, per_rows, kink_rows), t0=t0)
             preds = predictions(cells, rule)
             verdict_rows += [{"rule": rule, "N": N, "kappa": kappa, **p} for p in preds]
             if cells:
@@ -399,6 +446,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=16, help="samples per cell (default 16)")
     ap.add_argument("--cal-samples", type=int, default=8, help="samples per calibration point (default 8)")
     ap.add_argument("--no-run", action="store_true", help="only tabulate what is stored; simulate nothing")
+    ap.add_argument("--refine", action="store_true",
+                    help="after the map: the post-hoc round at the pre-registered N (kappa recalibrated with 16-sample "
+                         "points, fresh seeds; not part of the test)")
     args = ap.parse_args(argv)
     sizes = tuple(int(v) for v in args.sizes.split(",") if v)
     rules = tuple(r for r in args.rules.split(",") if r)
@@ -418,6 +468,9 @@ def main(argv: list[str] | None = None) -> int:
         print("\n== map ==")
         print(ok[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
         draw(args.out, ok)
+    if args.refine:
+        print("\n== post-hoc refinement at the pre-registered N (not part of the test) ==")
+        refine(args.out, rules=rules, m=args.samples, run_missing=not args.no_run)
     v = tables["verdict"]
     if len(v):
         print("\n== pre-registered predictions (pass: |value - paper| <= half-width + 0.25 paper) ==")
