@@ -139,10 +139,21 @@ def _fit(table, **kw):
 
 
 def _wet(table, eta: float) -> tuple[float, float]:
+    return _wet_fit(table, eta)[:2]
+
+
+def _wet_fit(table, eta: float) -> tuple[float, float, float]:
+    """c', r of eq. (6) and the fraction of profiles whose fitted curve has no real apex height h_m.
+
+    The linear fit's offset A = (h_m - c h_m^2)/sqrt 3 + l_e ln h_m has no real solution h_m
+    when the heap is wider at the top than any eq.-(6) profile with these c, l_e: the fit then
+    describes the data by a curve that is not a heap profile with an apex.
+    """
     fit = _fit(table, model="wet", gamma=SQRT3, eta=eta)
     if fit is None:
-        return math.nan, math.nan
-    return float(fit.params["c_prime"].value), float(fit.params["r"].value)
+        return math.nan, math.nan, math.nan
+    h_m = np.array([math.nan if v is None else float(v) for v in fit.h_m.values()])
+    return float(fit.params["c_prime"].value), float(fit.params["r"].value), float(np.mean(~np.isfinite(h_m)))
 
 
 def c_prime_joint(samples: list[dict], eta: float) -> float:
@@ -206,7 +217,8 @@ def half_width(values: np.ndarray) -> float:
 def summarise(samples: list[dict], per: pd.DataFrame, eta: float) -> dict:
     row: dict = {"M": len(samples)}
     for name, h_max in WINDOWS.items():
-        cj, rj = _wet(_table(samples, h_max), eta)
+        cj, rj, undefined = _wet_fit(_table(samples, h_max), eta)
+        row[f"no_apex_{name}"] = undefined
         row.update({f"c_{name}": cj, f"c_{name}_w": half_width(per[f"c_{name}"]),
                     f"r_{name}": rj, f"r_{name}_w": half_width(per[f"r_{name}"]),
                     f"n_fit_{name}": int(np.isfinite(per[f"c_{name}"]).sum())})

@@ -24,7 +24,7 @@ from pileimg.fit.rounding import format_measurement
 from pileimg.io.rundir import RunOutputs
 
 __all__ = ["render_report", "fit_deviation_curve", "params_table", "budget_table", "summary_box", "dry_wet_pairs",
-           "simulation_curves", "preset_paper_curves", "preset_figures"]
+           "simulation_curves", "preset_paper_curves", "preset_axes", "preset_figures"]
 
 log = logging.getLogger(__name__)
 
@@ -607,8 +607,49 @@ def preset_paper_curves(r: RunOutputs) -> dict[str, Any]:
     return {"preset": str(name), "eta": eta, "h_m": float(h_m), "delta": delta, "density": density}
 
 
+def preset_axes(r: RunOutputs, *, min_samples: int = 3) -> list[tuple[Any, str]]:
+    """The preset figures of a run as (axes, caption): δ(h) and ρ0(h) (ρ(h) when dry) against the paper.
+
+    Error bars are 95 % intervals between samples; height bins reached by fewer than
+    *min_samples* samples (the apex of the tallest heaps) are left out, since a Student
+    interval from two values is almost unbounded.
+
+    Parameters
+    ----------
+    r : RunOutputs
+        A ``pileimg simulate`` run directory; runs without a preset give no figure.
+    min_samples : int
+        Fewest samples a bin must have to be drawn.
+
+    Returns
+    -------
+    list of (matplotlib.axes.Axes, str)
+        Empty without a preset or the data.
+    """
+    curves = preset_paper_curves(r)
+    if not curves or r.deviation is None or "ci95_samples" not in r.deviation:
+        return []
+    name, eta, h_m = curves["preset"], curves["eta"], curves["h_m"]
+    dev = r.deviation.loc[r.deviation["n_samples"] >= min_samples]
+    n = int(r.deviation["n_samples"].max())
+    out = [(plots.plot_deviation_between_samples(dev, curves["delta"], label=f"preset {name}, {n} samples"),
+            f"Preset {name}: δ(h), mean over samples with 95 % between-sample intervals, against the paper's curve "
+            f"(h_m of each profile from the eq.-(3) fit; curve drawn with the median h_m = {h_m:.4g}; bins with fewer "
+            f"than {min_samples} samples left out)")]
+    col = "rho0" if eta > 0 else "rho"
+    k = r.kinks
+    if k is not None and len(k) and {"h", col, f"{col}_ci95", "n_surfaces"} <= set(k.columns):
+        k = k.loc[k["n_surfaces"] >= min_samples]
+        what = "blocked surface density ρ0(h)" if eta > 0 else "kink density ρ(h)"
+        ax = plots.plot_density_between_samples(k["h"].to_numpy(float), k[col].to_numpy(float), k[f"{col}_ci95"].to_numpy(float),
+                                                curves=curves["density"], label=f"preset {name}, {n} samples",
+                                                ylabel=f"{'ρ0' if eta > 0 else 'ρ'} per unit height")
+        out.append((ax, f"Preset {name}: {what} with 95 % between-sample intervals, against the paper"))
+    return out
+
+
 def preset_figures(r: RunOutputs) -> list[str]:
-    """Figures of a preset run next to the paper's curves: δ(h) and ρ0(h) (ρ(h) when dry), between-sample error bars.
+    """Figures of a preset run next to the paper's curves (:func:`preset_axes`), as HTML.
 
     Parameters
     ----------
@@ -620,20 +661,4 @@ def preset_figures(r: RunOutputs) -> list[str]:
     list of str
         HTML ``<figure>`` elements (empty without a preset or the data).
     """
-    curves = preset_paper_curves(r)
-    if not curves or r.deviation is None or "ci95_samples" not in r.deviation:
-        return []
-    name, eta, h_m = curves["preset"], curves["eta"], curves["h_m"]
-    n = int(r.deviation["n_samples"].max()) if "n_samples" in r.deviation else 0
-    figs = [_img(plots.plot_deviation_between_samples(r.deviation, curves["delta"], label=f"preset {name}, {n} samples"),
-                 f"Preset {name}: δ(h), mean over samples with 95 % between-sample intervals, against the paper's curve "
-                 f"(h_m of each profile from the eq.-(3) fit; curve drawn with the median h_m = {h_m:.4g})")]
-    col = "rho0" if eta > 0 else "rho"
-    k = r.kinks
-    if k is not None and len(k) and {"h", col, f"{col}_ci95"} <= set(k.columns):
-        what = "blocked surface density ρ0(h)" if eta > 0 else "kink density ρ(h)"
-        ax = plots.plot_density_between_samples(k["h"].to_numpy(float), k[col].to_numpy(float), k[f"{col}_ci95"].to_numpy(float),
-                                                curves=curves["density"], label=f"preset {name}",
-                                                ylabel=f"{'ρ0' if eta > 0 else 'ρ'} per unit height")
-        figs.append(_img(ax, f"Preset {name}: {what} with 95 % between-sample intervals, against the paper"))
-    return figs
+    return [_img(ax, caption) for ax, caption in preset_axes(r)]

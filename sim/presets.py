@@ -8,9 +8,13 @@ particle count N, the injection rate, eta, the wet rule and its constant. The re
     The paper's Fig. 3 as its caption states it: L = 512, 80 000 particles, one every 8 steps,
     dry sand, 16 samples.
 ``"fig4-eta0.002"``, ``"fig4-eta0.005"``
-    The paper's Fig. 4, whose heap size the paper does not state: the heap size, wet rule and
-    constant chosen by the pre-registered test of ``docs/simulator.md`` ("Heap size: which
-    heap is the paper's Fig. 4?"), at eta = 0.002 and 0.005.
+    The paper's Fig. 4, whose heap size the paper does not state: L = 512, 20 000 particles
+    (the size its own eq. (6) allows, pre-registered), one every 8 steps, eta = 0.002 or
+    0.005, wet rule ``"collision"`` with kappa = 180.4. **No rule passed the pre-registered
+    test** (``docs/simulator.md``, "Heap size: which heap is the paper's Fig. 4?"); this is
+    the rule whose eq.-(6) shape came closest (r near 0.35 at both eta, c' = 0.39 at
+    eta = 0.002 by construction but about 0.49 at eta = 0.005), and its blocked surface
+    density is 3-4 times the paper's 0.28. ``Preset.reproduces`` is False.
 
 Every other field of :class:`sim.params.SimParams` keeps its default. ``Preset.scaled`` gives
 the same rules on a smaller box and heap (for tests: the dense reference kernel cannot run a
@@ -84,9 +88,11 @@ class Preset:
                 "reproduces": self.reproduces, "params": self.params.to_dict()}
 
 
-_FIG4_N = 20_000          # pre-registered in docs/simulator.md
-_FIG4_RULE = "landing"    # set from the test's outcome (docs/simulator.md)
-_FIG4_KAPPA = 1.0
+# docs/simulator.md, "Heap size: which heap is the paper's Fig. 4?": N pre-registered; no rule
+# passed the test, so the rule whose eq.-(6) shape came closest, with kappa recalibrated there
+_FIG4_N = 20_000
+_FIG4_RULE = "collision"
+_FIG4_KAPPA = 180.4
 
 PRESETS: dict[str, Preset] = {
     "fig3": Preset(
@@ -102,8 +108,10 @@ PRESETS: dict[str, Preset] = {
             params=SimParams(L=512, particles=_FIG4_N, inject_every=8, eta=eta, wet_blocking=_FIG4_RULE,
                              wet_kappa=_FIG4_KAPPA),
             samples=16,
-            reason="N = 20 000: the largest scanned heap whose profile the paper's eq. (6) with c' = 0.39 "
-                   "allows at eta = 0.005 (pre-registered)",
+            reason="N = 20 000: the largest scanned heap whose profile the paper's eq. (6) with c' = 0.39 allows at "
+                   "eta = 0.005 (pre-registered); rule 'collision' with kappa = 180.4 (c' = 0.39 at eta = 0.002): of the "
+                   "rules, none of which passed the test, the one whose eq.-(6) shape came closest; it does not reproduce "
+                   "the paper's rho0",
             reproduces=False,
         )
         for eta in (0.002, 0.005)
