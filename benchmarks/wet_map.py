@@ -256,16 +256,21 @@ def calibrate(rule: str, n_index: int, N: int, store: Store, *, m: int, run: boo
         return cp if math.isfinite(cp) and done else math.inf
 
     kmax = 1.0 / eta
-    lo = hi = None
+    bracket: dict[str, tuple[float, float]] = {}
+
+    def place(kappa: float) -> bool:
+        """Evaluate kappa and make it the lower or upper end of the bracket; False if not run."""
+        c = c_of(kappa)
+        if c is None:
+            return False
+        bracket["lo" if c < C_PRIME else "hi"] = (kappa, c)
+        return True
+
     k = min(KAPPA_START[rule] if start is None else start, kmax)
     for _ in range(10):
-        c = c_of(k)
-        if c is None:
+        if not place(k):
             return math.nan, tried, "not run"
-        if c < C_PRIME:
-            lo = (k, c)
-        else:
-            hi = (k, c)
+        lo, hi = bracket.get("lo"), bracket.get("hi")
         if lo is not None and hi is not None:
             break
         nxt = min(factor * k, kmax) if hi is None else k / factor
@@ -275,14 +280,9 @@ def calibrate(rule: str, n_index: int, N: int, store: Store, *, m: int, run: boo
     if lo is None or hi is None:
         return math.nan, tried, "no bracket: c' = 0.39 not reached for kappa up to 1/eta" if hi is None else "no bracket"
     for _ in range(steps):
-        k = math.sqrt(lo[0] * hi[0])
-        c = c_of(k)
-        if c is None:
+        if not place(math.sqrt(bracket["lo"][0] * bracket["hi"][0])):
             return math.nan, tried, "not run"
-        if c < C_PRIME:
-            lo = (k, c)
-        else:
-            hi = (k, c)
+    lo, hi = bracket["lo"], bracket["hi"]
     if math.isfinite(hi[1]) and hi[1] > lo[1]:
         w = (C_PRIME - lo[1]) / (hi[1] - lo[1])
         return float(math.exp(math.log(lo[0]) + w * (math.log(hi[0]) - math.log(lo[0])))), tried, "interpolated"

@@ -29,7 +29,6 @@ __all__ = [
     "plot_deviation_models",
     "plot_blocked_density",
     "plot_scan_series",
-    "plot_deviation_between_samples",
     "plot_density_between_samples",
     "figure_png",
 ]
@@ -469,47 +468,6 @@ def plot_scan_series(
                        capsize=2, label=label, color=color)
     if not filled:
         line[0].set_markerfacecolor("none")
-    return ax
-
-
-def plot_deviation_between_samples(
-    deviation: pd.DataFrame,
-    curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
-    *,
-    unit: str = "lattice units",
-    label: str = "simulated",
-    ax: Axes | None = None,
-) -> Axes:
-    """δ(h) averaged over samples with between-sample error bars, next to model curves (the paper's Figs. 3 and 4).
-
-    Parameters
-    ----------
-    deviation : DataFrame
-        Columns ``h``, ``mean`` and ``ci95_samples`` (half-width of the 95 % interval of the
-        mean between samples), in *unit*.
-    curves : mapping of label to (h, delta)
-        Model curves, two arrays of shape (n,) each, in *unit*.
-    unit : str
-        Length unit for the axis labels.
-    label : str
-        Legend label of the data.
-    ax : matplotlib.axes.Axes, optional
-        Axes to draw on; a new one (:func:`new_axes`) when None.
-
-    Returns
-    -------
-    matplotlib.axes.Axes
-        The axes drawn on.
-    """
-    ax = ax or new_axes()
-    d = deviation.sort_values("h")
-    ax.errorbar(d["mean"], d["h"], xerr=np.nan_to_num(d["ci95_samples"].to_numpy(float)), fmt="o", ms=3, capsize=2, lw=0.8,
-                label=f"{label} (bars: 95 % between samples)")
-    for name, (h, delta) in curves.items():
-        ax.plot(np.asarray(delta, float), np.asarray(h, float), "-", lw=1.2, label=name)
-    ax.set_xlabel(f"δ = x − (h_m − h)/√3 ({unit})")
-    ax.set_ylabel(f"h ({unit})")
-    ax.legend(fontsize="x-small")
     return ax
 
 

@@ -564,24 +564,56 @@ def _simulation_paper_figures(r: RunOutputs) -> list[str]:
 _PAPER_L_E, _PAPER_C_PRIME, _PAPER_R, _PAPER_RHO0_LEVEL = 3.0, 0.39, 0.35, 0.28
 
 
-def preset_paper_curves(r: RunOutputs) -> dict[str, Any]:
+def _paper_delta_fitted_apex(model: Mapping[str, Any], dev: pd.DataFrame, hh: np.ndarray, *, h_m: float,
+                             gamma: float, h_max: float = math.inf) -> tuple[np.ndarray, float]:
+    """The paper's x(h) at its constants with its own apex H fitted to the points, as δ against the data's line.
+
+    δ of the data is x(h) − (h_m − h)/γ with the run's h_m; the paper's curve goes through the
+    same subtraction, δ_p(h) = x_p(h; H) − (h_m − h)/γ, with H the least-squares apex height
+    (one parameter: the paper fits h_m per profile too), at most *h_max* (where the paper's
+    eq. (5) turns vertical).
+    """
+    from scipy.optimize import minimize_scalar
+
+    d = dev.loc[np.isfinite(dev["mean"].to_numpy(float))]
+    h, y = d["h"].to_numpy(float), d["mean"].to_numpy(float)
+
+    def curve(H: float, at: np.ndarray) -> np.ndarray:
+        base = fit_deviation_curve(model, at, h_m=H)
+        assert base is not None
+        return base + (H - h_m) / gamma
+
+    top = float(h.max())
+    hi = min(2.0 * top, h_max)
+    lo = min(max(top, 1e-9), hi)
+    best = minimize_scalar(lambda H: float(np.sum((curve(H, h) - y) ** 2)), bounds=(lo, hi), method="bounded")
+    return curve(float(best.x), hh), float(best.x)
+
+
+def preset_paper_curves(r: RunOutputs, *, min_samples: int = 3) -> dict[str, Any]:
     """The paper's curves for a run made with ``pileimg simulate --preset``: δ(h) and the density.
 
     Dry (Fig. 3): eq. (3) with γ = √3, l_e = 3, and the kink density ρ = 1/(r h) with r = 1/3.
     Wet (Fig. 4): eq. (6) with c′ = 0.39, r = 0.35 at the run's η, and ρ0 = c′ η h (the paper's
-    argument, below h = 100) with its saturation level 0.28 above h = 100.
+    argument, below h = 100) with its saturation level 0.28 above h = 100. The paper's
+    profile keeps its constants; its apex height H is the one that brings it closest to the
+    run's mean δ(h) (bins with at least *min_samples* samples), and it goes through the same
+    subtraction (h_m − h)/√3 as the data.
 
     Parameters
     ----------
     r : RunOutputs
         A ``pileimg simulate`` run directory whose ``run.json`` names a preset.
+    min_samples : int
+        Fewest samples a δ(h) bin needs to enter the choice of H.
 
     Returns
     -------
     dict
         ``{}`` for a run without a preset or without δ(h); else ``preset`` (name), ``eta``,
-        ``h_m`` (median of the eq.-(3) fit's apex heights, the curves' h_m), ``delta``
-        (``{label: (h, δ)}``) and ``density`` (``{label: (h, ρ)}``), arrays in lattice units.
+        ``h_m`` (median of the eq.-(3) fit's apex heights: the data's δ subtraction),
+        ``paper_h_m`` (the paper curve's fitted apex H), ``delta`` (``{label: (h, δ)}``) and
+        ``density`` (``{label: (h, ρ)}``), arrays in lattice units.
     """
     params = r.run.get("parameters") or {}
     name = params.get("preset")
@@ -592,19 +624,27 @@ def preset_paper_curves(r: RunOutputs) -> dict[str, Any]:
     if h_m is None or not math.isfinite(h_m) or h_m <= 0:
         return {}
     sqrt3 = math.sqrt(3.0)
-    hh = np.linspace(max(float(r.deviation["h"].min()), 1e-9 * h_m), float(r.deviation["h"].max()), 200)
+    dev = r.deviation.loc[r.deviation["n_samples"] >= min_samples] if "n_samples" in r.deviation else r.deviation
+    if not len(dev):
+        return {}
+    hh = np.linspace(max(float(dev["h"].min()), 1e-9 * h_m), float(dev["h"].max()), 200)
     if eta > 0:
         model = {"model": "wet", "params": {"gamma": sqrt3, "l_e": 1 / _PAPER_R, "c": sqrt3 / 2 * _PAPER_C_PRIME * eta}}
-        delta = {f"paper, eq. (6): c′ = {_PAPER_C_PRIME}, r = {_PAPER_R}": (hh, fit_deviation_curve(model, hh, h_m=h_m))}
+        label = f"paper, eq. (6): c′ = {_PAPER_C_PRIME}, r = {_PAPER_R}"
         low = hh[hh <= 100.0]
         density = {f"paper: ρ0 = c′ η h, c′ = {_PAPER_C_PRIME} (h < 100)": (low, _PAPER_C_PRIME * eta * low),
                    f"paper: saturation ρ0 ≈ {_PAPER_RHO0_LEVEL} (h > 100)": (
                        np.array([100.0, hh.max()]), np.full(2, _PAPER_RHO0_LEVEL))}
     else:
         model = {"model": "dry", "params": {"gamma": sqrt3, "l_e": _PAPER_L_E}}
-        delta = {f"paper, eq. (3): γ = √3, l_e = {_PAPER_L_E:g}": (hh, fit_deviation_curve(model, hh, h_m=h_m))}
+        label = f"paper, eq. (3): γ = √3, l_e = {_PAPER_L_E:g}"
         density = {"paper: ρ = 1/(r h), r = 1/3": (hh, _PAPER_L_E / hh)}
-    return {"preset": str(name), "eta": eta, "h_m": float(h_m), "delta": delta, "density": density}
+    # eq. (5) turns vertical where sqrt 3 (c' eta h - 1/(r h)) = 1: the paper's profile ends there
+    a = _PAPER_C_PRIME * eta
+    h_vertical = (1 / sqrt3 + math.sqrt(1 / 3 + 4 * a / _PAPER_R)) / (2 * a) if eta > 0 else math.inf
+    delta, apex = _paper_delta_fitted_apex(model, dev, hh, h_m=h_m, gamma=sqrt3, h_max=h_vertical)
+    return {"preset": str(name), "eta": eta, "h_m": float(h_m), "paper_h_m": apex,
+            "delta": {f"{label} (apex fitted: {apex:.4g})": (hh, delta)}, "density": density}
 
 
 def preset_axes(r: RunOutputs, *, min_samples: int = 3) -> list[tuple[Any, str]]:
@@ -626,16 +666,17 @@ def preset_axes(r: RunOutputs, *, min_samples: int = 3) -> list[tuple[Any, str]]
     list of (matplotlib.axes.Axes, str)
         Empty without a preset or the data.
     """
-    curves = preset_paper_curves(r)
+    curves = preset_paper_curves(r, min_samples=min_samples)
     if not curves or r.deviation is None or "ci95_samples" not in r.deviation:
         return []
     name, eta, h_m = curves["preset"], curves["eta"], curves["h_m"]
     dev = r.deviation.loc[r.deviation["n_samples"] >= min_samples]
     n = int(r.deviation["n_samples"].max())
-    out = [(plots.plot_deviation_between_samples(dev, curves["delta"], label=f"preset {name}, {n} samples"),
-            f"Preset {name}: δ(h), mean over samples with 95 % between-sample intervals, against the paper's curve "
-            f"(h_m of each profile from the eq.-(3) fit; curve drawn with the median h_m = {h_m:.4g}; bins with fewer "
-            f"than {min_samples} samples left out)")]
+    bars = dev.assign(std=dev["ci95_samples"])  # the error bars are the between-sample interval
+    out = [(plots.plot_deviation_models(bars, curves["delta"], label=f"preset {name}, {n} samples (bars: 95 % between samples)"),
+            f"Preset {name}: δ(h) = x − (h_m − h)/√3, mean over samples with 95 % between-sample intervals (h_m of each "
+            f"profile from the eq.-(3) fit; bins with fewer than {min_samples} samples left out), against the paper's "
+            f"profile at its constants with its apex fitted, drawn through the same subtraction (median h_m = {h_m:.4g})")]
     col = "rho0" if eta > 0 else "rho"
     k = r.kinks
     if k is not None and len(k) and {"h", col, f"{col}_ci95", "n_surfaces"} <= set(k.columns):

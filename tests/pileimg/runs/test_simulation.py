@@ -47,22 +47,34 @@ def test_preset_run_draws_delta_and_rho0_against_the_paper_with_between_sample_b
 
     out = tmp_path / "fig4"
     preset = get_preset("fig4-eta0.005")
-    simulate_to_dir(preset.params, out, samples=2, seed=4, n_jobs=1, preset="fig4-eta0.005")
+    simulate_to_dir(preset.params, out, samples=3, seed=4, n_jobs=1, preset="fig4-eta0.005")
     run = load_run_dir(out)
     assert run.run["parameters"]["preset"] == "fig4-eta0.005"
-    assert {"ci95_samples", "n_samples"} <= set(run.deviation.columns) and run.deviation["n_samples"].max() == 2
+    assert {"ci95_samples", "n_samples"} <= set(run.deviation.columns) and run.deviation["n_samples"].max() == 3
     assert {"rho0_ci95", "n_surfaces"} <= set(run.kinks.columns)
     curves = preset_paper_curves(run)
     (label, (h, delta)), = curves["delta"].items()
-    h_m = curves["h_m"]
+    h_m, apex = curves["h_m"], curves["paper_h_m"]
     c = math.sqrt(3) / 2 * 0.39 * 0.005
-    np.testing.assert_allclose(delta, np.log(h_m / h) / 0.35 - (h_m - h) / math.sqrt(3) * c * (h + h_m))
+
+    def paper(H, hh):  # eq. (6) with the paper's constants and apex H, minus the data's line (h_m - h)/sqrt 3
+        return (H - hh) / math.sqrt(3) * (1 - c * (hh + H)) + np.log(H / hh) / 0.35 - (h_m - hh) / math.sqrt(3)
+
+    np.testing.assert_allclose(delta, paper(apex, h))
+    dev = run.deviation.loc[run.deviation["n_samples"] >= 3]
+    top, vertical = dev["h"].max(), 300.9  # the data's top bin; eq. (5) turns vertical at h = 301 for eta = 0.005
+    assert top <= apex <= vertical
+
+    def sse(H):
+        return float(np.sum((paper(H, dev["h"].to_numpy()) - dev["mean"].to_numpy()) ** 2))
+
+    assert all(sse(apex) <= sse(H) for H in (apex - 2, apex + 2) if top <= H <= vertical)  # least squares within the bounds
     lin = next(v for k, v in curves["density"].items() if "c′ η h" in k)
     assert lin[0].max() <= 100 and np.allclose(lin[1], 0.39 * 0.005 * lin[0])
     figs = preset_figures(run)
     assert len(figs) == 2 and all(f.startswith("<figure>") for f in figs)
     html = render_report([run])
-    assert html_escape("Preset fig4-eta0.005: δ(h), mean over samples") in html
+    assert html_escape("Preset fig4-eta0.005: δ(h) = x − (h_m − h)/√3, mean over samples") in html
     assert html_escape("Preset fig4-eta0.005: blocked surface density ρ0(h)") in html
 
 
