@@ -28,6 +28,8 @@ __all__ = [
     "plot_overlay_deviation",
     "plot_deviation_models",
     "plot_blocked_density",
+    "plot_scan_series",
+    "plot_density_between_samples",
     "figure_png",
 ]
 
@@ -420,4 +422,95 @@ def plot_blocked_density(
     ax.set_xlabel("h (lattice units)")
     ax.set_ylabel("density per unit height")
     ax.legend(fontsize="small")
+    return ax
+
+
+def plot_scan_series(
+    x: np.ndarray,
+    y: np.ndarray,
+    yerr: np.ndarray | None = None,
+    *,
+    label: str = "",
+    marker: str = "o",
+    filled: bool = True,
+    color: Any = None,
+    ax: Axes | None = None,
+) -> Axes:
+    """One measured quantity against a scanned parameter, with error bars (a scan or map).
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (n,)
+        Parameter values and the quantity; NaN points are left out.
+    yerr : ndarray, shape (n,), optional
+        Half-widths of the error bars (NaN: no bar).
+    label : str
+        Legend label.
+    marker : str
+        Matplotlib marker.
+    filled : bool
+        Filled or open markers.
+    color : matplotlib colour, optional
+        Colour of the series (default: the axes' next colour).
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
+    """
+    ax = ax or new_axes()
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    err = None if yerr is None else np.nan_to_num(np.asarray(yerr, float), nan=0.0)
+    keep = np.isfinite(x) & np.isfinite(y)
+    line = ax.errorbar(x[keep], y[keep], yerr=None if err is None else err[keep], fmt=f"{marker}-", ms=4, lw=0.8,
+                       capsize=2, label=label, color=color)
+    if not filled:
+        line[0].set_markerfacecolor("none")
+    return ax
+
+
+def plot_density_between_samples(
+    h: np.ndarray,
+    density: np.ndarray,
+    ci95: np.ndarray,
+    *,
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    label: str = "simulated",
+    ylabel: str = "density per unit height",
+    ax: Axes | None = None,
+) -> Axes:
+    """A surface density against h (ρ0(h) or ρ(h)) with between-sample error bars, next to model curves (linear axes).
+
+    Parameters
+    ----------
+    h, density : ndarray, shape (n,)
+        Bin centres (lattice units) and the density per unit height.
+    ci95 : ndarray, shape (n,)
+        Half-widths of the 95 % interval between samples (NaN: no bar).
+    curves : mapping of label to (h, density), optional
+        The paper's curves, each two arrays of shape (m,), drawn as dashed lines.
+    label : str
+        Legend label of the data.
+    ylabel : str
+        Label of the vertical axis.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
+    """
+    ax = ax or new_axes()
+    order = np.argsort(np.asarray(h, float))
+    hh = np.asarray(h, float)[order]
+    ax.errorbar(hh, np.asarray(density, float)[order], yerr=np.nan_to_num(np.asarray(ci95, float)[order]), fmt="o", ms=3,
+                capsize=2, lw=0.8, label=f"{label} (bars: 95 % between samples)")
+    for name, (ch, cy) in (curves or {}).items():
+        ax.plot(np.asarray(ch, float), np.asarray(cy, float), "--", lw=1.0, label=name)
+    ax.set_xlabel("h (lattice units)")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize="x-small")
     return ax
