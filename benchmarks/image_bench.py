@@ -49,11 +49,12 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from pileimg.geometry import BaseLine, detect_base, detect_plate, find_apex, split_sides, to_base_frame
+from pileimg.geometry import BaseLine, find_apex, split_sides, to_base_frame
 from pileimg.io.frames import Frame, FrameReader, write_video
 from pileimg.calibration import calibrate, detect_base_on
 from pileimg.extraction import extract_frame
 from pileimg.geometry import combine_base_lines
+from pileimg.plate import detect_base, detect_plate
 from pileimg.scene import scene_from_mapping
 from pileimg.surface import SUBPIXEL_METHODS, as_heap_bright, coarse_surface, extract_surface, refine_surface, segment_heap
 from pileimg.synthetic import HeapScene, render_sequence

@@ -7,7 +7,7 @@ found, and decides once for the input what the per-frame extraction
 * the **base** (the plate's line, px): the scene's ``base_y_px``; else detected in the
   empty-cell ``background`` image; else on up to :data:`BASE_FRAMES` whole frames with a heap
   on a visible plate (:func:`detect_base_on`), combined at their median apex column. When no
-  frame shows a plate, :class:`~pileimg.errors.InputError` names ``base_y_px``;
+  frame shows a plate, :class:`~pileimg.errors.NoPlateError` names ``base_y_px``;
 * the **tilt** decision: the points are rotated when the base is measurably tilted
   (:meth:`pileimg.geometry.BaseLine.measurably_tilted`) about the region of interest's middle
   column (the **pivot**);
@@ -29,16 +29,17 @@ from typing import Any
 
 import numpy as np
 
-from pileimg.errors import InputError
+from pileimg.errors import InputError, NoHeapError, NoPlateError
 from pileimg.extraction import ExtractOptions, as_frames, clipped_roi, frame_surface
 from pileimg.fields import FieldMotion, field_motion
-from pileimg.geometry import BaseLine, combine_base_lines, detect_base, detect_plate
+from pileimg.geometry import BaseLine, combine_base_lines
 from pileimg.io.container import ContainerInfo, sar_mismatch
 from pileimg.io.frames import Frame, FrameReader
+from pileimg.plate import detect_base, detect_plate
 from pileimg.scene import Scene
 from pileimg.surface import DEFAULT_METHOD, extract_surface
 
-__all__ = ["Stage", "log_stage", "Calibration", "calibrate", "detect_base_on", "load_background", "BASE_FRAMES",
+__all__ = ["StageDecision", "log_stage", "Calibration", "calibrate", "detect_base_on", "load_background", "BASE_FRAMES",
            "SURFACE_BASE_SYSTEMATIC_PX"]
 
 log = logging.getLogger(__name__)
@@ -54,7 +55,7 @@ _SCAN_LIMIT = 50
 
 
 @dataclass(frozen=True)
-class Stage:
+class StageDecision:
     """A stage decided for a run: its name, whether it ran, and why (as ``run.json`` lists it).
 
     Attributes
@@ -72,7 +73,12 @@ class Stage:
     why: str
 
 
-def log_stage(name: str, ran: bool, why: str) -> Stage:
+# the old name, for modules not yet moved to StageDecision (not public: pileimg.io.outdir.Stage is
+# the staging directory of a run)
+Stage = StageDecision
+
+
+def log_stage(name: str, ran: bool, why: str) -> StageDecision:
     """Log a stage decision at INFO (as ``stage NAME: ran (why)``) and return it.
 
     Parameters
@@ -86,11 +92,11 @@ def log_stage(name: str, ran: bool, why: str) -> Stage:
 
     Returns
     -------
-    Stage
+    StageDecision
         The decision.
     """
     log.info("stage %s: %s (%s)", name, "ran" if ran else "skipped", why)
-    return Stage(name, ran, why)
+    return StageDecision(name, ran, why)
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,7 +125,7 @@ class Calibration:
         Empty-cell image (grey) subtracted from every frame.
     info : mapping
         ``run.json``'s ``video`` entry: container facts, the decisions and why, combing measured.
-    stages : tuple of Stage
+    stages : tuple of StageDecision
         The stages decided, in order.
     """
 
@@ -133,7 +139,7 @@ class Calibration:
     base_apex_column: float | None = None
     background: np.ndarray | None = dataclasses.field(default=None, repr=False)
     info: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-    stages: tuple[Stage, ...] = ()
+    stages: tuple[StageDecision, ...] = ()
 
     def with_base(self, base: BaseLine, why: str, scene: Scene, *,
                   tilt_threshold_deg: float = ExtractOptions.tilt_threshold_deg) -> Calibration:
@@ -203,7 +209,7 @@ def _base_stages(base: BaseLine, why: str, scene: Scene, threshold: float) -> tu
                                                f"|tilt| <= {threshold} deg)")
 
 
-def _static_stages(scene: Scene, background: np.ndarray | None) -> list[Stage]:
+def _static_stages(scene: Scene, background: np.ndarray | None) -> list[StageDecision]:
     """The stages decided by the scene alone."""
     sc = scene.scene
     out = [log_stage("background", True, f"scene names background = {sc.background!r}: subtracted from every frame")
@@ -298,10 +304,10 @@ def detect_base_on(image: np.ndarray, scene: Scene, *, method: str = DEFAULT_MET
                    background: np.ndarray | None = None) -> tuple[BaseLine | None, str, float]:
     """Detect the base on one whole frame.
 
-    The plate's edge is found in the image (:func:`pileimg.geometry.detect_plate`), then fitted
+    The plate's edge is found in the image (:func:`pileimg.plate.detect_plate`), then fitted
     again without the columns where the heap (its surface measured on that line) lies on it;
     where the image shows no such edge, the flat bare-plate stretch of the heap's surface
-    (:func:`pileimg.geometry.detect_base`) is tried.
+    (:func:`pileimg.plate.detect_base`) is tried.
 
     Parameters
     ----------
@@ -330,9 +336,9 @@ def detect_base_on(image: np.ndarray, scene: Scene, *, method: str = DEFAULT_MET
         v = surf.valid
         apex = float(surf.columns[v][np.argmin(surf.y[v])])
         base = detect_base(surf.columns, surf.y, surf.valid)
+    except NoHeapError as exc:
+        return None, f"no heap above a plate yet ({exc})", float("nan")
     except InputError as exc:
-        if "no heap" in str(exc):
-            return None, f"no heap above a plate yet ({exc})", float("nan")
         return None, f"{plate_why}; from the surface: {exc}", float("nan")
     return base, "bare-plate stretch of the surface", apex
 
@@ -519,7 +525,7 @@ def _decide_order(scene: Scene, cinfo: ContainerInfo | None, motion_order: str |
 
 
 def _fields_plan(scene: Scene, cinfo: ContainerInfo | None, scan: _Scan, source: str,
-                 info: dict[str, Any]) -> tuple[bool, str, Stage]:
+                 info: dict[str, Any]) -> tuple[bool, str, StageDecision]:
     """Fields, their order and the ``deinterlace`` stage, from the scene, the container and the scan."""
     comb_seen, motion_order = _motion_order(scan.motions, scan.signs)
     info["field_motion_px"] = [{"median_px": m.median_px, "stderr_px": m.stderr_px, "n_columns": m.n_columns}
@@ -576,8 +582,10 @@ def calibrate(frames: Iterable[Frame | np.ndarray], scene: Scene, *, options: Ex
 
     Raises
     ------
+    NoPlateError
+        No frame shows the plate (give ``base_y_px``).
     InputError
-        No frame shows the plate (give ``base_y_px``), or the scene's background is missing.
+        The scene's background is missing.
 
     Examples
     --------
@@ -609,7 +617,7 @@ def calibrate(frames: Iterable[Frame | np.ndarray], scene: Scene, *, options: Ex
     elif scan.found:
         base, why, apex = _combined_base(scan.found)
     else:
-        raise InputError(f"{source}: no frame of the {scan.scanned} read shows the plate, so the base cannot be found "
+        raise NoPlateError(f"{source}: no frame of the {scan.scanned} read shows the plate, so the base cannot be found "
                          f"(give base_y_px in the scene{'; ' + scan.first_reason if scan.first_reason else ''})")
     correct, *base_st = _base_stages(base, why, scene, opts.tilt_threshold_deg)
     fields, order, deint = _fields_plan(scene, container, scan, source, info)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from pileimg.checks import POSITIVE
 from pileimg.cli import add_common
 from pileimg.cli.profiles_cmd import add_extraction_parser
 
@@ -34,6 +35,6 @@ def register(subparsers: Any) -> None:
                               _ANALYZE_EPILOG)
     p.add_argument("--model", choices=("auto", "dry", "wet"), default="auto",
                    help="tail model: auto fits both and chooses with a test robust to correlated residuals (default: auto)")
-    p.add_argument("--bin-width", type=float, default=None, metavar="CM",
+    p.add_argument("--bin-width", type=POSITIVE.parse, default=None, metavar="CM",
                    help="bin width of delta(h) in cm (default: half a grain, else 1/50 of the height)")
     add_common(p)

@@ -4,23 +4,20 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 from pathlib import Path
 from typing import Any
 
 from pileimg.cli import add_common, add_output_policy, out_path
 from pileimg.cli._progress import dask_client, progress_bar
+from pileimg.checks import COUNT, WORKERS
+from pileimg.choices import DEFAULT_METHOD, SUBPIXEL_METHODS
 from pileimg.errors import InputError
 
-__all__ = ["register", "add_extraction_parser", "run_extraction", "parse_frames", "SUBPIXEL_METHODS", "DEFAULT_METHOD"]
+__all__ = ["register", "add_extraction_parser", "run_extraction", "parse_frames"]
 
 log = logging.getLogger(__name__)
 
-# pileimg.surface's names, written out so that building the parser does not import OpenCV and
-# SciPy (a test checks that they agree)
-SUBPIXEL_METHODS = ("threshold", "linear", "area", "parabola", "erf", "mass")
-DEFAULT_METHOD = "linear"
 
 _PROFILES_EPILOG = """\
 outputs (in DIR, or DIR/<input name>/ for several inputs):
@@ -112,15 +109,15 @@ def add_extraction_parser(subparsers: Any, name: str, helptext: str, epilog: str
                    help=f"sub-pixel surface method (default: {DEFAULT_METHOD})")
     p.add_argument("--h-min-px", type=float, default=1.0, metavar="PX",
                    help="points less than this above the base are plate, not heap (default: 1)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N",
-                   help="inputs processed in parallel through joblib (default: 1)")
+    p.add_argument("--jobs", type=WORKERS.parse, default=1, metavar="N",
+                   help="inputs processed in parallel through joblib (-1 = all cores; default: 1)")
     p.add_argument("--backend", choices=("loky", "dask"), default="loky",
                    help="where parallel inputs run: joblib worker processes here, or a Dask cluster (default: loky)")
     p.add_argument("--dask-scheduler", default=None, metavar="ADDRESS",
                    help="scheduler address for --backend dask (default: a local cluster of --jobs workers)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from its checkpoint in DIR")
-    p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+    p.add_argument("--checkpoint-every", type=COUNT.parse, default=None, metavar="N",
                    help="checkpoint every N frames (default: about every 30 s)")
     add_output_policy(p, resume=True)
     p.set_defaults(func=run_extraction, command_name=name)
@@ -162,13 +159,7 @@ def run_extraction(args: argparse.Namespace) -> int:
     name = args.command_name
     # every option checked before any work
     start, stop, step = parse_frames(args.frames)
-    if args.jobs < 1:
-        raise InputError(f"--jobs must be >= 1, got {args.jobs}")
-    if args.checkpoint_every is not None and args.checkpoint_every < 1:
-        raise InputError(f"--checkpoint-every must be >= 1 frame, got {args.checkpoint_every}")
-    bin_width = getattr(args, "bin_width", None)
-    if bin_width is not None and not (math.isfinite(bin_width) and bin_width > 0):
-        raise InputError(f"--bin-width must be a finite number of cm > 0, got {bin_width}")
+    bin_width = getattr(args, "bin_width", None)  # --jobs, --checkpoint-every, --bin-width: checked by their types
     if args.resume and args.fresh:
         raise InputError("--resume and --fresh exclude each other")
     load_scene(args.scene)  # fail early, with one line, on a bad scene

@@ -20,6 +20,7 @@ import logging
 from typing import Any
 
 from pileimg.cli import add_common, add_output_policy, out_path
+from pileimg.checks import COUNT, WORKERS
 from pileimg.cli._progress import dask_client, progress_bar
 from pileimg.errors import InputError
 
@@ -111,14 +112,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--samples", type=int, default=1, metavar="M", help="independent samples (default 1)")
     r.add_argument("--seed", type=int, default=0, metavar="SEED", help="root seed; samples use SeedSequence(SEED).spawn(M) (default 0)")
     r.add_argument("--kernel", choices=("fast", "dense"), default="fast", help="fast active-set kernel or dense reference (identical results)")
-    r.add_argument("--jobs", type=int, default=-1, metavar="J", help="worker processes (joblib; -1 = all cores, 1 = this process)")
+    r.add_argument("--jobs", type=WORKERS.parse, default=-1, metavar="J", help="worker processes (joblib; -1 = all cores, 1 = this process)")
     r.add_argument("--backend", choices=("auto", "sequential", "loky", "dask"), default="auto",
                    help="where samples run: auto = sequential for --jobs 1 or one sample, else loky processes")
     r.add_argument("--dask-scheduler", default=None, metavar="ADDRESS", help="scheduler address for --backend dask (default: a local cluster)")
     r.add_argument("--snapshots", type=_snapshot_list, default=(), metavar="N1,N2,...",
                    help="particle counts at which profiles are also recorded (time series for the horizontal-shift check)")
     r.add_argument("--kink-bin", type=float, default=4.0, metavar="W", help="height bin of kinks.csv in lattice units (default 4)")
-    r.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS", help="checkpoint each sample every STEPS steps")
+    r.add_argument("--checkpoint-every", type=COUNT.parse, default=None, metavar="STEPS", help="checkpoint each sample every STEPS steps")
     r.add_argument("--resume", action="store_true", help="continue from the checkpoints in DIR (same parameters and seed)")
     r.add_argument("--max-memory", type=_memory_size, default=None, metavar="SIZE",
                    help="refuse runs estimated to need more memory than this (e.g. 8G; default: the memory available)")

@@ -18,7 +18,8 @@ from typing import Any
 import joblib
 
 from pileimg._parallel import BACKENDS, cap_jobs, loky_backend
-from pileimg.errors import InputError, PileimgError
+from pileimg.checks import POSITIVE, WORKERS
+from pileimg.errors import InputError, NotFoundError, PileimgError
 from pileimg.extraction import ExtractOptions
 from pileimg.fit.rounding import closing_line
 from pileimg.io.frames import FrameReader
@@ -221,8 +222,8 @@ def process_input(
     try:
         if command not in ("profiles", "analyze"):
             raise InputError(f"command must be 'profiles' or 'analyze', got {command!r}")
-        if bin_width is not None and not bin_width > 0:
-            raise InputError(f"bin_width (--bin-width) must be > 0 cm, got {bin_width}")
+        if bin_width is not None:
+            POSITIVE.check(bin_width, "bin_width")
         scene = load_scene(scene_path)
         o = dict(options or {})
         o["start"], o["stop"], o["step"] = resolve_frames(source, int(o.get("start", 0)), o.get("stop"), int(o.get("step", 1)))
@@ -233,7 +234,7 @@ def process_input(
                              resume=resume, checkpoint_every=checkpoint_every)
     except PileimgError as exc:
         msg = str(exc)
-        if "no heap" in msg and scene is not None and opts is not None:
+        if isinstance(exc, NotFoundError) and scene is not None and opts is not None:
             msg += brightness_hint(source, scene, opts)
         return {"input": source, "out": out, "ok": False, "error": msg}
     return {"input": source, "out": out, "ok": True, "frames": pr.n_frames, "analysed": pr.n_ok,
@@ -360,9 +361,7 @@ def run_batch(
         One result per input, in input order.
     """
 
-    if jobs < 1:
-        raise InputError(f"jobs (--jobs) must be >= 1, got {jobs}")
-    jobs, note = cap_jobs(jobs, len(inputs))
+    jobs, note = cap_jobs(WORKERS.check(jobs, "jobs"), len(inputs))
     if note:
         log.info("jobs: %s", note)
     if backend not in BACKENDS:

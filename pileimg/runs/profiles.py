@@ -45,8 +45,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pileimg.calibration import Calibration, Stage, calibrate, load_background
-from pileimg.errors import InputError
+from pileimg.calibration import Calibration, StageDecision, calibrate, load_background
+from pileimg.checks import COUNT
+from pileimg.errors import InputError, NoHeapError
 from pileimg.extraction import ExtractOptions, FrameResult, extract_profiles
 from pileimg.geometry import BaseLine
 from pileimg.io.files import input_fingerprint
@@ -108,15 +109,15 @@ class ProfilesRun:
     calibration: Calibration | None = None
 
 
-def record_stages(record: RunRecord, stages: Iterable[Stage]) -> None:
+def record_stages(record: RunRecord, stages: Iterable[StageDecision]) -> None:
     """Copy stage decisions into *record* (they were logged when decided).
 
     Parameters
     ----------
     record : RunRecord
         The run's record.
-    stages : iterable of Stage
-        Decisions to copy (:class:`pileimg.calibration.Stage`).
+    stages : iterable of StageDecision
+        Decisions to copy (:class:`pileimg.calibration.StageDecision`).
     """
     for s in stages:
         (record.ran if s.ran else record.skipped)(s.name, s.why)
@@ -194,7 +195,7 @@ class _Checkpoint:
         self.f_buf: list[dict[str, Any]] = []
 
     def open(self, resume: bool, source: str | Path, scene: Scene, cal: Calibration,
-             options: ExtractOptions) -> tuple[Calibration, Stage | None]:
+             options: ExtractOptions) -> tuple[Calibration, StageDecision | None]:
         """Start afresh, or (``resume``) restore the state of the last part; the calibration restored too."""
         parts = self.parts
         if not (resume and (parts / "state.csv").is_file()):
@@ -217,7 +218,7 @@ class _Checkpoint:
                                 tilt_threshold_deg=options.tilt_threshold_deg)
             cal = dataclasses.replace(cal, pivot_column=state["pivot_column"])
         log.info("resuming after frame %s (%d parts)", self.done_key, self.n_parts)
-        return cal, Stage("resume", True, f"continued after frame {self.done_key} from {self.n_parts} "
+        return cal, StageDecision("resume", True, f"continued after frame {self.done_key} from {self.n_parts} "
                                           "checkpoint part(s)")
 
     def pending(self, frames: Iterable[Frame]) -> Iterator[Frame]:
@@ -334,7 +335,7 @@ def _check_enough(source: str | Path, frames_df: pd.DataFrame, min_fraction: flo
                     "; ".join(f"{k} x {r}" for r, k in drops["by_reason"].items()) or "none",
                     f"; {drops['lost_to_damage']} frame(s) lost to damage at the end" if drops["lost_to_damage"] else "")
     if n_ok == 0:
-        raise InputError(f"{source}: no heap found in any of the {n} selected frame(s)"
+        raise NoHeapError(f"{source}: no heap found in any of the {n} selected frame(s)"
                          + (f" (first: {frames_df['reason'].iloc[0]})" if n else ""))
     if n > 0 and n_ok < min_fraction * n:
         top = "; ".join(f"{k} x {r}" for r, k in list(drops["by_reason"].items())[:3])
@@ -458,8 +459,8 @@ def run_profiles(
         Unreadable input, bad scene for these frames, no heap in any frame.
     """
     opts = options or ExtractOptions()
-    if checkpoint_every is not None and not checkpoint_every >= 1:
-        raise InputError(f"checkpoint_every (--checkpoint-every) must be >= 1 frame, got {checkpoint_every}")
+    if checkpoint_every is not None:
+        COUNT.check(checkpoint_every, "checkpoint_every")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sample = _sample_name(source)

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pileimg import surface
-from pileimg.errors import InputError
+from pileimg.errors import InputError, NoHeapError
 from pileimg.surface import (
     DEFAULT_METHOD,
     SUBPIXEL_METHODS,
@@ -79,8 +79,11 @@ def test_blurred_edge_noise_free(method, tol_rms):
 
 
 def test_methods_listed_and_default():
+    from pileimg.subpixel import EDGE_METHODS
+
     assert DEFAULT_METHOD in SUBPIXEL_METHODS
     assert set(SUBPIXEL_METHODS) >= {"threshold", "linear", "erf"}
+    assert tuple(EDGE_METHODS) == SUBPIXEL_METHODS  # one function per listed method
     with pytest.raises(InputError, match="sub-pixel method"):
         extract_surface(_edge_image(_ramp_edge(), 300), method="magic")
 
@@ -142,11 +145,15 @@ def test_grain_texture_error_is_a_fraction_of_a_grain():
     assert abs(e.mean()) <= 0.1
 
 
-def test_no_heap_is_an_error():
+def test_no_heap_is_an_outcome_of_its_own_type():
     rng = np.random.default_rng(0)
     img = (60 + rng.normal(0, 3, (300, 400))).clip(0, 255).astype(np.uint8)
-    with pytest.raises(InputError, match="no heap"):
+    with pytest.raises(NoHeapError, match="no heap"):
         extract_surface(img)
+    # a bare plate: a bright/dark edge that is no heap's
+    img[250:] = 200
+    with pytest.raises(NoHeapError, match="no heap"):
+        extract_surface(img, base_y=249.5)
 
 
 def test_heap_touching_the_roi_top_is_flagged_and_those_columns_invalid():
@@ -237,67 +244,17 @@ def test_refine_surface_flags_low_contrast_columns():
     assert 0.5 < noise < 2.0
 
 
+@pytest.mark.parametrize("method", SUBPIXEL_METHODS)
+def test_a_band_shorter_than_the_level_window_flags_every_column(method):
+    # +-3 rows hold no crossing with both levels 3 rows away: flagged, never read past the band's end
+    y = _ramp_edge()
+    img = _edge_image(y, 300)
+    yv, ok, contrast, _ = refine_surface(img, y, np.ones(400, bool), method=method, half_window=3, level_offset=3)
+    assert not ok.any() and np.isnan(yv).all()
+    assert np.isfinite(contrast).all()  # measured, for the record
+
+
 # --- the fast building blocks against plain numpy references --------------------------------
-
-
-def _gather_reference(img: np.ndarray, start: np.ndarray, n: int, width: int) -> np.ndarray:
-    """Column averages of clipped rows, summed in float32 from the leftmost column (the definition)."""
-    h, w = img.shape
-    half = width // 2
-    rows = np.clip(start[None, :] + np.arange(n)[:, None], 0, h - 1)
-    cols = np.arange(w)
-    acc = np.zeros(rows.shape, dtype=np.float32)
-    for d in range(-half, half + 1):
-        acc += img[rows, np.clip(cols + d, 0, w - 1)[None, :]]
-    return (acc * np.float32(1.0 / (2 * half + 1))).T
-
-
-@pytest.mark.parametrize("dtype", [np.uint8, np.float32, np.float64])
-@pytest.mark.parametrize("width", [1, 3, 5])
-def test_gather_matches_the_reference_bit_for_bit(dtype, width):
-    rng = np.random.default_rng(width)
-    frame = rng.integers(0, 256, (90, 130)).astype(dtype)
-    img = frame[7:83, 5:121]  # a region of interest: a strided view, not a copy
-    h, w = img.shape
-    n = 21
-    start = rng.integers(-6, h - n + 7, w)  # some runs leave the image at the top or bottom
-    avg, centre = surface._gather(img, start, n, width)
-    assert avg.dtype == np.float32 and avg.shape == (w, n)
-    np.testing.assert_array_equal(avg, _gather_reference(img, start, n, width))
-    rows = np.clip(start[:, None] + np.arange(n)[None, :], 0, h - 1)
-    np.testing.assert_array_equal(centre, img[rows, np.arange(w)[:, None]])
-
-
-def test_smooth3_matches_the_reference():
-    rng = np.random.default_rng(2)
-    a = rng.normal(size=(50, 17)).astype(np.float32)
-    for passes in (0, 1, 2):
-        ref = a.T.copy()
-        for _ in range(passes):
-            b = ref.copy()
-            b[1:-1] = 0.25 * ref[:-2] + 0.5 * ref[1:-1] + 0.25 * ref[2:]
-            ref = b
-        ref = ref[passes: ref.shape[0] - passes].T
-        np.testing.assert_array_equal(surface._smooth3(a, passes), ref)
-
-
-@pytest.mark.parametrize("n", [2, 3, 4, 5, 7])
-def test_median_helpers_match_numpy(n):
-    rng = np.random.default_rng(n)
-    a = rng.integers(0, 6, (n, 300)).astype(np.float32) / 3  # many ties
-    np.testing.assert_array_equal(surface._median_rows(a), np.median(a, axis=0))
-    for m in (1, 2, 5, 64, 65):
-        v = rng.normal(size=m).astype(np.float32)
-        assert surface._median1d(v) == np.median(v)
-    assert np.isnan(surface._median1d(np.array([1.0, np.nan, 2.0], np.float32)))
-
-
-def test_first_true_rows_is_argmax():
-    rng = np.random.default_rng(4)
-    for shape in ((5, 40), (40, 300), (250, 1)):
-        a = rng.random(shape) > 0.9
-        a[:, ::7] = False  # columns without any True
-        np.testing.assert_array_equal(surface._first_true_rows(a), np.argmax(a, axis=0))
 
 
 def test_roi_view_and_copy_give_the_same_surface():

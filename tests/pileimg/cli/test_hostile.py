@@ -88,8 +88,16 @@ def _err_line(capsys: pytest.CaptureFixture[str]) -> str:
     return lines[0]
 
 
+def _exit_code(argv: list[str]) -> int:
+    """``main``'s exit code; an option refused by its argparse type exits (2) from the parser."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+
 def _profiles(lab: Path, out: Path, *extra: str, src: str = "seq", scene: str = "scene.toml", cmd: str = "profiles") -> int:
-    return main([cmd, str(lab / src), "--scene", str(lab / scene), "--out", str(out), "-q", *extra])
+    return _exit_code([cmd, str(lab / src), "--scene", str(lab / scene), "--out", str(out), "-q", *extra])
 
 
 def _snapshot(d: Path) -> dict[str, bytes]:
@@ -702,6 +710,20 @@ def test_compare_warns_for_a_simulation_as_experiment(sim_dir: Path, tmp_path: P
     main(["compare", str(sim_dir), str(sim_dir), "--exp-grain-size", "0.1", "--bootstrap", "0", "--out",
           str(tmp_path / "c"), "--model", "dry"])
     assert "holds a simulation" in capsys.readouterr().err
+
+
+def test_compare_refuses_swapped_directories_in_one_line(sim_dir: Path, tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    exp = tmp_path / "exp"
+    write_profiles(read_profiles(sim_dir / "profiles.csv"), exp / "profiles.csv")
+    write_json_atomic(exp / "run.json", {"command": "analyze"})
+    argv = ["compare", str(sim_dir), str(exp), "--exp-grain-size", "0.1", "--bootstrap", "0", "-q"]
+    assert main([*argv, "--out", str(tmp_path / "c")]) == 2  # -q: no warning would show
+    line = _err_line(capsys)
+    assert "swapped" in line and str(sim_dir) in line and str(exp) in line
+    assert not (tmp_path / "c").exists()
+    assert main(["compare", str(exp), str(sim_dir), "--exp-grain-size", "0.1", "--bootstrap", "0", "-q",
+                 "--model", "dry", "--out", str(tmp_path / "ok")]) == 0
 
 
 # --- API ---------------------------------------------------------------------------------------------------------

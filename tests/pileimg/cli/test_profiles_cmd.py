@@ -104,7 +104,11 @@ def test_batch_with_jobs(inputs, tmp_path, capsys):
 )
 def test_bad_input_is_one_line_and_exit_2(inputs, tmp_path, capsys, args, words):
     argv = ["profiles", str(inputs / "seq"), "--out", str(tmp_path / "x")] + [a.format(d=inputs) for a in args]
-    assert main(argv) == 2
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # an option refused by its argparse type
+        code = int(exc.code or 0)
+    assert code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
     for w in words:

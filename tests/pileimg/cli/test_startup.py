@@ -32,11 +32,9 @@ def test_import_and_help_load_no_heavy_library() -> None:
 
 def test_written_out_choices_agree_with_the_library() -> None:
     from pileimg.runs.bench import BENCHMARKS
-    from pileimg.cli import build_parser, profiles_cmd, simulate_cmd
-    from pileimg.surface import DEFAULT_METHOD, SUBPIXEL_METHODS
+    from pileimg.cli import build_parser, simulate_cmd
     from sim.rules import COLLISION_TABLES, REDISTRIBUTION_RULES, WET_BLOCKING_RULES
 
-    assert profiles_cmd.SUBPIXEL_METHODS == SUBPIXEL_METHODS and profiles_cmd.DEFAULT_METHOD == DEFAULT_METHOD
     assert simulate_cmd.COLLISION_TABLES == tuple(COLLISION_TABLES)
     assert simulate_cmd.REDISTRIBUTION_RULES == tuple(REDISTRIBUTION_RULES)
     assert simulate_cmd.WET_BLOCKING_RULES == tuple(WET_BLOCKING_RULES)
