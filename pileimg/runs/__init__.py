@@ -6,6 +6,7 @@ here is a short loop over them plus a writer:
 
 * :mod:`pileimg.runs.profiles`: ``profiles`` (frames -> surface, profiles, frames tables);
 * :mod:`pileimg.runs.analyze`: ``analyze`` (profiles, then fit, budget, deviation, alignment);
+* :mod:`pileimg.runs.fit`: ``fit`` (a profile table's tail fit and its ``fit.json``);
 * :mod:`pileimg.runs.batch`: many inputs at once, in parallel;
 * :mod:`pileimg.runs.simulation`: ``simulate`` (an ensemble, its profiles, fit and lattice snapshots);
 * :mod:`pileimg.runs.compare` (``pileimg compare``), :mod:`pileimg.runs.demo`
@@ -19,4 +20,4 @@ this package imports none of them, so that loading one does not load the others.
 
 from __future__ import annotations
 
-__all__ = ["analyze", "batch", "bench", "compare", "demo", "profiles", "simulation"]
+__all__ = ["analyze", "batch", "bench", "compare", "demo", "fit", "profiles", "simulation"]

@@ -185,4 +185,4 @@ def test_model_auto_writes_selection_and_total_budget(model, chosen, tmp_path, c
 
 def test_model_auto_refuses_options_it_cannot_budget(dry_csv, capsys):
     assert main(["fit", str(dry_csv), "--model", "auto", "--method", "odr"]) == 2
-    assert "--model auto" in capsys.readouterr().err
+    assert "model 'auto' works with the linear method" in capsys.readouterr().err
