@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import logging
-import math
 from pathlib import Path
 
+from pileimg.checks import NON_NEGATIVE, POSITIVE
 from pileimg.cli import add_common, add_output_policy, out_path
-from pileimg.errors import InputError
 
 __all__ = ["register"]
-
-log = logging.getLogger(__name__)
 
 _EXAMPLES = """examples:
   pileimg analyze video.avi --scene scene.toml --out out/exp
@@ -37,38 +33,23 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--out", type=out_path, required=True, help="output directory")
     p.add_argument("--model", choices=("auto", "dry", "wet", "both"), default="both",
                    help="tail model(s) to fit; auto: both with error budgets and a dry/wet verdict per dataset (default both)")
-    p.add_argument("--exp-grain-size", type=float, default=None, metavar="L_CM", help="experiment grain size in cm (default: from the run's scene)")
-    p.add_argument("--bootstrap", type=int, default=200, metavar="B",
+    p.add_argument("--exp-grain-size", type=POSITIVE.parse, default=None, metavar="L_CM", help="experiment grain size in cm (default: from the run's scene)")
+    p.add_argument("--bootstrap", type=NON_NEGATIVE.parse, default=200, metavar="B",
                    help="ci95 from B resamples of whole profiles (default 200; 0: the fitter's covariance, too narrow for correlated residuals)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    p.add_argument("--seed", type=NON_NEGATIVE.parse, default=0, help="seed of the bootstrap (default 0)")
     add_output_policy(p)
     add_common(p)
     p.set_defaults(func=_compare)
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from pileimg.runs.compare import compare_run_dirs
     from pileimg.io.outdir import staged_output
-    from pileimg.io.rundir import read_run_json
+    from pileimg.io.rundir import load_run_dir
+    from pileimg.runs.compare import compare_run_dirs
 
-    if args.bootstrap < 0:
-        raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
-    if args.seed < 0:
-        raise InputError(f"--seed must be >= 0, got {args.seed}")
-    if args.exp_grain_size is not None and not (math.isfinite(args.exp_grain_size) and args.exp_grain_size > 0):
-        raise InputError(f"--exp-grain-size must be a finite number of cm > 0, got {args.exp_grain_size}")
-    for d in (args.exp_dir, args.sim_dir):
-        if not d.is_dir():
-            raise InputError(f"{d}: not a run directory")
-    exp_cmd = read_run_json(args.exp_dir).get("command")
-    sim_cmd = read_run_json(args.sim_dir).get("command")
+    # read (and check) both directories before the output directory is staged
+    exp, sim = load_run_dir(args.exp_dir), load_run_dir(args.sim_dir)
     with staged_output(args.out, command="compare", force=args.force) as stage:
-        if exp_cmd == "simulate":
-            log.warning("EXP_DIR %s holds a simulation (its run.json says 'simulate'); it is compared as the experiment",
-                        args.exp_dir)
-        if sim_cmd in ("profiles", "analyze"):
-            log.warning("SIM_DIR %s holds an experiment (its run.json says %r); it is compared as the simulation",
-                        args.sim_dir, sim_cmd)
-        compare_run_dirs(args.exp_dir, args.sim_dir, out_dir=stage.path, model=args.model,
-                         exp_grain_size=args.exp_grain_size, bootstrap=args.bootstrap, seed=args.seed)
+        compare_run_dirs(exp, sim, out_dir=stage.path, model=args.model, exp_grain_size=args.exp_grain_size,
+                         bootstrap=args.bootstrap, seed=args.seed)
     return 0

@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from pileimg.checks import NON_NEGATIVE, POSITIVE
 from pileimg.compare import Comparison, compare_tables
 from pileimg.errors import InputError
 from pileimg.fit.budget import Systematics
@@ -100,6 +101,20 @@ def _load(d: str | os.PathLike[str] | RunOutputs, what: str) -> RunOutputs:
     return run
 
 
+def _check_roles(exp: RunOutputs, sim: RunOutputs) -> None:
+    """Refuse an experiment and a simulation given the other way round; warn when one of them is of the other kind."""
+    exp_cmd, sim_cmd = exp.run.get("command"), sim.run.get("command")
+    if exp_cmd == "simulate" and sim_cmd in ("profiles", "analyze"):
+        raise InputError(f"the run directories are swapped: {exp.path} holds a simulation and {sim.path} an experiment "
+                         f"(their run.json say 'simulate' and {sim_cmd!r}); give the experiment's directory first")
+    if exp_cmd == "simulate":
+        log.warning("the experiment's directory %s holds a simulation (its run.json says 'simulate'); it is compared "
+                    "as the experiment", exp.path)
+    if sim_cmd in ("profiles", "analyze"):
+        log.warning("the simulation's directory %s holds an experiment (its run.json says %r); it is compared as the "
+                    "simulation", sim.path, sim_cmd)
+
+
 def _sim_eta(sim: RunOutputs) -> float | None:
     """η of a simulation (required of a ``simulate`` run); None for a run of another command."""
     if sim.run.get("command") != "simulate":
@@ -149,18 +164,24 @@ def compare_run_dirs(
     Raises
     ------
     InputError
-        A directory without profiles, an unknown grain size, a simulation's run.json
-        without :data:`ETA_KEY`, or an unknown *model*.
+        A directory without profiles, the two directories swapped (an experiment's run.json
+        in *sim_dir* and a simulation's in *exp_dir*), an unknown grain size, a simulation's
+        run.json without :data:`ETA_KEY`, an unknown *model*, or a negative *bootstrap* or *seed*.
     """
-    exp, sim = _load(exp_dir, "experiment"), _load(sim_dir, "simulation")
     if model not in MODELS:
         raise InputError(f"model must be auto, both, dry or wet; got {model!r}")
+    NON_NEGATIVE.check(bootstrap, "bootstrap")
+    NON_NEGATIVE.check(seed, "seed")
+    if exp_grain_size is not None:
+        POSITIVE.check(exp_grain_size, "exp_grain_size")
+    exp, sim = _load(exp_dir, "experiment"), _load(sim_dir, "simulation")
+    _check_roles(exp, sim)
     if exp_grain_size is None:
         source = Path(exp.path) / "run.json"
         exp_grain_size = find_parameter(exp.run, GRAIN_SIZE_KEY, source=source, required=False)
         if exp_grain_size is None:
             raise InputError(f"{exp.path}: the experiment's grain size is unknown ({source} has no {GRAIN_SIZE_KEY}); "
-                             "give --exp-grain-size (cm) or set [material] grain_size_cm in the scene")
+                             "give the experiment's grain size (cm) or set [material] grain_size_cm in the scene")
     models = MODELS[model]
     record = RunRecord("compare", parameters={"exp_dir": str(exp.path), "sim_dir": str(sim.path), "models": list(models),
                                               "exp_grain_size_cm": float(exp_grain_size), "bootstrap": bootstrap},
