@@ -1,8 +1,15 @@
-"""Atomic file output: write to a temporary file beside the target, then rename."""
+"""Atomic file output: write to a temporary file beside the target, flush it to disk, then rename.
+
+The one implementation of atomic writes in :mod:`pileimg` (every writer goes through
+:func:`atomic_path`). The temporary file is ``fsync``-ed before the rename and the directory
+after it, so that after a power cut the target is the old file or the complete new one, never
+a renamed but empty one (the rename alone orders nothing on disk).
+"""
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import glob
 import json
 import math
@@ -15,20 +22,24 @@ from typing import Any
 
 __all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json_atomic", "is_stale_temp", "jsonable"]
 
-# ".<target name>.<writer pid>.<random>.tmp": the pid tells a later run whether the writer is gone
-_TMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[^.]+\.tmp$")
+# ".<target name>.<writer pid>.<random>.tmp[<suffix>]": the pid tells a later run whether the writer is gone
+_TMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[^.]+\.tmp(\.[^.]+)?$")
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path in the target's directory; rename it onto *path* on success.
+def atomic_path(path: str | os.PathLike[str], *, keep_suffix: bool = False) -> Iterator[Path]:
+    """Yield a temporary path in the target's directory; flush it to disk and rename it onto *path* on success.
 
-    A crash mid-write leaves the previous file (if any) intact, never a half-written one.
+    A crash mid-write, or a power cut, leaves the previous file (if any) intact, never a
+    half-written or empty one.
 
     Parameters
     ----------
     path : str or os.PathLike
         The file to (re)write; its directory is created when missing.
+    keep_suffix : bool
+        End the temporary's name with the target's suffix too (``.tmp.avi``), for writers
+        that choose the format by the file name (FFmpeg).
 
     Yields
     ------
@@ -38,20 +49,46 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    for old in target.parent.glob(f".{glob.escape(target.name)}.*.tmp"):
+    for old in target.parent.glob(f".{glob.escape(target.name)}.*.tmp*"):
         if is_stale_temp(old):  # left by a writer that was killed
             with contextlib.suppress(OSError):
                 old.unlink()
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
+    suffix = ".tmp" + (target.suffix if keep_suffix else "")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=suffix, dir=target.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual permissions
     try:
         yield tmp
+        _fsync(tmp)
         os.replace(tmp, target)
+        _fsync_dir(target.parent)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def _fsync(path: Path) -> None:
+    """Flush a closed file's data to disk (the writer may have used any library to write it)."""
+    fd = os.open(path, os.O_RDWR if os.name == "nt" else os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Flush a directory's entries (the rename) to disk, where the system allows it (POSIX)."""
+    if os.name == "nt":
+        return
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError as exc:  # some file systems do not sync directories
+        if exc.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+            raise
+    finally:
+        os.close(fd)
 
 
 def is_stale_temp(path: str | os.PathLike[str]) -> bool:

@@ -36,7 +36,6 @@ from __future__ import annotations
 import logging
 import os
 import re
-import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,7 +45,7 @@ import cv2
 import numpy as np
 
 from pileimg.errors import InputError
-from pileimg.io.atomic import write_bytes_atomic
+from pileimg.io.atomic import atomic_path, write_bytes_atomic
 from pileimg.io._native_log import NativeStderr
 
 __all__ = [
@@ -565,39 +564,31 @@ def write_video(
         raise InputError(f"codec must be a four-character code, got {fourcc!r}")
     if not fps > 0:
         raise InputError(f"fps must be positive, got {fps!r}")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    # The temporary file keeps the extension: FFmpeg picks the container from it.
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=target.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
     writer: cv2.VideoWriter | None = None
     shape: tuple[int, ...] | None = None
     n = 0
-    try:
-        for item in frames:
-            img = _as_image(item)
-            if shape is None:
-                shape = img.shape
-                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*fourcc), float(fps),
-                                         (img.shape[1], img.shape[0]), True)
-                if not writer.isOpened():
-                    raise InputError(f"{target}: this OpenCV build cannot write {fourcc!r} video of size "
-                                     f"{img.shape[1]}x{img.shape[0]} (DV needs 720x576)")
-            elif img.shape != shape:
-                raise InputError(f"{target}: frame {n} has size {img.shape}, the first frame {shape}")
-            assert writer is not None
-            writer.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR if img.ndim == 2 else cv2.COLOR_RGB2BGR))
-            n += 1
-        if writer is None:
-            raise InputError(f"{target}: no frames to write")
-        writer.release()
-        writer = None
-        os.replace(tmp, target)
-    finally:
-        if writer is not None:
-            writer.release()
-        if tmp.exists():
-            tmp.unlink()
+    # the temporary keeps the extension: FFmpeg picks the container from it
+    with atomic_path(target, keep_suffix=True) as tmp:
+        try:
+            for item in frames:
+                img = _as_image(item)
+                if shape is None:
+                    shape = img.shape
+                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*fourcc), float(fps),
+                                             (img.shape[1], img.shape[0]), True)
+                    if not writer.isOpened():
+                        raise InputError(f"{target}: this OpenCV build cannot write {fourcc!r} video of size "
+                                         f"{img.shape[1]}x{img.shape[0]} (DV needs 720x576)")
+                elif img.shape != shape:
+                    raise InputError(f"{target}: frame {n} has size {img.shape}, the first frame {shape}")
+                assert writer is not None
+                writer.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR if img.ndim == 2 else cv2.COLOR_RGB2BGR))
+                n += 1
+            if writer is None:
+                raise InputError(f"{target}: no frames to write")
+        finally:
+            if writer is not None:
+                writer.release()
     logger.info("wrote %d frames to %s (%s, %.3g fps)", n, target, fourcc, fps)
     return target
 
