@@ -217,7 +217,7 @@ def run(quick: bool = False, formats: bool | None = None) -> dict[str, pd.DataFr
                 fracs.append(fv)
             j = [0]
 
-            def one(method: str = method, fr: list = fr, hs: HeapScene = hs) -> None:
+            def one(method: str = method, fr: list = fr, hs: HeapScene = hs, j: list = j) -> None:
                 im = fr[j[0] % len(fr)][0]
                 extract_surface(im, method=method, base_y=BASE_Y, grain_px=8.0 if hs.grain_size_cm else None)
                 j[0] += 1
