@@ -1,5 +1,5 @@
 """Private numeric helpers of the image modules: fast equivalents of NumPy calls (the same values,
-without their per-call overhead), running means and robust scales.
+without their per-call overhead), running means and a robust scale.
 
 Each fast equivalent is tested against the NumPy call it replaces (``tests/pileimg/test_numeric.py``).
 """
@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy import stats
 
-__all__ = ["iclip", "median1d", "median_rows", "first_true_rows", "first_crossing", "running_mean"]
+__all__ = ["iclip", "median1d", "median_rows", "first_true_rows", "first_crossing", "running_mean", "robust_std"]
 
 
 def iclip(a: np.ndarray, lo: int | np.ndarray, hi: int | np.ndarray) -> np.ndarray:
@@ -150,3 +151,24 @@ def running_mean(v: np.ndarray, use: np.ndarray, half: int) -> np.ndarray:
     have = n > 0
     cols = np.arange(w)
     return np.where(have, mean, np.interp(cols, cols[have], mean[have]))
+
+
+def robust_std(x: np.ndarray, *, about: float | None = None) -> float:
+    """Normal-consistent median absolute deviation (:func:`scipy.stats.median_abs_deviation`).
+
+    Parameters
+    ----------
+    x : ndarray
+        Values (any shape; all of them count).
+    about : float, optional
+        The centre the deviations are taken from; default the median of ``x``.
+
+    Returns
+    -------
+    float
+        ``median(|x - centre|) / Phi^-1(3/4)``: the standard deviation for normal data.
+    """
+    if about is None:
+        return float(stats.median_abs_deviation(x, axis=None, scale="normal"))
+    centre = float(about)
+    return float(stats.median_abs_deviation(x, axis=None, center=lambda a, axis: centre, scale="normal"))

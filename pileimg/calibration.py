@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
+from pileimg._numeric import robust_std
 from pileimg.errors import InputError, NoHeapError, NoPlateError
 from pileimg.extraction import ExtractOptions, as_frames, clipped_roi, frame_surface
 from pileimg.fields import FieldMotion, field_motion
@@ -404,7 +404,7 @@ def _motion_sign(prev: np.ndarray, cur: np.ndarray, base: np.ndarray) -> float:
         return 0.0
     d = cur[ok] - prev[ok]
     med = float(np.median(d))
-    se = 1.2533 * float(stats.median_abs_deviation(d, scale="normal")) / math.sqrt(ok.sum() / 4.0)
+    se = 1.2533 * robust_std(d) / math.sqrt(ok.sum() / 4.0)
     return float(np.sign(med)) if abs(med) > max(0.3, 5 * se) else 0.0
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
+from pileimg._numeric import robust_std
 from pileimg.errors import InputError
 
 __all__ = [
@@ -183,7 +184,7 @@ def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected
     # Theil-Sen's intercept (median of y minus slope times median of x) moves with one-sided
     # outliers: drop points beyond 3 robust sigmas and fit the inliers again
     r = yy - (icpt + slope * c)
-    mad = float(stats.median_abs_deviation(r, scale="normal"))
+    mad = robust_std(r)
     keep = np.abs(r - np.median(r)) <= 3.0 * max(mad, 1e-9)
     if 3 <= keep.sum() < c.size and np.ptp(c[keep]) > 0:
         c, yy = c[keep], yy[keep]
@@ -231,7 +232,7 @@ def line_stderr(columns: np.ndarray, residuals: np.ndarray, at_column: float) ->
     order = np.argsort(c, kind="stable")
     rr = r[order] - np.mean(r)
     # the residuals' std (they are the fit's inliers already): the MAD understates heavy tails
-    s = max(float(stats.median_abs_deviation(rr, scale="normal")), float(np.std(rr, ddof=2)))
+    s = max(robust_std(r, about=float(np.mean(r))), float(np.std(rr, ddof=2)))
     var0 = float(np.dot(rr, rr))
     corr = 0.0
     if var0 > 0:
@@ -390,7 +391,7 @@ def _robust_line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Least-squares line with one pass of 3-MAD outlier rejection; returns (slope, intercept)."""
     b, a = np.polyfit(x, y, 1)
     r = y - (a + b * x)
-    mad = float(stats.median_abs_deviation(r, scale="normal"))
+    mad = robust_std(r)
     keep = np.abs(r) <= 3 * mad if mad > 0 else np.ones_like(r, dtype=bool)
     if keep.sum() >= 3:
         b, a = np.polyfit(x[keep], y[keep], 1)

@@ -15,9 +15,10 @@ import math
 import warnings
 
 import numpy as np
-from scipy import ndimage, stats
+from scipy import ndimage
 from skimage.measure import LineModelND, ransac
 
+from pileimg._numeric import robust_std
 from pileimg.errors import InputError, NoHeapError, NoPlateError
 from pileimg.geometry import BaseLine, fit_base_line
 
@@ -502,8 +503,7 @@ def detect_plate(
     wcols = cols[~near] if (~near).sum() >= need else cols  # bare plate: no grain texture above the edge
     y_col, delta = _plate_edge_rows(img, yl, wcols)
     # robust noise std from neighbouring pixels' differences (their std is sqrt(2) times the noise)
-    d_cols = np.diff(img[: max(8, H // 4)], axis=1)
-    noise = float(stats.median_abs_deviation(d_cols, axis=None, scale="normal")) / math.sqrt(2) + 1e-3
+    noise = robust_std(np.diff(img[: max(8, H // 4)], axis=1), about=0.0) / math.sqrt(2) + 1e-3
     sel = _plate_columns(y_col, yl, delta, near, noise=noise, need=need, heap_given=heap_columns is not None)
     ac = None if at_column is None else float(at_column) - x0
     base = fit_base_line(cols[sel].astype(float), y_col[sel], decorrelate=4, at_column=ac)
