@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 from scipy import stats
 
-__all__ = ["iclip", "median1d", "median_rows", "first_true_rows", "first_crossing", "running_mean", "robust_std"]
+__all__ = ["iclip", "median1d", "median_rows", "first_true_rows", "first_crossing", "running_mean", "robust_std",
+           "step_edge"]
 
 
 def iclip(a: np.ndarray, lo: int | np.ndarray, hi: int | np.ndarray) -> np.ndarray:
@@ -172,3 +173,34 @@ def robust_std(x: np.ndarray, *, about: float | None = None) -> float:
         return float(stats.median_abs_deviation(x, axis=None, scale="normal"))
     centre = float(about)
     return float(stats.median_abs_deviation(x, axis=None, center=lambda a, axis: centre, scale="normal"))
+
+
+def step_edge(total: np.ndarray, start: np.ndarray, stop: np.ndarray, before: np.ndarray, after: np.ndarray, *,
+              known: np.ndarray | float = 0.0) -> np.ndarray:
+    """Area-equivalent step edge: where a sharp step holds the same grey as a window.
+
+    A window from ``start`` to ``stop`` (px, pixel boundaries) holds level ``before`` above
+    the edge ``e`` and ``after`` below it, plus ``known`` grey of its own (a plate's part):
+    ``before (e - start) + after (stop - e) + known = total``. Blurring moves intensity but
+    keeps its sum, so ``e`` is exact for any blur the window holds. The one estimator of the
+    ``area`` and ``mass`` sub-pixel methods and of the plate's edge.
+
+    Parameters
+    ----------
+    total : ndarray, shape (W,)
+        Grey summed over the window (grey levels x px).
+    start, stop : ndarray, shape (W,)
+        The window's top and bottom boundaries (px).
+    before, after : ndarray, shape (W,)
+        Levels above and below the edge (grey levels).
+    known : ndarray of shape (W,) or float
+        Grey in the window that is neither level's (grey levels x px).
+
+    Returns
+    -------
+    ndarray, shape (W,)
+        The edge (px); inf or NaN where ``before == after``.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        edge: np.ndarray = (after * stop - before * start + known - total) / (after - before)
+    return edge

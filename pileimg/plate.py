@@ -18,7 +18,7 @@ import numpy as np
 from scipy import ndimage
 from skimage.measure import LineModelND, ransac
 
-from pileimg._numeric import robust_std
+from pileimg._numeric import robust_std, step_edge
 from pileimg.errors import InputError, NoHeapError, NoPlateError
 from pileimg.geometry import BaseLine, fit_base_line
 
@@ -359,14 +359,11 @@ def _plate_edge_rows(
     L_above = np.mean(np.stack([img[np.clip(r_top - k, 0, H - 1), cols] for k in (1, 2, 3)]), axis=0)
     L_below = img[r_bot, cols] if below == 1 else np.mean(
         np.stack([img[np.clip(r_bot - k, 0, H - 1), cols] for k in range(2)]), axis=0)
-    delta = L_above - L_below
     n_trans = r_bot - r_top  # rows summed (those above r_bot; r_bot itself is the below level)
-    frac = np.zeros(W)
+    total = np.zeros(W)
     for k in range(int(np.max(n_trans))):
-        rr = np.clip(r_top + k, 0, H - 1)
-        inside = k < n_trans
-        frac += np.where(inside, (img[rr, cols] - L_below) / np.where(delta == 0, 1.0, delta), 0.0)
-    return r_top - 0.5 + frac, delta  # area-equivalent step from the top of row r_top
+        total += np.where(k < n_trans, img[np.clip(r_top + k, 0, H - 1), cols], 0.0)
+    return step_edge(total, r_top - 0.5, r_bot - 0.5, L_above, L_below), L_above - L_below
 
 
 def _plate_columns(

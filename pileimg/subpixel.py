@@ -22,7 +22,7 @@ import numpy as np
 from scipy import special
 
 from pileimg._band import crossing, edge_window, gather_band
-from pileimg._numeric import first_crossing, median1d, running_mean
+from pileimg._numeric import first_crossing, median1d, running_mean, step_edge
 from pileimg.choices import DEFAULT_METHOD, SUBPIXEL_METHODS
 from pileimg.errors import InputError
 
@@ -133,7 +133,8 @@ def edge_area(e: Crossing) -> EdgeResult:
     """``area``: the area-equivalent step edge of the ``2 k + 2`` rows around the crossing.
 
     Exact for any symmetric or asymmetric blur and for sloped edges (the definition of the
-    surface); rows below the plate count as heap.
+    surface; ``pileimg._numeric.step_edge``, samples clipped to the local levels); rows below
+    the plate count as heap.
 
     Parameters
     ----------
@@ -147,14 +148,13 @@ def edge_area(e: Crossing) -> EdgeResult:
     ok : None
         Every column the crossing found.
     """
-    band, i1, top, b, last, k = e.bt.T, e.i1, e.top, e.b, e.last, e.k
-    contrast = e.a - e.b
+    band, a, b = e.bt.T, e.a, e.b
     n_b, w = band.shape
-    lo, win = edge_window(i1, n_b, k=k)
-    cov = np.clip((band[win, np.arange(w)] - b) / np.where(contrast > 0, contrast, 1.0), 0.0, 1.0)
-    cov[win > last[None, :]] = 1.0
-    y: np.ndarray = top + lo - 0.5 + np.sum(1.0 - cov, axis=0)
-    return y, None
+    lo, win = edge_window(e.i1, n_b, k=e.k)
+    # noise beyond the levels is not edge: samples clipped to [b, a]; rows below the plate count as heap
+    v = np.where(win > e.last[None, :], a[None, :], np.clip(band[win, np.arange(w)], b, np.maximum(a, b)))
+    start = e.top + lo - 0.5
+    return step_edge(v.sum(axis=0, dtype=np.float64), start, start + win.shape[0], b, a), None
 
 
 def edge_parabola(e: Crossing) -> EdgeResult:
@@ -476,11 +476,8 @@ def _mass_fixed_window(
     y1 = lo - 0.5
     y2 = hi + 0.5
     ye = np.minimum(yb, y2)
-    pt = np.where(near, p * (y2 - ye), 0.0)
-    den = a - b
-    with np.errstate(invalid="ignore", divide="ignore"):
-        y = (a * ye - b * y1 + pt - s) / den
-    ok = ok_b & (lo >= 0) & (hi + 1 <= end) & (den > 0) & np.isfinite(y)
+    y = step_edge(s, y1, ye, b, a, known=np.where(near, p * (y2 - ye), 0.0))
+    ok = ok_b & (lo >= 0) & (hi + 1 <= end) & (a - b > 0) & np.isfinite(y)
     ok &= ~near | (ok_p & np.isfinite(p) & (hi >= first_plate + kw - 1))
     ok &= (y > y1) & (y < ye)
     # spread of the edge: the second moment of the intensity step about the edge, from its
