@@ -49,11 +49,12 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from pileimg.geometry import BaseLine, detect_base, detect_plate, find_apex, split_sides, to_base_frame
+from pileimg.geometry import BaseLine, find_apex, split_sides, to_base_frame
 from pileimg.io.frames import Frame, FrameReader, write_video
 from pileimg.calibration import calibrate, detect_base_on
 from pileimg.extraction import extract_frame
 from pileimg.geometry import combine_base_lines
+from pileimg.plate import detect_base, detect_plate
 from pileimg.scene import scene_from_mapping
 from pileimg.surface import SUBPIXEL_METHODS, as_heap_bright, coarse_surface, extract_surface, refine_surface, segment_heap
 from pileimg.synthetic import HeapScene, render_sequence
@@ -216,7 +217,7 @@ def run(quick: bool = False, formats: bool | None = None) -> dict[str, pd.DataFr
                 fracs.append(fv)
             j = [0]
 
-            def one(method: str = method, fr: list = fr, hs: HeapScene = hs) -> None:
+            def one(method: str = method, fr: list = fr, hs: HeapScene = hs, j: list = j) -> None:
                 im = fr[j[0] % len(fr)][0]
                 extract_surface(im, method=method, base_y=BASE_Y, grain_px=8.0 if hs.grain_size_cm else None)
                 j[0] += 1
