@@ -29,12 +29,14 @@ from typing import Any
 
 import numpy as np
 
+from pileimg.camera import Undistorter
 from pileimg.errors import InputError
 from pileimg.extraction import ExtractOptions, as_frames, clipped_roi, frame_surface
 from pileimg.fields import FieldMotion, field_motion
 from pileimg.geometry import BaseLine, combine_base_lines, detect_base, detect_plate
 from pileimg.io.container import ContainerInfo, sar_mismatch
 from pileimg.io.frames import Frame, FrameReader
+from pileimg.probe import FrameTap, check_scene
 from pileimg.scene import Scene
 from pileimg.surface import DEFAULT_METHOD, extract_surface
 
@@ -121,6 +123,9 @@ class Calibration:
         ``run.json``'s ``video`` entry: container facts, the decisions and why, combing measured.
     stages : tuple of Stage
         The stages decided, in order.
+    undistort : Undistorter or None
+        Undoes the lens distortion of the scene's camera file on every frame before its
+        surface is measured (:class:`pileimg.camera.Undistorter`); None without distortion.
     """
 
     base: BaseLine
@@ -134,6 +139,7 @@ class Calibration:
     background: np.ndarray | None = dataclasses.field(default=None, repr=False)
     info: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     stages: tuple[Stage, ...] = ()
+    undistort: Undistorter | None = dataclasses.field(default=None, repr=False)
 
     def with_base(self, base: BaseLine, why: str, scene: Scene, *,
                   tilt_threshold_deg: float = ExtractOptions.tilt_threshold_deg) -> Calibration:
@@ -593,7 +599,10 @@ def calibrate(frames: Iterable[Frame | np.ndarray], scene: Scene, *, options: Ex
     opts = options or ExtractOptions()
     if background is None:
         background = load_background(scene)
-    stages = _static_stages(scene, background)
+    undistort, und_stage = _undistort_plan(scene)
+    if undistort is not None and background is not None:
+        background = undistort.apply(background)
+    stages = [*_static_stages(scene, background), und_stage]
     sb = scene.scene.base_y_px
     known = ((BaseLine.horizontal(sb), f"base_y_px = {sb} from the scene") if sb is not None
              else _base_from_background(scene, background))
@@ -602,17 +611,45 @@ def calibrate(frames: Iterable[Frame | np.ndarray], scene: Scene, *, options: Ex
     need_comb = sc.interlaced is not True and not (sc.interlaced is None and container is not None
                                                    and container.interlaced is not None)
     scan = _Scan(known=known)
-    _scan(as_frames(frames), scene, scan, measure=sc.interlaced is not False or need_comb, method=opts.method,
+    tap = FrameTap(as_frames(frames), undistort)
+    _scan(tap, scene, scan, measure=sc.interlaced is not False or need_comb, method=opts.method,
           background=background)
     if known is not None:
         base, why, apex = known[0], known[1], None
     elif scan.found:
         base, why, apex = _combined_base(scan.found)
     else:
+        check_scene(tap.images, scene, source=source)  # a contradiction names the cause better
         raise InputError(f"{source}: no frame of the {scan.scanned} read shows the plate, so the base cannot be found "
                          f"(give base_y_px in the scene{'; ' + scan.first_reason if scan.first_reason else ''})")
     correct, *base_st = _base_stages(base, why, scene, opts.tilt_threshold_deg)
     fields, order, deint = _fields_plan(scene, container, scan, source, info)
+    info["scene_warnings"] = _check(tap, scene, base, scan, opts.method, background, source)
     return Calibration(base=base, base_why=why, correct_tilt=correct, pivot_column=_pivot(scene, scan.width),
                        fields=fields, field_order=order, frame_rate=rate, base_apex_column=apex,
-                       background=background, info=info, stages=(*stages, *base_st, deint))
+                       background=background, info=info, stages=(*stages, *base_st, deint), undistort=undistort)
+
+
+def _undistort_plan(scene: Scene) -> tuple[Undistorter | None, Stage]:
+    """The lens correction the scene's camera file asks for, and its stage."""
+    cam = scene.camera
+    if cam is None:
+        return None, log_stage("undistort", False, "scene names no camera file")
+    if not cam.has_distortion:
+        return None, log_stage("undistort", False, f"camera file ({cam.method}) has no lens distortion")
+    return Undistorter(cam), log_stage(
+        "undistort", True, f"camera file ({cam.method} {cam.source}): lens distortion up to "
+                           f"{cam.max_distortion_px:.2f} px undone on every frame before its surface is measured")
+
+
+def _check(tap: FrameTap, scene: Scene, base: BaseLine, scan: _Scan, method: str, background: np.ndarray | None,
+           source: str) -> list[str]:
+    """:func:`pileimg.probe.check_scene` on the frames read, with the plate detected where the scene gives it."""
+    detected, at = None, None
+    if scene.scene.base_y_px is not None and tap.images:
+        roi = scene.scene.roi  # the plate may lie below a roi that cuts it off: look at every row
+        bare = dataclasses.replace(scene, scene=dataclasses.replace(
+            scene.scene, base_y_px=None, roi=None if roi is None else (roi[0], 0, roi[2], tap.images[-1][1].shape[0])))
+        detected, _, at = detect_base_on(tap.images[-1][1], bare, method=method, background=background)
+    return check_scene(tap.images, scene, base=detected or base, detected_base=detected, detected_at=at,
+                       motions=scan.motions, source=source)

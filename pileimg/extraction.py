@@ -264,12 +264,16 @@ def extract_frame(frame: Frame, scene: Scene, calibration: Calibration, *,
     Raises
     ------
     InputError
-        The calibration's background image does not match the frame's size.
+        The calibration's background image, or its camera file, does not match the frame's size.
+
+    Notes
+    -----
+    A calibration with a lens correction (``calibration.undistort``) undoes the distortion first.
     """
     opts = options or ExtractOptions()
     cal = calibration
     f = frame.field
-    img = frame.image
+    img = frame.image if cal.undistort is None else cal.undistort.apply(frame.image, field=f)
     res = FrameResult(frame=frame.index, field=f, time=field_time(frame.index, f, cal.field_order), image=img)
     if cal.background is not None:
         bg_shape = cal.background.shape if f is None else cal.background[f::2].shape

@@ -28,6 +28,8 @@ __all__ = [
     "plot_overlay_deviation",
     "plot_deviation_models",
     "plot_blocked_density",
+    "plot_scene_preview",
+    "plot_analysis",
     "figure_png",
 ]
 
@@ -111,6 +113,65 @@ def plot_frame_surface(
         ax.plot(column[~ok], y_px[~ok], "x", color="tab:orange", ms=3, label="flagged")
     ax.set_xlabel("column (px)")
     ax.set_ylabel("row (px)")
+    ax.legend(loc="upper right", fontsize="small")
+    return ax
+
+
+def plot_scene_preview(
+    image: np.ndarray,
+    *,
+    base: Any | None = None,
+    roi: Sequence[int] | None = None,
+    walls: tuple[float | None, float | None] = (None, None),
+    surface: Any | None = None,
+    title: str = "",
+    ax: Axes | None = None,
+) -> Axes:
+    """What ``pileimg init`` found, drawn on the frame: plate, region of interest, cell walls, surface.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        The frame (pixel rows down).
+    base : BaseLine, optional
+        The plate's line (px; :class:`pileimg.geometry.BaseLine`).
+    roi : (int, int, int, int), optional
+        ``x0, y0, x1, y1`` (px, half-open).
+    walls : (float or None, float or None)
+        The cell walls' inner faces (px).
+    surface : Surface, optional
+        The detected surface (:class:`pileimg.surface.Surface`).
+    title : str
+        Axes title.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
+    """
+    h, w = image.shape[:2]
+    ax = ax or new_axes(figsize=(9.0, 9.0 * h / max(w, 1) + 0.6))
+    ax.imshow(np.clip(image, 0, 255).astype(np.uint8), cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+    if roi is not None:
+        x0, y0, x1, y1 = roi
+        ax.plot([x0 - 0.5, x1 - 0.5, x1 - 0.5, x0 - 0.5, x0 - 0.5], [y0 - 0.5, y0 - 0.5, y1 - 0.5, y1 - 0.5, y0 - 0.5],
+                color="tab:green", lw=1.2, label="region of interest")
+    for k, x in enumerate(v for v in walls if v is not None):
+        ax.axvline(x, color="tab:blue", lw=1.0, ls="--", label="cell wall" if k == 0 else None)
+    if base is not None:
+        cols = np.array([0.0, w - 1.0])
+        ax.plot(cols, base.y_at(cols), color="tab:orange", lw=1.2, label="plate (base line)")
+    if surface is not None:
+        y = np.where(surface.valid, surface.y, np.nan)
+        ax.plot(surface.columns, y, color="tab:red", lw=1.0, label="detected surface")
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_xlabel("column (px)")
+    ax.set_ylabel("row (px)")
+    if title:
+        ax.set_title(title, fontsize="medium")
     ax.legend(loc="upper right", fontsize="small")
     return ax
 

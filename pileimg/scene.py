@@ -14,14 +14,19 @@ A scene is a TOML file such as::
     field_order = "bottom"        # "top" or "bottom" field first in time; default: the container's, else top
     frame_rate = 25.0             # frames/s; default: the container's (profile times stay in frames)
     px_per_cm_rel_uncertainty = 0.005  # relative 1-sigma of the px/cm calibration (default 0)
+    camera = "camera.toml"        # from 'pileimg calibrate', relative to the scene file: px/cm, its
+                                  # uncertainty and the lens distortion (undone before extraction)
     sides = ["left", "right"]     # default: ["right"] only (the paper's x > 0)
     notes = "lead spheres, run 3"
 
     [material]
     grain_size_cm = 0.2
 
-Every key a stage depends on is optional except the two required ones, and a
-stage whose key is absent does not run (see :mod:`pileimg.calibration` and :mod:`pileimg.extraction`).  Unknown
+With ``camera``, px/cm along x and y and ``px_per_cm_rel_uncertainty`` come from the camera
+file unless the scene gives them; a scene value that contradicts the camera file (by more
+than :data:`CAMERA_SCALE_TOLERANCE`, or three combined standard uncertainties when larger)
+is an error. Every key a stage depends on is optional except the two required ones (px/cm
+may come from the camera file), and a stage whose key is absent does not run (see :mod:`pileimg.calibration` and :mod:`pileimg.extraction`).  Unknown
 keys are a :class:`~pileimg.errors.ConfigError` that names them.
 """
 
@@ -34,10 +39,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from typing import TYPE_CHECKING
+
 from pileimg.config import from_mapping, read_toml
 from pileimg.errors import ConfigError
 
-__all__ = ["Scene", "SceneSection", "MaterialSection", "load_scene", "scene_from_mapping"]
+if TYPE_CHECKING:
+    from pileimg.camera import CameraModel
+
+__all__ = ["Scene", "SceneSection", "MaterialSection", "load_scene", "scene_from_mapping", "CAMERA_SCALE_TOLERANCE"]
+
+#: Relative difference between a scene's px/cm and its camera file's that is accepted as rounding.
+CAMERA_SCALE_TOLERANCE = 1e-3
 
 _BRIGHTNESS = ("brighter", "darker")
 _SIDES = ("left", "right")
@@ -76,6 +89,8 @@ class SceneSection:
         Frames per second.
     px_per_cm_rel_uncertainty : float
         Relative 1-sigma uncertainty of the px/cm calibration.
+    camera : str, optional
+        Camera file (``pileimg calibrate``), relative to the scene file.
     sides : tuple of {"left", "right"}, optional
         Sides to process (default the right one).
     notes : str
@@ -93,6 +108,7 @@ class SceneSection:
     field_order: str | None = None
     frame_rate: float | None = None
     px_per_cm_rel_uncertainty: float = 0.0
+    camera: str | None = None
     sides: tuple[str, ...] | None = None
     notes: str = ""
 
@@ -102,7 +118,7 @@ class SceneSection:
         if self.px_per_cm is not None and (self.px_per_cm_x is not None or self.px_per_cm_y is not None):
             raise ValueError("give either px_per_cm or px_per_cm_x and px_per_cm_y, not both")
         if self.px_per_cm is None and (self.px_per_cm_x is None or self.px_per_cm_y is None):
-            raise ValueError("missing px_per_cm (or both px_per_cm_x and px_per_cm_y)")
+            raise ValueError("missing px_per_cm (or both px_per_cm_x and px_per_cm_y, or a camera file: camera = ...)")
         for name in ("px_per_cm", "px_per_cm_x", "px_per_cm_y"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
@@ -167,12 +183,15 @@ class Scene:
     material : MaterialSection
         The ``[material]`` table (all optional).
     base_dir : pathlib.Path or None
-        Folder relative paths (``background``) are resolved against: the scene file's folder.
+        Folder relative paths (``background``, ``camera``) are resolved against: the scene file's folder.
+    camera : CameraModel or None
+        The camera file the scene names, read (:func:`pileimg.io.camera.read_camera`).
     """
 
     scene: SceneSection
     material: MaterialSection = field(default_factory=MaterialSection)
     base_dir: Path | None = None
+    camera: CameraModel | None = None
 
     @property
     def px_per_cm_x(self) -> float:
@@ -217,7 +236,8 @@ class Scene:
         -------
         dict
             The ``[scene]`` keys set, ``px_per_cm_x_effective``, ``px_per_cm_y_effective``
-            (px/cm), ``sides_effective``, and ``grain_size_cm`` and ``base_dir`` when known.
+            (px/cm), ``sides_effective``, and ``grain_size_cm``, ``base_dir`` and the camera
+            file's contents (``camera_file``) when known.
         """
         out: dict[str, Any] = {
             k: (list(v) if isinstance(v, tuple) else v)
@@ -231,6 +251,8 @@ class Scene:
             out["grain_size_cm"] = self.material.grain_size_cm
         if self.base_dir is not None:
             out["base_dir"] = str(self.base_dir)
+        if self.camera is not None:
+            out["camera_file"] = self.camera.to_dict()
         return out
 
 
@@ -254,7 +276,8 @@ def scene_from_mapping(values: Mapping[str, Any], *, base_dir: str | os.PathLike
     Raises
     ------
     ConfigError
-        Unknown tables or keys (named), missing required keys, bad values.
+        Unknown tables or keys (named), missing required keys, bad values, a missing camera
+        file or one that the scene's px/cm contradicts.
     """
     if not isinstance(values, Mapping):
         raise ConfigError(f"{where}: expected a table, got {type(values).__name__}")
@@ -267,9 +290,55 @@ def scene_from_mapping(values: Mapping[str, Any], *, base_dir: str | os.PathLike
     for name, table in (("scene", top.scene), ("material", top.material)):
         if not isinstance(table, Mapping):
             raise ConfigError(f"{where}: [{name}] must be a table")
-    scene = from_mapping(SceneSection, top.scene, where=f"{where} [scene]")
+    table = dict(top.scene)
+    camera = None
+    if table.get("camera") is not None:
+        camera = _read_camera(table["camera"], base_dir, where)
+        table = _with_camera(table, camera, where)
+    scene = from_mapping(SceneSection, table, where=f"{where} [scene]")
     material = from_mapping(MaterialSection, top.material, where=f"{where} [material]")
-    return Scene(scene=scene, material=material, base_dir=Path(base_dir) if base_dir is not None else None)
+    return Scene(scene=scene, material=material, base_dir=Path(base_dir) if base_dir is not None else None,
+                 camera=camera)
+
+
+def _read_camera(name: Any, base_dir: str | os.PathLike[str] | None, where: str) -> CameraModel:
+    from pileimg.io.camera import read_camera
+
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"{where} [scene]: key 'camera' must be the camera file's name, got {name!r}")
+    p = Path(name)
+    if not p.is_absolute() and base_dir is not None:
+        p = Path(base_dir) / p
+    if not p.is_file():
+        raise ConfigError(f"{where} [scene]: camera = {name!r}: no such file {p} (write it with 'pileimg calibrate')")
+    return read_camera(p)
+
+
+def _with_camera(table: dict[str, Any], camera: CameraModel, where: str) -> dict[str, Any]:
+    """The ``[scene]`` table with px/cm and its uncertainty filled in from the camera file where the
+    scene is silent; a scene value that contradicts the camera file is an error."""
+    cam = {"x": (camera.px_per_cm_x, camera.px_per_cm_x_stderr / camera.px_per_cm_x),
+           "y": (camera.px_per_cm_y, camera.px_per_cm_y_stderr / camera.px_per_cm_y)}
+    given = {"x": table.get("px_per_cm", table.get("px_per_cm_x")), "y": table.get("px_per_cm", table.get("px_per_cm_y"))}
+    u_scene = table.get("px_per_cm_rel_uncertainty", 0.0)
+    u_scene = float(u_scene) if isinstance(u_scene, (int, float)) and not isinstance(u_scene, bool) else 0.0
+    for axis, value in given.items():
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or value <= 0:
+            continue  # absent (filled in below) or refused by SceneSection itself
+        c, u_cam = cam[axis]
+        diff = value / c - 1.0
+        tol = max(CAMERA_SCALE_TOLERANCE, 3.0 * math.hypot(u_cam, u_scene))
+        if abs(diff) > tol:
+            key = "px_per_cm" if "px_per_cm" in table else f"px_per_cm_{axis}"
+            raise ConfigError(
+                f"{where} [scene]: {key} = {value:g} contradicts the camera file's px_per_cm_{axis} = {c:.6g} "
+                f"(+-{100 * u_cam:.2g} %) by {100 * diff:+.2f} %: drop {key} from the scene (the camera file gives "
+                f"it) or calibrate again")
+    out = dict(table)
+    if "px_per_cm" not in out and "px_per_cm_x" not in out and "px_per_cm_y" not in out:
+        out["px_per_cm_x"], out["px_per_cm_y"] = camera.px_per_cm_x, camera.px_per_cm_y
+    out.setdefault("px_per_cm_rel_uncertainty", camera.px_per_cm_rel_uncertainty)
+    return out
 
 
 def load_scene(path: str | os.PathLike[str]) -> Scene:

@@ -49,6 +49,7 @@ This module is array-only; :func:`write_scene` writes files through :mod:`pileim
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -78,6 +79,9 @@ __all__ = [
     "scene_from_spec",
     "render_spec",
     "render_heaps",
+    "Lens",
+    "distort_image",
+    "render_chessboard",
 ]
 
 logger = logging.getLogger(__name__)
@@ -593,6 +597,7 @@ def render_frame(
     texture: NDArray[np.float32] | None = None,
     shift_px_bottom: float | None = None,
     float_image: bool = False,
+    lens: Lens | None = None,
 ) -> tuple[NDArray[Any], FrameTruth]:
     """Render one frame and its ground truth.
 
@@ -611,6 +616,9 @@ def render_frame(
         Shift of field 1 for interlaced scenes (default: *shift_px*).
     float_image : bool
         Return the float32 image before noise, rounding and JPEG (for tests).
+    lens : Lens, optional
+        Seen through this lens (:func:`distort_image`, before the noise); the truth stays in
+        the undistorted (pinhole) image's pixels.
 
     Returns
     -------
@@ -628,8 +636,8 @@ def render_frame(
         raise InputError(f"texture shape {texture.shape} differs from the frame ({scene.height}, {scene.width})")
     if scene.interlaced:
         s1 = shift_px if shift_px_bottom is None else float(shift_px_bottom)
-        top = _clean_image(scene, shift_px, texture)
-        bottom = _clean_image(scene, s1, texture)
+        top = _lensed(_clean_image(scene, shift_px, texture), lens)
+        bottom = _lensed(_clean_image(scene, s1, texture), lens)
         img = top
         img[1::2] = bottom[1::2]
         t0, t1 = frame_truth(scene, shift_px), frame_truth(scene, s1)
@@ -640,7 +648,7 @@ def render_frame(
             fields=(t0, t1),
         )
     else:
-        img = _clean_image(scene, shift_px, texture)
+        img = _lensed(_clean_image(scene, shift_px, texture), lens)
         truth = frame_truth(scene, shift_px)
     if float_image:
         return img, truth
@@ -666,6 +674,7 @@ def render_sequence(
     shifts_px: ArrayLike,
     *,
     seed: int | np.random.SeedSequence = 0,
+    lens: Lens | None = None,
 ) -> Iterator[tuple[NDArray[np.uint8], FrameTruth]]:
     """Render a growing heap frame by frame (a generator: constant memory).
 
@@ -681,6 +690,8 @@ def render_sequence(
         Root seed: the grain texture (fixed for the sequence) and each frame's
         noise come from its ``spawn``-ed children, so frame k is the same
         whatever the number of frames.
+    lens : Lens, optional
+        Seen through this lens (:func:`render_frame`).
 
     Yields
     ------
@@ -707,9 +718,10 @@ def render_sequence(
     for k, child in enumerate(frames_seq.spawn(s.shape[0])):
         rng = np.random.default_rng(child)
         if s.ndim == 2:
-            yield render_frame(scene, float(s[k, 0]), rng=rng, texture=texture, shift_px_bottom=float(s[k, 1]))
+            yield render_frame(scene, float(s[k, 0]), rng=rng, texture=texture, shift_px_bottom=float(s[k, 1]),
+                               lens=lens)
         else:
-            yield render_frame(scene, float(s[k]), rng=rng, texture=texture)
+            yield render_frame(scene, float(s[k]), rng=rng, texture=texture, lens=lens)
 
 
 def write_scene(
@@ -722,6 +734,7 @@ def write_scene(
     video_name: str | None = "heap.avi",
     frames_pattern: str | None = None,
     frames_at: Sequence[int] | None = None,
+    lens: Lens | None = None,
 ) -> dict[str, Any]:
     """Render a sequence and write it as a video and/or image files, with the truth.
 
@@ -743,6 +756,8 @@ def write_scene(
         Image files in *out* (e.g. ``"frame_{index:03d}.png"``); None: none.
     frames_at : sequence of int, optional
         Frame numbers written as images (default: all, when *frames_pattern* is given).
+    lens : Lens, optional
+        Seen through this lens (:func:`render_frame`); recorded in the returned truth.
 
     Returns
     -------
@@ -759,7 +774,7 @@ def write_scene(
     images_written: list[str] = []
 
     def frames() -> Iterator[NDArray[np.uint8]]:
-        for k, (img, truth) in enumerate(render_sequence(scene, shifts_px, seed=seed)):
+        for k, (img, truth) in enumerate(render_sequence(scene, shifts_px, seed=seed, lens=lens)):
             truths.append(truth)
             if frames_pattern is not None and (chosen is None or k in chosen):
                 name = frames_pattern.format(index=k, field="")
@@ -781,6 +796,7 @@ def write_scene(
         "images": images_written,
         "frames": [{"index": k, **t.to_dict()} for k, t in enumerate(truths)],
         "y_true_px": [t.y_true_px for t in truths],
+        **({"lens": lens.to_dict()} if lens is not None else {}),
     }
 
 
@@ -971,3 +987,224 @@ def render_heaps(spec: Mapping[str, Any], n: int, *, seed: int = 0) -> list[Rend
     if n < 1:
         raise InputError(f"render_heaps: n must be >= 1, got {n}")
     return [render_spec(spec, seed=child) for child in np.random.SeedSequence(seed).spawn(n)]
+
+
+# --- lens distortion and calibration targets -----------------------------------------------------
+@dataclass(frozen=True)
+class Lens:
+    """A lens in OpenCV's model, to render what a real camera shows (see :mod:`pileimg.camera`).
+
+    An undistorted (pinhole) image point at normalised ``(x, y) = ((u - c_x)/f, (v - c_y)/f)``
+    is seen at ``x (1 + k1 r**2 + k2 r**4 + k3 r**6) + 2 p1 x y + p2 (r**2 + 2 x**2)`` (and the
+    same for ``y``), ``r**2 = x**2 + y**2``.
+
+    Parameters
+    ----------
+    k1, k2, k3 : float
+        Radial coefficients (barrel: ``k1 < 0``).
+    p1, p2 : float
+        Tangential coefficients.
+    focal_px : float or None
+        The focal length ``f`` the coefficients refer to (px); None: the larger image side.
+    center_offset_px : (float, float)
+        The centre of distortion's offset from the image centre ``((W - 1)/2, (H - 1)/2)`` (px).
+    """
+
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    k3: float = 0.0
+    focal_px: float | None = None
+    center_offset_px: tuple[float, float] = (0.0, 0.0)
+
+    def camera_matrix(self, size: tuple[int, int]) -> NDArray[np.float64]:
+        """The 3 x 3 camera matrix for images of *size* = (width, height) px.
+
+        Parameters
+        ----------
+        size : (int, int)
+            Width and height (px).
+
+        Returns
+        -------
+        ndarray, shape (3, 3)
+        """
+        w, h = size
+        f = float(max(w, h)) if self.focal_px is None else float(self.focal_px)
+        dx, dy = self.center_offset_px
+        return np.array([[f, 0.0, (w - 1) / 2.0 + dx], [0.0, f, (h - 1) / 2.0 + dy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist_coeffs(self) -> NDArray[np.float64]:
+        """``(k1, k2, p1, p2, k3)``, shape (5,)."""
+        return np.array([self.k1, self.k2, self.p1, self.p2, self.k3], dtype=float)
+
+    def undistort_points(self, points: ArrayLike, size: tuple[int, int]) -> NDArray[np.float64]:
+        """Where points seen through the lens lie in the undistorted image.
+
+        Parameters
+        ----------
+        points : array_like, shape (n, 2)
+            ``(u, v)`` as seen (px).
+        size : (int, int)
+            Image width and height (px).
+
+        Returns
+        -------
+        ndarray, shape (n, 2)
+            Undistorted positions (px).
+        """
+        K = self.camera_matrix(size)
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
+        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-13)
+        return np.asarray(cv2.undistortPoints(p, K, self.dist_coeffs, R=None, P=K, criteria=crit), dtype=float).reshape(-1, 2)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready options.
+
+        Returns
+        -------
+        dict
+            Field name to value.
+        """
+        d = asdict(self)
+        d["center_offset_px"] = list(self.center_offset_px)
+        return d
+
+
+@functools.lru_cache(maxsize=4)
+def _lens_map(lens: Lens, size: tuple[int, int]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """For every pixel of the image as seen, where it lies in the undistorted image (remap tables)."""
+    w, h = size
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    und = lens.undistort_points(np.column_stack([uu.ravel(), vv.ravel()]), size)
+    return (np.ascontiguousarray(und[:, 0].reshape(h, w).astype(np.float32)),
+            np.ascontiguousarray(und[:, 1].reshape(h, w).astype(np.float32)))
+
+
+def distort_image(image: np.ndarray, lens: Lens) -> NDArray[np.float32]:
+    """An undistorted (pinhole) image as seen through *lens*.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        The undistorted image (any real dtype).
+    lens : Lens
+        The lens.
+
+    Returns
+    -------
+    ndarray of float32, shape (H, W)
+        Each pixel samples the undistorted image where the lens maps it from (bicubic).
+    """
+    h, w = image.shape[:2]
+    mx, my = _lens_map(lens, (w, h))
+    out = cv2.remap(np.asarray(image, dtype=np.float32), mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    return np.asarray(out, dtype=np.float32)
+
+
+def _lensed(img: NDArray[np.float32], lens: Lens | None) -> NDArray[np.float32]:
+    return img if lens is None else distort_image(img, lens)
+
+
+def render_chessboard(
+    size: tuple[int, int],
+    pattern: tuple[int, int],
+    square_cm: float,
+    *,
+    px_per_cm: float | None = 40.0,
+    px_per_cm_x: float | None = None,
+    px_per_cm_y: float | None = None,
+    tilt_deg: float = 0.0,
+    center_px: tuple[float, float] | None = None,
+    lens: Lens | None = None,
+    dark: float = 35.0,
+    light: float = 215.0,
+    surround: float = 90.0,
+    blur_sigma_px: float = 0.8,
+    noise_sigma: float = 2.0,
+    seed: int = 0,
+) -> NDArray[np.uint8]:
+    """A chessboard target in the cell's plane, photographed through a lens.
+
+    The board has ``(cols + 1) x (rows + 1)`` squares (``pattern`` counts the inner corners,
+    as OpenCV does) inside a light margin one square wide; it is centred at ``center_px``,
+    rotated by ``tilt_deg`` (counter-clockwise as displayed) and imaged at ``px_per_cm``
+    in the undistorted image. Each edge is anti-aliased by the fraction of the pixel's width
+    on either side of it (exact for a straight edge seen along an axis), so corners have no
+    sub-pixel bias.
+
+    Parameters
+    ----------
+    size : (int, int)
+        Width and height (px).
+    pattern : (int, int)
+        Inner corners (columns, rows).
+    square_cm : float
+        Side of a square (cm).
+    px_per_cm : float or None
+        Scale for square pixels (px/cm); or give both of
+    px_per_cm_x, px_per_cm_y : float, optional
+        Scales along columns and rows (px/cm).
+    tilt_deg : float
+        The board's rotation (degrees).
+    center_px : (float, float), optional
+        The board's centre in the undistorted image (px); default the image centre.
+    lens : Lens, optional
+        Seen through this lens.
+    dark, light, surround : float
+        Grey levels of the dark squares, the light squares and margin, and what lies around the board.
+    blur_sigma_px : float
+        Gaussian blur of the optics (px).
+    noise_sigma : float
+        Gaussian noise (grey levels).
+    seed : int
+        Seed of the noise.
+
+    Returns
+    -------
+    ndarray of uint8, shape (H, W)
+    """
+    w, h = size
+    cols, rows = pattern
+    sx = px_per_cm_x if px_per_cm_x is not None else px_per_cm
+    sy = px_per_cm_y if px_per_cm_y is not None else px_per_cm
+    if sx is None or sy is None or not (sx > 0 and sy > 0 and square_cm > 0):
+        raise InputError("render_chessboard: give a positive px_per_cm (or px_per_cm_x and px_per_cm_y) and square_cm")
+    cx, cy = ((w - 1) / 2.0, (h - 1) / 2.0) if center_px is None else center_px
+    if lens is None:
+        ux = np.broadcast_to(np.arange(w, dtype=np.float64)[None, :], (h, w))
+        uy = np.broadcast_to(np.arange(h, dtype=np.float64)[:, None], (h, w))
+    else:
+        mx, my = _lens_map(lens, (w, h))
+        ux, uy = mx.astype(np.float64), my.astype(np.float64)
+    a = math.radians(tilt_deg)
+    ca, sa = math.cos(a), math.sin(a)
+    px, py = (ux - cx) / sx, (uy - cy) / sy  # cm along the image axes
+    # board coordinates in squares, from the board's outer corner
+    tx = (ca * px - sa * py) / square_cm + (cols + 1) / 2.0
+    ty = (sa * px + ca * py) / square_cm + (rows + 1) / 2.0
+    half = 0.5 / (min(sx, sy) * square_cm)  # half a pixel, in squares
+
+    def cover(d: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Fraction of a pixel on the inner side of an edge at signed distance d (squares)."""
+        return np.clip(d / (2.0 * half) + 0.5, 0.0, 1.0)
+
+    def wave(t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """+1 in even squares, -1 in odd ones, anti-aliased across the edges."""
+        q = t - np.floor(t)
+        sign = 1.0 - 2.0 * (np.floor(t) % 2)
+        return sign * (2.0 * cover(np.minimum(q, 1.0 - q)) - 1.0)
+
+    checker = wave(tx) * wave(ty)  # +1 on dark squares
+    board = cover(np.minimum(np.minimum(tx, cols + 1 - tx), np.minimum(ty, rows + 1 - ty)))
+    margin = cover(np.minimum(np.minimum(tx + 1, cols + 2 - tx), np.minimum(ty + 1, rows + 2 - ty)))
+    squares = 0.5 * (light + dark) - 0.5 * (light - dark) * checker
+    img = (surround * (1 - margin) + margin * (light * (1 - board) + board * squares)).astype(np.float32)
+    if blur_sigma_px > 0:
+        img = np.asarray(cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE),
+                         dtype=np.float32)
+    if noise_sigma > 0:
+        img = img + np.float32(noise_sigma) * np.random.default_rng(seed).standard_normal(img.shape, dtype=np.float32)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)

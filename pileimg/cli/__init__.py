@@ -29,7 +29,7 @@ __all__ = ["main", "build_parser", "OneLineParser", "add_common", "add_output_po
 log = logging.getLogger("pileimg")
 
 # Sub-command modules, in the order they appear in --help.
-_COMMANDS = ("fit_cmd", "profiles_cmd", "analyze_cmd", "simulate_cmd", "report_cmd", "compare_cmd", "demo_cmd", "bench_cmd")
+_COMMANDS = ("calibrate_cmd", "init_cmd", "fit_cmd", "profiles_cmd", "analyze_cmd", "simulate_cmd", "report_cmd", "compare_cmd", "demo_cmd", "bench_cmd")
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INTERRUPT = 0, 1, 2, 130
 
