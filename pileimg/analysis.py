@@ -121,6 +121,35 @@ class Analysis:
         """The chosen fit's error budget (``FitResult.info["budget"]``; empty without systematics)."""
         return dict(self.fit.info.get("budget", {}))
 
+    def __repr__(self) -> str:
+        """One line: the verdict and the main parameters with their total uncertainty (the CLI's closing line)."""
+        from pileimg.notebook import analysis_repr
+
+        return analysis_repr(self)
+
+    def _repr_html_(self) -> str:
+        """Jupyter's view: the summary box and the error-budget table (as in the HTML report)."""
+        from pileimg.notebook import analysis_html
+
+        return analysis_html(self)
+
+    def plot(self, ax: Any = None) -> Any:
+        """δ(h) averaged over the profiles, with error bars, and the fitted curve (the paper's Fig. 1c).
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Axes to draw on; a new figure's when None (:func:`pileimg.plots.plot_analysis`).
+
+        Returns
+        -------
+        matplotlib.axes.Axes
+            The axes drawn on.
+        """
+        from pileimg.plots import plot_analysis
+
+        return plot_analysis(self.deviation, self.fit, ax=ax)
+
     def fit_shifts(self) -> pd.DataFrame:
         """The shifts the fit made: each profile's offset ``A_g`` less that of its side's first profile.
 

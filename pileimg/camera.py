@@ -313,7 +313,7 @@ class Undistorter:
                                      np.ascontiguousarray((my[field::2] - np.float32(field)) / np.float32(2.0)))
         return self._maps[field]
 
-    def apply(self, image: np.ndarray, *, field: int | None = None) -> NDArray[np.float32]:
+    def apply(self, image: np.ndarray, *, field: int | None = None) -> np.ndarray:
         """The image as the camera would show it without distortion.
 
         Parameters
@@ -325,8 +325,9 @@ class Undistorter:
 
         Returns
         -------
-        ndarray of float32
-            Same shape; bicubic interpolation, edges replicated.
+        ndarray
+            Same shape and dtype (uint8 rounded, other types as float32); bicubic interpolation,
+            edges replicated.
 
         Raises
         ------
@@ -338,9 +339,13 @@ class Undistorter:
             w, h = self.camera.image_size
             raise InputError(f"the camera file was calibrated on {w}x{h} px images but the frames are "
                              f"{image.shape[1]}x{image.shape[0] if field is None else 2 * image.shape[0]} px")
-        img = np.asarray(image, dtype=np.float32)
+        src = np.asarray(image)
         mx, my = self.maps(field)
-        return np.asarray(cv2.remap(img, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE), dtype=np.float32)
+        out = np.asarray(cv2.remap(src.astype(np.float32, copy=False), mx, my, cv2.INTER_CUBIC,
+                                   borderMode=cv2.BORDER_REPLICATE), dtype=np.float32)
+        if src.dtype == np.uint8:  # rounding adds 0.29 grey levels RMS: far below any camera's noise
+            return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+        return out
 
 
 def distortion_field(camera: CameraModel, *, n: int = 41) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -85,6 +85,18 @@ class Comparison:
     budget: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=_BUDGET_COLUMNS))
     stages: tuple[tuple[str, bool, str], ...] = ()
 
+    def __repr__(self) -> str:
+        """One line: l_e/l and gamma of experiment and simulation (and the verdicts with ``auto``)."""
+        from pileimg.notebook import comparison_repr
+
+        return comparison_repr(self)
+
+    def _repr_html_(self) -> str:
+        """Jupyter's view: the experiment-against-simulation table and the error budget."""
+        from pileimg.notebook import comparison_html
+
+        return comparison_html(self)
+
 
 def _quantity(fit: FitResult, name: str, grain: float) -> tuple[float, float, float]:
     def get(key: str, scale: float = 1.0) -> tuple[float, float, float]:

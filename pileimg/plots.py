@@ -253,6 +253,48 @@ def plot_deviation(
     return ax
 
 
+def plot_analysis(deviation: pd.DataFrame, fit: Any, *, unit: str | None = None, ax: Axes | None = None) -> Axes:
+    """δ(h) of an analysis, averaged over its profiles with error bars, and the fitted curve (Fig. 1c).
+
+    Parameters
+    ----------
+    deviation : DataFrame
+        ``Analysis.deviation``: side, h, mean, std, count (length unit).
+    fit : FitResult
+        The fit (``gamma``, ``l_e``, ``c`` and the per-profile ``h_m``); the curve is drawn with
+        the median ``h_m``, as δ(h) = x_model(h) − (h_m − h)/γ.
+    unit : str, optional
+        Length unit; default the fit's.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
+    """
+    from pileimg.models import DryTail, WetTail
+
+    ax = ax or new_axes()
+    unit = unit or str(fit.units.get("l_e", "cm"))
+    for side, d in deviation.groupby("side", sort=True) if "side" in deviation else [("all", deviation)]:
+        d = d.sort_values("h")
+        ax.errorbar(d["mean"], d["h"], xerr=d["std"], fmt="o", ms=3, capsize=2, lw=0.8, label=f"{side} side")
+    h_m_values = [p.value for k, p in fit.params.items() if (k == "h_m" or k.startswith("h_m[")) and np.isfinite(p.value)]
+    if h_m_values and len(deviation):
+        h_m = float(np.median(h_m_values))
+        gamma, l_e = fit.params["gamma"].value, fit.params["l_e"].value
+        tail = (WetTail(gamma, l_e, h_m, fit.params["c"].value) if fit.model == "wet" and "c" in fit.params
+                else DryTail(gamma, l_e, h_m))
+        hh = np.linspace(max(float(deviation["h"].min()), 1e-6 * h_m), min(float(deviation["h"].max()), h_m), 200)
+        ax.plot(tail.x_of_h(hh) - (h_m - hh) / gamma, hh, "-", color="tab:red", lw=1.2,
+                label=f"{fit.model} fit, h_m = {h_m:.4g} {unit}")
+    ax.set_xlabel(f"δ = x − (h_m − h)/γ ({unit})")
+    ax.set_ylabel(f"h ({unit})")
+    ax.legend(fontsize="small")
+    return ax
+
+
 def plot_residuals(h: np.ndarray, residuals: np.ndarray, *, unit: str = "cm", ax: Axes | None = None) -> Axes:
     """Fit residuals in x against height.
 

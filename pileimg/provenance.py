@@ -8,8 +8,10 @@ ran or were skipped, and timings.
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import os
 import platform
+import re
 import subprocess
 import sys
 import time
@@ -22,9 +24,10 @@ from typing import Any
 
 from pileimg.io.atomic import write_json_atomic
 
-__all__ = ["git_sha", "library_versions", "RunRecord", "Timer"]
+__all__ = ["git_sha", "library_versions", "ffmpeg_versions", "RunRecord", "Timer"]
 
-_LIBRARIES = ("numpy", "scipy", "pandas", "numba", "opencv-python-headless", "scikit-image", "matplotlib")
+_LIBRARIES = ("numpy", "scipy", "pandas", "numba", "opencv-python-headless", "scikit-image", "matplotlib", "av",
+              "pyarrow")
 
 
 def git_sha(path: str | os.PathLike[str] | None = None) -> str:
@@ -57,7 +60,8 @@ def library_versions() -> dict[str, str]:
     Returns
     -------
     dict of str to str
-        Python, pileimg and each library (``"not installed"`` where absent).
+        Python, pileimg and each library (``"not installed"`` where absent), PyAV (``av``) and
+        pyarrow among them, and the FFmpeg builds of OpenCV and PyAV (:func:`ffmpeg_versions`).
     """
     versions = {"python": sys.version.split()[0], "pileimg": _own_version()}
     for name in _LIBRARIES:
@@ -65,7 +69,43 @@ def library_versions() -> dict[str, str]:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             versions[name] = "not installed"
+    versions.update(ffmpeg_versions())
     return versions
+
+
+@functools.lru_cache(maxsize=1)
+def ffmpeg_versions() -> dict[str, str]:
+    """The FFmpeg builds that decode video: OpenCV's and PyAV's (each bundles its own).
+
+    Returns
+    -------
+    dict of str to str
+        ``ffmpeg (opencv)``: the libav* versions in OpenCV's build information;
+        ``ffmpeg (pyav)``: PyAV's FFmpeg release and its libav* versions; ``"not available"``
+        where a library is missing or was built without FFmpeg.
+    """
+    out = {"ffmpeg (opencv)": "not available", "ffmpeg (pyav)": "not available"}
+    try:
+        import cv2
+
+        info = cv2.getBuildInformation()
+        video = info[info.find("Video I/O:"):]
+        libs = re.findall(r"^\s*(avcodec|avformat|avutil|swscale):\s*YES \(([^)]*)\)", video, flags=re.M)
+        if libs:
+            out["ffmpeg (opencv)"] = ", ".join(f"lib{k} {v}" for k, v in libs)
+    except ImportError:  # pragma: no cover - a dependency
+        pass
+    try:
+        import av
+
+        release = getattr(av, "ffmpeg_version_info", None)
+        libs_av = getattr(av, "library_versions", {}) or {}
+        text = ", ".join(f"{k} {'.'.join(map(str, v))}" for k, v in libs_av.items()
+                         if k in ("libavcodec", "libavformat", "libavutil"))
+        out["ffmpeg (pyav)"] = f"{release or '?'} ({text})" if text else str(release or "?")
+    except ImportError:  # pragma: no cover - a dependency
+        pass
+    return out
 
 
 def _own_version() -> str:

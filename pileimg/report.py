@@ -1,7 +1,7 @@
 """Self-contained HTML reports built from earlier run outputs.
 
-:func:`render_report` turns loaded run directories (:class:`pileimg.io.rundir.RunOutputs`)
-into one HTML document with every figure embedded as a base64 PNG, so it opens
+:func:`render_report` turns run directories (paths, or loaded as :class:`pileimg.io.rundir.RunOutputs`)
+and results held in memory (``Analysis``, ``FitResult``, ``Comparison``) into one HTML document with every figure embedded as a base64 PNG, so it opens
 offline. Each section appears only when the run has the data for it. Every
 string that comes from the user (paths, notes, parameters) is HTML-escaped.
 """
@@ -13,7 +13,9 @@ import html
 import json
 import logging
 import math
+import os
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
@@ -21,9 +23,10 @@ import pandas as pd
 
 from pileimg import __version__, plots
 from pileimg.fit.rounding import format_measurement
-from pileimg.io.rundir import RunOutputs
+from pileimg.errors import InputError
+from pileimg.io.rundir import RunOutputs, load_run_dir
 
-__all__ = ["render_report", "fit_deviation_curve", "params_table", "budget_table", "summary_box", "dry_wet_pairs",
+__all__ = ["render_report", "as_run_outputs", "html_table", "fit_deviation_curve", "params_table", "budget_table", "summary_box", "dry_wet_pairs",
            "simulation_curves"]
 
 log = logging.getLogger(__name__)
@@ -464,13 +467,80 @@ def _residuals(r: RunOutputs) -> tuple[np.ndarray, np.ndarray] | None:
     return res["h"].to_numpy(float), res["residual"].to_numpy(float)
 
 
-def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: str = "pileimg report") -> str:
+def html_table(df: pd.DataFrame, *, max_rows: int = 60) -> str:
+    """A table as the report shows it (first column left-aligned, numbers to 6 significant digits).
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        The table.
+    max_rows : int
+        Rows shown; a note counts the others.
+
+    Returns
+    -------
+    str
+        An HTML fragment (``<table>``), every cell escaped.
+    """
+    return _table_html(df, max_rows=max_rows)
+
+
+def as_run_outputs(item: Any, *, name: str | None = None) -> RunOutputs:
+    """A report's input as loaded run outputs: a run directory, or a result held in memory.
+
+    Parameters
+    ----------
+    item : RunOutputs, str, os.PathLike, Analysis, FitResult or Comparison
+        A loaded run, a run directory's path, or an in-memory result
+        (:class:`pileimg.analysis.Analysis`, :class:`pileimg.fit.result.FitResult`,
+        :class:`pileimg.compare.Comparison`).
+    name : str, optional
+        The heading of an in-memory result's section (default its kind).
+
+    Returns
+    -------
+    RunOutputs
+        What the report reads; an in-memory result has the tables and fits its run directory would hold.
+
+    Raises
+    ------
+    InputError
+        Anything else.
+    """
+    if isinstance(item, RunOutputs):
+        return item
+    if isinstance(item, (str, os.PathLike)):
+        return load_run_dir(item)
+    # duck-typed: importing the result classes here would close an import cycle (they render through this module)
+    if all(hasattr(item, a) for a in ("fit", "fits", "deviation", "aligned", "alignment")):  # Analysis
+        fits = {"fit": item.fit.summary()}
+        if len(item.fits) > 1:
+            fits.update({f"fit_{k}": f.summary() for k, f in item.fits.items()})
+        label = name or "analysis (in memory)"
+        return RunOutputs(path=Path(label), run={"command": "analyze", "parameters": {"input": label}},
+                          profiles_aligned=item.aligned, alignment=item.alignment, deviation=item.deviation,
+                          residuals=item.fit.residual_table(), fits=fits)
+    if all(hasattr(item, a) for a in ("table", "deviation", "fits", "budget")):  # Comparison
+        label = name or "comparison (in memory)"
+        return RunOutputs(path=Path(label), run={"command": "compare"}, compare=item.table,
+                          compare_deviation=item.deviation, fits={f"fit_{k}": f.summary() for k, f in item.fits.items()})
+    if all(hasattr(item, a) for a in ("params", "summary", "residual_table")):  # FitResult
+        label = name or "fit (in memory)"
+        return RunOutputs(path=Path(label), run={"command": "fit", "parameters": {"input": label}},
+                          residuals=item.residual_table(), fits={"fit": item.summary()})
+    raise InputError(f"render_report: cannot report a {type(item).__name__}: give run directories (paths or "
+                     "RunOutputs), Analysis, FitResult or Comparison results")
+
+
+def render_report(runs: Iterable[Any], *, title: str = "pileimg report") -> str:
     """One self-contained HTML document for the given runs.
 
     Parameters
     ----------
-    runs : sequence of RunOutputs
-        Loaded run directories, shown in order.
+    runs : iterable
+        Shown in order: loaded run directories (:class:`~pileimg.io.rundir.RunOutputs`), paths
+        of run directories, or results held in memory (``Analysis``, ``FitResult``,
+        ``Comparison``; :func:`as_run_outputs`).
     title : str
         Page title (escaped).
 
@@ -478,8 +548,20 @@ def render_report(runs: Sequence[RunOutputs] | Iterable[RunOutputs], *, title: s
     -------
     str
         The HTML document, figures embedded as data URIs (opens offline).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from pileimg.fit import fit_profiles
+    >>> from pileimg.models import DryTail
+    >>> from pileimg.profiles import make_profile_table
+    >>> h = np.linspace(0.05, 2.9, 100)
+    >>> fit = fit_profiles(make_profile_table(h, DryTail(0.98, 0.15, 3.0).x_of_h(h)), model="dry")
+    >>> html = render_report([fit], title="one fit")
+    >>> html.startswith("<!DOCTYPE html>") and "gamma" in html
+    True
     """
-    runs = list(runs)
+    runs = [as_run_outputs(r) for r in runs]
     body = [f"<h1>{_e(title)}</h1>", f'<p class="muted">pileimg {_e(__version__)}; {len(runs)} run(s).</p>']
     pairs = dry_wet_pairs(runs)
     paired = {id(x) for pair in pairs for x in pair}

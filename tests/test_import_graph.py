@@ -127,7 +127,10 @@ def _layer_offenders(lower: str, upper: tuple[str, ...]) -> list[str]:
 
 
 def test_the_library_does_not_import_the_runs_layer_or_the_cli() -> None:
-    assert _layer_offenders("pileimg", ("pileimg.runs", "pileimg.cli")) == []
+    # pileimg/__main__.py (``python -m pileimg``) is the command line's entry point, above the CLI
+    offenders = [o for o in _layer_offenders("pileimg", ("pileimg.runs", "pileimg.cli"))
+                 if not o.startswith("pileimg.__main__ ")]
+    assert offenders == []
 
 
 def test_the_runs_layer_does_not_import_the_cli() -> None:

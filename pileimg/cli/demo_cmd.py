@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from pileimg.runs.demo import DEMO_STAGES, run_demo
+    from pileimg.runs.demo import DEMO_STAGES, demo_headline, run_demo
     from pileimg.io.outdir import staged_output
 
     if not 0 <= args.seed < 2**64:
@@ -46,5 +46,7 @@ def _demo(args: argparse.Namespace) -> int:
     with (staged_output(args.out, command="demo", force=args.force, resumable=False) as stage,
           stage_progress(args, list(DEMO_STAGES), "demo") as on_stage):
         report = run_demo(stage.path, seed=args.seed, on_stage=on_stage)
+        headline = demo_headline(stage.path)
+    print(headline)
     print(f"report: {stage.shown(report)}")
     return 0

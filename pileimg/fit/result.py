@@ -405,6 +405,18 @@ class FitResult:
             selection=doc.get("selection"),
         )
 
+    def __repr__(self) -> str:
+        """One line: the verdict and the main parameters with their total uncertainty (the CLI's closing line)."""
+        from pileimg.notebook import fit_repr
+
+        return fit_repr(self)
+
+    def _repr_html_(self) -> str:
+        """Jupyter's view: the summary box and the error-budget table (as in the HTML report)."""
+        from pileimg.notebook import fit_html
+
+        return fit_html(self)
+
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write :meth:`to_json` to *path* atomically.
 

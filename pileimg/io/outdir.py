@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from pileimg.errors import InputError, PileimgError
+from pileimg.io.runlog import capture_run_log
 from pileimg.io.tables import meta_path
 
 __all__ = [
@@ -470,7 +471,9 @@ def staged_output(
     Yields a :class:`Stage`; the run writes into ``stage.path``. On success the staged outputs
     replace the old ones (the run's own stale outputs are removed, unrelated files kept); on an
     error the old outputs are untouched and the stage is removed, except for the checkpoint of
-    a run that was interrupted, or that a resumed run was refused or failed with.
+    a run that was interrupted, or that a resumed run was refused or failed with. The run's log
+    (what ``-v`` shows) is written to ``run.log`` among its outputs
+    (:func:`pileimg.io.runlog.capture_run_log`).
 
     Parameters
     ----------
@@ -540,7 +543,8 @@ def staged_output(
         write_json_atomic(info_path, {"command": command, "pid": os.getpid()})
         clean_stale_temps(stage.path, depth=2)
         try:
-            yield stage
+            with capture_run_log(stage.path):  # run.log: what -v shows, kept with the outputs
+                yield stage
         except PileimgError:
             # refused or failed: a fresh stage goes; a resumed one keeps its checkpoint (a refusal must not lose
             # it), unless that is a copy of the finished run's, which would then pass for an interrupted run's

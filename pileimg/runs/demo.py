@@ -26,8 +26,10 @@ from importlib.resources import files
 from pathlib import Path
 
 from pileimg.errors import InputError
-from pileimg.fit.rounding import closing_line
+from pileimg.fit.result import FitResult
+from pileimg.fit.rounding import closing_line, format_measurement
 from pileimg.io.atomic import write_text_atomic
+from pileimg.io.runlog import capture_run_log
 from pileimg.io.rundir import RunOutputs, load_run_dir
 from pileimg.io.tables import write_table
 from pileimg.runs.analyze import run_analyze
@@ -39,7 +41,7 @@ from pileimg.scene import load_scene
 from sim.params import SimParams
 from pileimg.runs.simulation import simulate_to_dir
 
-__all__ = ["DEMO_SIMULATION", "DEMO_STAGES", "data_samples_dir", "run_demo"]
+__all__ = ["DEMO_SIMULATION", "DEMO_STAGES", "data_samples_dir", "run_demo", "demo_headline"]
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +107,7 @@ def _experiment(data: Path, out: Path, record: RunRecord) -> Path:
     """Stage 1: ``analyze --model auto`` of the bundled video."""
     exp_dir = out / "experiment"
     video = data / "heap.avi"
-    with record.timer.stage("experiment"):
+    with record.timer.stage("experiment"), capture_run_log(exp_dir):
         res = run_analyze(video, load_scene(data / "scene.toml"), exp_dir, model="auto")
     record.ran("experiment", f"analyze --model auto {video.name} with {data.name}/scene.toml: {closing_line(res['fit'])}")
     return exp_dir
@@ -115,7 +117,7 @@ def _simulation(out: Path, record: RunRecord, seed: int) -> Path:
     """Stage 2: a small dry ensemble (:data:`DEMO_SIMULATION`)."""
     sim_dir = out / "simulation"
     sim = DEMO_SIMULATION
-    with record.timer.stage("simulation"):
+    with record.timer.stage("simulation"), capture_run_log(sim_dir):
         params = SimParams(L=sim["L"], particles=sim["particles"], inject_every=sim["inject_every"])
         simulate_to_dir(params, sim_dir, samples=sim["samples"], seed=seed, backend="sequential")
     record.ran("simulation", f"{sim['samples']} dry samples, L = {sim['L']}, {sim['particles']} particles")
@@ -125,7 +127,7 @@ def _simulation(out: Path, record: RunRecord, seed: int) -> Path:
 def _compare(exp_dir: Path, sim_dir: Path, out: Path, record: RunRecord) -> Path:
     """Stage 3: ``compare --model auto``, naming the two runs by paths relative to its own directory."""
     cmp_dir = out / "compare"
-    with record.timer.stage("compare"):
+    with record.timer.stage("compare"), capture_run_log(cmp_dir):
         compare_run_dirs(_named(exp_dir, cmp_dir), _named(sim_dir, cmp_dir), out_dir=cmp_dir, model="auto")
     record.ran("compare", "same fitter on experiment and simulation, in grain units")
     return cmp_dir
@@ -134,7 +136,7 @@ def _compare(exp_dir: Path, sim_dir: Path, out: Path, record: RunRecord) -> Path
 def _bench(out: Path, record: RunRecord) -> Path:
     """Stage 4: the quick fit work-precision table (left out where the benchmark scripts are absent)."""
     bench_dir = out / "bench"
-    with record.timer.stage("bench"):
+    with record.timer.stage("bench"), capture_run_log(bench_dir):
         try:
             tables = load_benchmark("fit").run(quick=True)
         except InputError as exc:
@@ -145,6 +147,35 @@ def _bench(out: Path, record: RunRecord) -> Path:
         RunRecord("bench", parameters={"benchmarks": ["fit"], "quick": True}).write(bench_dir)
     record.ran("bench", "quick fit work-precision table")
     return bench_dir
+
+
+def demo_headline(out_dir: str | os.PathLike[str]) -> str:
+    """The demo's answer in one line: the experiment's verdict, gamma and l_e with their total
+    uncertainties, and the simulation's l_e in grain units.
+
+    Parameters
+    ----------
+    out_dir : path
+        A demo directory (:func:`run_demo`).
+
+    Returns
+    -------
+    str
+        E.g. ``"experiment: dry; gamma = 0.98000 +/- 0.00017, l_e = 0.1501 +/- 0.0014 cm; simulation: l_e/l = ..."``.
+
+    Raises
+    ------
+    InputError
+        The directory lacks the experiment's or the simulation's ``fit.json``.
+    """
+    out = Path(out_dir)
+    exp = FitResult.load(out / "experiment" / "fit.json")
+    line = f"experiment: {closing_line(exp)}"
+    sim_path = out / "simulation" / "fit.json"
+    if sim_path.is_file():
+        le = FitResult.load(sim_path).params["l_e"]  # lattice units: the grain is one site
+        line += f"; simulation: l_e/l = {format_measurement(le.value, le.stderr)}"
+    return line
 
 
 def run_demo(

@@ -15,7 +15,9 @@ from pileimg.synthetic import HeapScene, frame_truth
 REPO = Path(__file__).resolve().parents[2]
 SAMPLES = REPO / "data_samples"
 SCRIPT = REPO / "scripts" / "make_data_samples.py"
-FILES = ["frame_000.png", "frame_015.png", "frame_029.png", "heap.avi", "scene.toml", "truth.json"]
+FILES = ["frame_000.png", "frame_015.png", "frame_029.png", "heap.avi", "scene.toml", "truth.json",
+         "lens_chessboard.png", "lens_heap.avi", "lens_truth.json"]
+VIDEOS = ("heap.avi", "lens_heap.avi")
 
 
 def _script():  # type: ignore[no-untyped-def]
@@ -29,7 +31,7 @@ def _script():  # type: ignore[no-untyped-def]
 def test_folder_complete_and_small() -> None:
     assert sorted(p.name for p in SAMPLES.iterdir()) == sorted(FILES)
     total = sum(p.stat().st_size for p in SAMPLES.rglob("*") if p.is_file())
-    assert total <= 5 * 1024 * 1024, total
+    assert total <= 6 * 1024 * 1024, total
 
 
 def test_scene_file_parses_and_matches_truth() -> None:
@@ -74,13 +76,14 @@ def test_script_regenerates_identical_files(tmp_path: Path) -> None:
     _script().make(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(FILES)
     for name in FILES:
-        if name == "heap.avi":
+        if name in VIDEOS:
             continue
         assert (tmp_path / name).read_bytes() == (SAMPLES / name).read_bytes(), name
-    if (tmp_path / "heap.avi").read_bytes() != (SAMPLES / "heap.avi").read_bytes():
-        # another FFmpeg build may write other container bytes: the decoded frames must still agree
-        new = [f.image for f in FrameReader(tmp_path / "heap.avi")]
-        old = [f.image for f in FrameReader(SAMPLES / "heap.avi")]
-        assert len(new) == len(old)
-        for a, b in zip(new, old):
-            np.testing.assert_array_equal(a, b)
+    for video in VIDEOS:
+        if (tmp_path / video).read_bytes() != (SAMPLES / video).read_bytes():
+            # another FFmpeg build may write other container bytes: the decoded frames must still agree
+            new = [f.image for f in FrameReader(tmp_path / video)]
+            old = [f.image for f in FrameReader(SAMPLES / video)]
+            assert len(new) == len(old)
+            for a, b in zip(new, old):
+                np.testing.assert_array_equal(a, b)
