@@ -1,7 +1,8 @@
 """Sphinx configuration: an API reference built from the numpydoc docstrings.
 
 Built by ``tests/test_docs_build.py`` (``sphinx-build -W --keep-going``), so a broken
-cross-reference or a malformed docstring fails the test suite.
+cross-reference, a malformed docstring or a tutorial cell that fails (``docs/tutorial``, executed
+by myst-nb) fails the test suite.
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "numpydoc",
-    "myst_parser",
+    "myst_nb",  # MyST Markdown (it brings myst_parser) and executed notebooks: docs/tutorial
 ]
-source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+source_suffix = {".rst": "restructuredtext", ".md": "myst-nb"}
 templates_path = ["_templates"]
 exclude_patterns = ["_build"]
 root_doc = "index"
@@ -68,6 +69,12 @@ numpydoc_class_members_toctree = False
 numpydoc_xref_param_type = False
 
 myst_heading_anchors = 3
+# docs/tutorial runs on every build (the tests build the docs): an error in a cell fails the build
+nb_execution_mode = "force"
+nb_execution_timeout = 300
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
+nb_merge_streams = True
 # The narrative pages are Markdown written for GitHub: their links to source files outside docs/
 # (scripts, tests) are not Sphinx documents.
 suppress_warnings = ["myst.xref_missing"]

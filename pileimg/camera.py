@@ -23,12 +23,18 @@ image plane:
   the board (both are quadratic in the image coordinates to first order): fixed at 0 unless
   asked for (``tangential=True``).
 
-``k1`` and ``k2`` are then fitted by :func:`cv2.calibrateCamera`; the corners come from
+``k1`` is then fitted by :func:`cv2.calibrateCamera`, and ``k2`` too where the corners call
+for it (an F test on their residuals, :data:`K2_F_LIMIT`: a ``k2`` the board does not need
+makes the map worse outside the board); the corners come from
 :func:`cv2.findChessboardCornersSB` (sub-pixel, with the ``ACCURACY`` flag). The scale is
 an affine least-squares fit of the undistorted corners to the board's coordinates, which
-gives px/cm along the image's x and y and the board's tilt; their uncertainties come from
-the residuals of that fit (independent corner errors assumed) and the square size's own
-uncertainty. Other terms, for example a target not exactly in the cell's plane (a relative
+gives px/cm along the image's x and y and the board's tilt. Their uncertainties come from
+the corner residuals (independent corner errors assumed), propagated twice: through that
+affine fit, and through the calibration itself, where the scale is the fixed focal length
+over the board's distance, whose marginal standard deviation
+(:func:`cv2.calibrateCameraExtended`) carries its correlation with ``k1`` and ``k2`` (a
+radial term also scales the image on average); both are added in quadrature with the square
+size's own uncertainty. Other terms, for example a target not exactly in the cell's plane (a relative
 scale error of its distance offset divided by the camera's distance), are the user's to add.
 """
 
@@ -47,13 +53,16 @@ from numpy.typing import ArrayLike, NDArray
 from pileimg.errors import InputError
 
 __all__ = ["CameraModel", "Undistorter", "calibrate_chessboard", "calibrate_ruler", "distortion_field",
-           "NOMINAL_FOCAL", "SHARPNESS_LIMIT_PX", "PERSPECTIVE_LIMIT_PX"]
+           "NOMINAL_FOCAL", "SHARPNESS_LIMIT_PX", "PERSPECTIVE_LIMIT_PX", "K2_F_LIMIT"]
 
 #: The fixed focal length, in units of the larger image side (not identifiable from one view; see the module notes).
 NOMINAL_FOCAL = 1.0
 #: Largest mean edge width of the board's squares (px, :func:`cv2.estimateChessboardSharpness`) accepted:
 #: above it the corners are too blurred to be located to a fraction of a pixel.
 SHARPNESS_LIMIT_PX = 5.0
+#: F statistic of the corners' residuals above which ``k2`` is fitted besides ``k1`` (p < 0.001 for
+#: one more parameter): a ``k2`` the corners do not call for only adds error outside the board.
+K2_F_LIMIT = 10.8
 #: Residual RMS (px) of the affine scale fit above which the board is reported as seen in perspective
 #: (not parallel to the image plane: px/cm then changes across the image).
 PERSPECTIVE_LIMIT_PX = 0.3
@@ -457,6 +466,41 @@ def _find_corners(gray: np.ndarray, pattern: tuple[int, int], source: str) -> ND
     return np.asarray(refined, dtype=np.float64).reshape(-1, 2)
 
 
+@dataclass(frozen=True)
+class _LensFit:
+    K: NDArray[np.float64]
+    D: NDArray[np.float64]
+    fit: _Affine
+    reprojection_rms: float
+    rel_scale: float
+
+
+def _fit_lens(obj: NDArray[np.float64], corners: NDArray[np.float64], size: tuple[int, int], f: float,
+              flags: int) -> _LensFit:
+    """:func:`cv2.calibrateCameraExtended` on one view with the focal length fixed at *f*, and the
+    affine scale of the undistorted corners; the pixel aspect, from that scale, fixes ``f_y / f_x``
+    for the next of three rounds."""
+    w, h = size
+    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    obj3 = np.column_stack([obj, np.zeros(len(obj))]).astype(np.float32).reshape(-1, 1, 3)
+    img2 = corners.astype(np.float32).reshape(-1, 1, 2)
+    fit = _affine_fit(obj, corners)
+    K, D = np.eye(3), np.zeros(5)
+    reproj = rel_scale = math.nan
+    for _ in range(3):
+        sx, sy, _, _ = fit.scales()
+        K = np.array([[f, 0.0, cx], [0.0, f * sy / sx, cy], [0.0, 0.0, 1.0]])
+        reproj, K, D, _, tvecs, _, std_ext, _ = cv2.calibrateCameraExtended(
+            [obj3], [img2], (w, h), K, np.zeros(5), flags=flags, criteria=_ITER)
+        D = np.asarray(D, dtype=float).ravel()[:5]
+        # with f fixed, the scale is f / distance: the distance's marginal uncertainty holds that of k1, k2
+        tz, sd_tz = float(np.ravel(tvecs[0])[2]), float(np.ravel(std_ext)[5])
+        rel_scale = sd_tz / tz if tz > 0 and math.isfinite(sd_tz) else math.nan
+        und = cv2.undistortPoints(corners.reshape(-1, 1, 2), K, D, R=None, P=K, criteria=_ITER).reshape(-1, 2)
+        fit = _affine_fit(obj, np.asarray(und, dtype=float))
+    return _LensFit(np.asarray(K, dtype=float), D, fit, float(reproj), rel_scale)
+
+
 def calibrate_chessboard(image: np.ndarray, pattern: tuple[int, int], square_cm: float, *,
                          square_cm_uncertainty: float = 0.0, tangential: bool = False,
                          source: str = "image") -> CameraModel:
@@ -508,27 +552,19 @@ def calibrate_chessboard(image: np.ndarray, pattern: tuple[int, int], square_cm:
     k = np.arange(cols * rows)
     obj = np.column_stack([(k % cols) * square_cm, (k // cols) * square_cm]).astype(np.float64)
     f = NOMINAL_FOCAL * max(w, h)
-    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
     flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_FOCAL_LENGTH
              | cv2.CALIB_FIX_K3 | (0 if tangential else cv2.CALIB_ZERO_TANGENT_DIST))
-    obj3 = np.column_stack([obj, np.zeros(len(obj))]).astype(np.float32).reshape(-1, 1, 3)
-    img2 = corners.astype(np.float32).reshape(-1, 1, 2)
-    fit = _affine_fit(obj, corners)
-    K = np.eye(3)
-    D = np.zeros(5)
-    reproj = math.nan
-    for _ in range(3):  # the pixel aspect, from the scale fit, fixes f_y / f_x for the next round
-        sx, sy, _, _ = fit.scales()
-        K = np.array([[f, 0.0, cx], [0.0, f * sy / sx, cy], [0.0, 0.0, 1.0]])
-        reproj, K, D, _, _ = cv2.calibrateCamera([obj3], [img2], (w, h), K, np.zeros(5), flags=flags,
-                                                 criteria=_ITER)
-        D = np.asarray(D, dtype=float).ravel()[:5]
-        und = cv2.undistortPoints(corners.reshape(-1, 1, 2), K, D, R=None, P=K, criteria=_ITER).reshape(-1, 2)
-        fit = _affine_fit(obj, np.asarray(und, dtype=float))
+    radial = _fit_lens(obj, corners, (w, h), f, flags | cv2.CALIB_FIX_K2)
+    both = _fit_lens(obj, corners, (w, h), f, flags)
+    n_free = 6 + (3 if not tangential else 5)  # the board's pose, then k1, k2 (and p1, p2)
+    rss1, rss2 = radial.reprojection_rms**2 * len(obj), both.reprojection_rms**2 * len(obj)
+    f_stat = (rss1 - rss2) / (rss2 / max(2 * len(obj) - n_free, 1)) if rss2 > 0 else math.inf
+    lens = both if f_stat > K2_F_LIMIT else radial  # k2 only where the corners show it
+    K, D, fit, reproj, rel_scale = lens.K, lens.D, lens.fit, lens.reprojection_rms, lens.rel_scale
+    fitted = ("k1",) + (("k2",) if lens is both else ()) + (("p1", "p2") if tangential else ())
     sx, sy, ex, ey = fit.scales()
-    rel_s = square_cm_uncertainty / square_cm
-    ex, ey = math.hypot(ex, sx * rel_s), math.hypot(ey, sy * rel_s)
-    fitted = ("k1", "k2", "p1", "p2") if tangential else ("k1", "k2")
+    rel = math.hypot(square_cm_uncertainty / square_cm, rel_scale if math.isfinite(rel_scale) else 0.0)
+    ex, ey = math.hypot(ex, sx * rel), math.hypot(ey, sy * rel)
     cam = CameraModel(
         image_size=(w, h), camera_matrix=tuple(tuple(float(v) for v in row) for row in K),  # type: ignore[arg-type]
         dist_coeffs=tuple(float(v) for v in D),  # type: ignore[arg-type]
