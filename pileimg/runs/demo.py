@@ -26,11 +26,10 @@ from importlib.resources import files
 from pathlib import Path
 
 from pileimg.errors import InputError
-from pileimg.fit.result import FitResult
 from pileimg.fit.rounding import closing_line, format_measurement
 from pileimg.io.atomic import write_text_atomic
 from pileimg.io.runlog import capture_run_log
-from pileimg.io.rundir import RunOutputs, load_run_dir
+from pileimg.io.rundir import RunOutputs, load_run_dir, read_run_json
 from pileimg.io.tables import write_table
 from pileimg.runs.analyze import run_analyze
 from pileimg.provenance import RunRecord
@@ -110,6 +109,7 @@ def _experiment(data: Path, out: Path, record: RunRecord) -> Path:
     with record.timer.stage("experiment"), capture_run_log(exp_dir):
         res = run_analyze(video, load_scene(data / "scene.toml"), exp_dir, model="auto")
     record.ran("experiment", f"analyze --model auto {video.name} with {data.name}/scene.toml: {closing_line(res['fit'])}")
+    record.extra["headline"] = f"experiment: {closing_line(res['fit'])}"
     return exp_dir
 
 
@@ -136,12 +136,14 @@ def _compare(exp_dir: Path, sim_dir: Path, out: Path, record: RunRecord) -> Path
 def _bench(out: Path, record: RunRecord) -> Path:
     """Stage 4: the quick fit work-precision table (left out where the benchmark scripts are absent)."""
     bench_dir = out / "bench"
-    with record.timer.stage("bench"), capture_run_log(bench_dir):
+    with record.timer.stage("bench"):
         try:
-            tables = load_benchmark("fit").run(quick=True)
+            bench = load_benchmark("fit")
         except InputError as exc:
             record.skipped("bench", str(exc))
             return bench_dir
+        with capture_run_log(bench_dir):
+            tables = bench.run(quick=True)
         for name, table in tables.items():
             write_table(table, bench_dir / f"bench_fit_{name}.csv")
         RunRecord("bench", parameters={"benchmarks": ["fit"], "quick": True}).write(bench_dir)
@@ -166,16 +168,13 @@ def demo_headline(out_dir: str | os.PathLike[str]) -> str:
     Raises
     ------
     InputError
-        The directory lacks the experiment's or the simulation's ``fit.json``.
+        The directory holds no demo run.
     """
     out = Path(out_dir)
-    exp = FitResult.load(out / "experiment" / "fit.json")
-    line = f"experiment: {closing_line(exp)}"
-    sim_path = out / "simulation" / "fit.json"
-    if sim_path.is_file():
-        le = FitResult.load(sim_path).params["l_e"]  # lattice units: the grain is one site
-        line += f"; simulation: l_e/l = {format_measurement(le.value, le.stderr)}"
-    return line
+    run = read_run_json(out)
+    if run.get("command") != "demo" or "headline" not in run:
+        raise InputError(f"{out}: not a demo directory (no headline in its run.json)")
+    return str(run["headline"])
 
 
 def run_demo(
@@ -218,6 +217,11 @@ def run_demo(
     sim_dir = _simulation(out, record, seed)
     stage("compare")
     cmp_dir = _compare(exp_dir, sim_dir, out, record)
+    sim_fit = load_run_dir(sim_dir).fits.get("fit", {})
+    le = (sim_fit.get("params") or {}).get("l_e") or {}
+    if le.get("value") is not None:  # lattice units: the grain is one site
+        record.extra["headline"] += (f"; simulation: l_e/l = "
+                                     f"{format_measurement(float(le['value']), float(le.get('stderr') or 'nan'))}")
     stage("bench")
     bench_dir = _bench(out, record)
     stage("report")

@@ -34,7 +34,20 @@ def demo_dir(tmp_path_factory):
         cwd=work, env=env, capture_output=True, text=True, timeout=600, check=False,
     )
     assert proc.returncode == 0, proc.stderr
+    (work / "demo.stdout").write_text(proc.stdout)
     return work / "demo"
+
+
+def test_demo_ends_with_the_headline_then_the_report(demo_dir):
+    """The answer on the terminal: verdict, gamma and l_e with their totals, the simulation's l_e/l."""
+    lines = (demo_dir.parent / "demo.stdout").read_text().strip().splitlines()
+    assert lines[-1] == "report: demo/report.html"
+    head = lines[-2]
+    fit = json.loads((demo_dir / "experiment" / "fit.json").read_text())
+    assert head.startswith(f"experiment: {fit['selection']['chosen']}; gamma = ")
+    assert "l_e = " in head and " cm; simulation: l_e/l = " in head
+    for d in (demo_dir, demo_dir / "experiment", demo_dir / "simulation", demo_dir / "compare"):
+        assert "INFO" in (d / "run.log").read_text(), d
 
 
 def test_demo_writes_report_and_machine_readable_outputs(demo_dir):
