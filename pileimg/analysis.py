@@ -49,7 +49,7 @@ from pileimg.errors import InputError
 from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
 from pileimg.fit.result import FitResult
 from pileimg.profiles import ProfileTable
-from pileimg.progress import Progress
+from pileimg.progress import Progress, resolve
 from pileimg.scene import Scene
 
 __all__ = ["Analysis", "analyze", "analysis_systematics", "edge_method_spread", "SCENE_BASE_SIGMA_PX", "HMIN_PX",
@@ -364,7 +364,7 @@ def analyze(
     grain_size: float | None = None,
     apex: pd.DataFrame | None = None,
     systematics: Systematics | None = None,
-    progress: Progress | None = None,
+    progress: bool | Progress | None = None,
 ) -> Analysis:
     """Fit with its error budget, deviation profile and alignment diagnostic of one sample's profiles.
 
@@ -389,8 +389,9 @@ def analyze(
     systematics : Systematics, optional
         Systematic uncertainties of the measurement chain for the error budget
         (:func:`pileimg.fit.budget.fit_with_budget`); its ``hmin`` is the fit window's lower end.
-    progress : callable, optional
-        :data:`pileimg.progress.Progress` callback for the fit (stage ``"fit"``).
+    progress : bool or callable, optional
+        :data:`pileimg.progress.Progress` callback for the fit (stage ``"fit"``); ``True``
+        draws ``tqdm.auto`` bars (:func:`pileimg.progress.resolve`: notebooks).
 
     Returns
     -------
@@ -423,7 +424,7 @@ def analyze(
     unit = table.length_unit
     shifted, stages = _common_axis(df, apex, unit)
     alignment, shifted, st = _align(shifted, h_range, unit)
-    fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics, progress)
+    fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics, resolve(progress))
     fit, fits = _flag_scatter(fit, fits, systematics, unit)
     sel = fit.selection or {}
     stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")

@@ -447,6 +447,9 @@ def _find_corners(gray: np.ndarray, pattern: tuple[int, int], source: str) -> ND
     if not found:
         found, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=cv2.CALIB_CB_EXHAUSTIVE
                                                      | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not found and min(cols, rows) > 3 and cv2.findChessboardCorners(gray, (cols - 1, rows - 1))[0]:
+        raise InputError(f"{source}: no chessboard of {cols}x{rows} inner corners, but one of {cols - 1}x{rows - 1}: "
+                         f"--chessboard counts the inner corners, one less than the squares along each side")
     if not found:
         raise InputError(
             f"{source}: no chessboard of {cols}x{rows} inner corners found (check --chessboard: it counts the "

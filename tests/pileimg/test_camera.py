@@ -145,3 +145,8 @@ def test_camera_file_round_trip(tmp_path, board: np.ndarray) -> None:  # type: i
     (tmp_path / "empty.toml").write_text("[lens]\n")
     with pytest.raises(ConfigError, match="unknown table 'lens'"):
         read_camera(tmp_path / "empty.toml")
+
+
+def test_squares_counted_instead_of_corners_is_named(board: np.ndarray) -> None:
+    with pytest.raises(InputError, match="but one of 17x7: --chessboard counts the inner corners"):
+        calibrate_chessboard(board, (18, 8), 1.8)

@@ -93,3 +93,9 @@ def test_render_report_takes_in_memory_results_and_paths(analysis, tmp_path) -> 
         render_report([3])
     with pytest.raises(InputError):
         render_report([tmp_path / "missing"])
+
+
+def test_progress_true_draws_tqdm_bars(capsys) -> None:  # type: ignore[no-untyped-def]
+    res = analyze(_table(n=2), model="auto", progress=True)
+    assert res.fit.model in ("dry", "wet")
+    assert "fit:" in capsys.readouterr().err  # one tqdm.auto bar per stage, on stderr outside a notebook

@@ -673,7 +673,9 @@ def test_roi_clipped_is_said(lab: Path, tmp_path: Path, capsys: pytest.CaptureFi
 def test_swapped_brightness_is_hinted(lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert _profiles(lab, tmp_path / "sw", scene="swapped.toml") == 2
     line = _err_line(capsys)
-    assert "no heap" in line and 'heap_brightness = "brighter"' in line and "swapped" in line
+    # the frames are checked against the scene first (pileimg.probe): the line says what they show
+    assert "heap_brightness = 'darker'" in line and "shows the heap brighter" in line
+    assert "set heap_brightness = 'brighter'" in line
 
 
 def test_other_commands_leftovers_are_said(lab: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
