@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 __all__ = ["fit_repr", "fit_html", "analysis_repr", "analysis_html", "comparison_repr", "comparison_html",
            "REPR_LIMIT"]
 
-#: Longest text form (characters) of a result.
+#: Text forms of results are shorter than this (characters).
 REPR_LIMIT = 400
 
 _STYLE = ("<style>.pileimg-nb table{border-collapse:collapse;margin:0.4em 0}.pileimg-nb td,.pileimg-nb th{"
@@ -35,7 +35,7 @@ _STYLE = ("<style>.pileimg-nb table{border-collapse:collapse;margin:0.4em 0}.pil
 
 
 def _cut(text: str) -> str:
-    return text if len(text) <= REPR_LIMIT else text[: REPR_LIMIT - 1] + "…"
+    return text if len(text) < REPR_LIMIT else text[: REPR_LIMIT - 2] + "…"
 
 
 def fit_repr(fit: FitResult) -> str:
@@ -51,7 +51,7 @@ def fit_repr(fit: FitResult) -> str:
     Returns
     -------
     str
-        At most :data:`REPR_LIMIT` characters.
+        Shorter than :data:`REPR_LIMIT` characters.
     """
     return _cut(f"FitResult({closing_line(fit)}; {len(fit.groups)} profile(s), {fit.n_points} points, "
                 f"method {fit.method})")
@@ -96,7 +96,7 @@ def analysis_repr(analysis: Analysis) -> str:
     Returns
     -------
     str
-        At most :data:`REPR_LIMIT` characters.
+        Shorter than :data:`REPR_LIMIT` characters.
     """
     fit = analysis.fit
     return _cut(f"Analysis({closing_line(fit)}; {len(fit.groups)} profile(s), {fit.n_points} points, "
@@ -155,7 +155,7 @@ def comparison_repr(comparison: Comparison) -> str:
     Returns
     -------
     str
-        At most :data:`REPR_LIMIT` characters; ± is the ci95's half-width / 1.96.
+        Shorter than :data:`REPR_LIMIT` characters; ± is the ci95's half-width / 1.96.
     """
     t = comparison.table
     model = _compare_model(t)

@@ -7,16 +7,14 @@ scene that contradicts its frames is named in one line and either still gives th
 answer (a warning) or stops the run (:class:`~pileimg.errors.InputError`, exit 2), never
 a silent wrong answer:
 
-=========================================  ===============================================
-the scene says                             what happens
-=========================================  ===============================================
-``heap_brightness`` against the frames     error: the surface would be the background's
-``base_y_px`` far from the detected plate  error beyond :data:`BASE_ERROR_PX` (and 5 sigma);
-                                           a warning beyond :data:`BASE_WARN_PX`
-a ``roi`` that cuts the heap               error: its profiles would lose their tails
-``interlaced = true`` on frames that do    warning: each field is analysed at half the
-not comb                                   vertical resolution, which stays right
-=========================================  ===============================================
+* ``heap_brightness`` against the frames: an error (the surface would be the background's);
+* ``base_y_px`` far from the detected plate: an error beyond :data:`BASE_ERROR_PX` (and 5
+  sigma), a warning beyond :data:`BASE_WARN_PX`;
+* a ``roi`` that cuts the tail of a side the scene asks for, or that ends above the plate: an
+  error (the profiles would lose their tail, or their foot); a ``roi`` below the apex: a
+  warning (the apex is found from the flanks);
+* ``interlaced = true`` on frames whose fields do not comb: a warning; each field is analysed
+  as the frame's rows at half the vertical resolution, which stays right.
 """
 
 from __future__ import annotations
@@ -276,18 +274,21 @@ def _check_roi(images: Sequence[tuple[int, np.ndarray]], scene: Scene, base: Bas
     left, right = detect_cell_walls(img)
     inner_left = 0.0 if left is None else left
     inner_right = float(w) if right is None else right
-    cuts = []
-    if surf.touches_left and x0 > inner_left + 2 * ROI_WALL_MARGIN_PX:
+    cuts = []  # a side's tail cut by the roi (not by the cell or the frame): that side's l_e is wrong
+    if surf.touches_left and x0 > inner_left + 2 * ROI_WALL_MARGIN_PX and "left" in scene.sides:
         cuts.append(f"its left edge (x = {x0})")
-    if surf.touches_right and x1 < inner_right - 2 * ROI_WALL_MARGIN_PX:
+    if surf.touches_right and x1 < inner_right - 2 * ROI_WALL_MARGIN_PX and "right" in scene.sides:
         cuts.append(f"its right edge (x = {x1})")
-    if surf.touches_top and y0 > 2:
-        cuts.append(f"its top edge (y = {y0})")
     if cuts:
         walls = ("" if left is None and right is None else
                  f"; the cell's walls are at x = {inner_left:.0f} and {inner_right:.0f}")
         raise InputError(f"{source}: the roi [{', '.join(map(str, roi))}] cuts the heap in frame {index}: the heap "
                          f"reaches {' and '.join(cuts)}{walls}; widen the roi ('pileimg init' suggests one)")
+    if surf.touches_top and y0 > 2:
+        text = (f"the roi [{', '.join(map(str, roi))}] cuts the heap's top in frame {index}: the apex is found from "
+                f"the flanks, and h_m of each profile from the fit")
+        log.warning("%s: %s", source, text)
+        return text
     if surf.touches_edge:
         text = "the heap reaches the edge of the frame: its profiles are cut there"
         log.warning("%s: %s", source, text)

@@ -1,8 +1,9 @@
 """The API reference (docs/, Sphinx autosummary + numpydoc) builds without a warning.
 
 The build runs with ``-W --keep-going`` and ``nitpicky = True`` (docs/conf.py), so a
-docstring that numpydoc cannot parse, a reference to a function that does not exist, or a
-module that no longer imports fails this test. Sphinx runs in a subprocess: its own
+docstring that numpydoc cannot parse, a reference to a function that does not exist, a
+module that no longer imports, or a cell of the executed tutorial (docs/tutorial) that fails
+fails this test. Sphinx runs in a subprocess: its own
 deprecation warnings must not meet pytest's ``filterwarnings = error``.
 """
 
@@ -43,6 +44,14 @@ def test_docs_build_without_warnings(tmp_path: Path) -> None:
     assert proc.returncode == 0, f"sphinx-build failed:\n{proc.stderr[-6000:]}"
     generated = {p.stem for p in (src / "api" / "generated").glob("*.rst")}
     assert {"pileimg.fit.api", "pileimg.io.frames", "sim.params"} <= generated
+    # docs/tutorial ran (myst-nb, every cell; an error fails the build): its outputs are in the doctree
+    import pickle
+
+    with (tmp_path / "out" / ".doctrees" / "tutorial" / "index.doctree").open("rb") as fh:
+        text = pickle.load(fh).astext()
+    for seen in ("px/cm = 40.00", "max distortion", "frame(s) analysed", "Analysis(dry; gamma = ",
+                 "gamma: 0.979", "against 0.98"):
+        assert seen in text, seen
 
 
 @pytest.mark.slow

@@ -26,7 +26,7 @@ def test_import_and_help_load_no_heavy_library() -> None:
     out = subprocess.run([sys.executable, "-c", _PROBE % {"heavy": HEAVY}], capture_output=True, text=True, check=True)
     loaded = json.loads(out.stdout)
     assert loaded["import"] == []  # import pileimg.cli
-    assert len(loaded) == 1 + 1 + 8  # --help and the help of each of the eight commands
+    assert len(loaded) == 1 + 1 + 10  # --help and the help of each of the ten commands
     assert {k: v for k, v in loaded.items() if v} == {}
 
 
