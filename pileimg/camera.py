@@ -40,9 +40,9 @@ scale error of its distance offset divided by the camera's distance), are the us
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-import dataclasses
 from dataclasses import asdict, dataclass, field
 from typing import Any
 

@@ -215,7 +215,6 @@ def draft_scene(source: str | os.PathLike[str], *, out_dir: str | os.PathLike[st
     if roi is not None:
         section["roi"] = list(roi)
         notes["roi"] = roi_why
-    values = {"scene": dict(section)}
     provisional = scene_from_mapping({"scene": {**section, "sides": ["left", "right"]}}, base_dir=out)
     container = None
     reader = FrameReader(source, fields=False, gray=True)

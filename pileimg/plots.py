@@ -277,21 +277,20 @@ def plot_analysis(deviation: pd.DataFrame, fit: Any, *, unit: str | None = None,
 
     ax = ax or new_axes()
     unit = unit or str(fit.units.get("l_e", "cm"))
-    for side, d in deviation.groupby("side", sort=True) if "side" in deviation else [("all", deviation)]:
-        d = d.sort_values("h")
-        ax.errorbar(d["mean"], d["h"], xerr=d["std"], fmt="o", ms=3, capsize=2, lw=0.8, label=f"{side} side")
+    fit_h = fit_delta = None
     h_m_values = [p.value for k, p in fit.params.items() if (k == "h_m" or k.startswith("h_m[")) and np.isfinite(p.value)]
     if h_m_values and len(deviation):
         h_m = float(np.median(h_m_values))
         gamma, l_e = fit.params["gamma"].value, fit.params["l_e"].value
         tail = (WetTail(gamma, l_e, h_m, fit.params["c"].value) if fit.model == "wet" and "c" in fit.params
                 else DryTail(gamma, l_e, h_m))
-        hh = np.linspace(max(float(deviation["h"].min()), 1e-6 * h_m), min(float(deviation["h"].max()), h_m), 200)
-        ax.plot(tail.x_of_h(hh) - (h_m - hh) / gamma, hh, "-", color="tab:red", lw=1.2,
-                label=f"{fit.model} fit, h_m = {h_m:.4g} {unit}")
-    ax.set_xlabel(f"δ = x − (h_m − h)/γ ({unit})")
-    ax.set_ylabel(f"h ({unit})")
-    ax.legend(fontsize="small")
+        fit_h = np.linspace(max(float(deviation["h"].min()), 1e-6 * h_m), min(float(deviation["h"].max()), h_m), 200)
+        fit_delta = tail.x_of_h(fit_h) - (h_m - fit_h) / gamma
+    groups = list(deviation.groupby("side", sort=True)) if "side" in deviation else [("all", deviation)]
+    for k, (side, d) in enumerate(groups):
+        last = k == len(groups) - 1  # the fitted curve once, over the last side's points
+        plot_deviation(d, fit_h=fit_h if last else None, fit_delta=fit_delta if last else None, unit=unit,
+                       label=f"{side} side", ax=ax)
     return ax
 
 

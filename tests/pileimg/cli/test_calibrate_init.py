@@ -116,7 +116,7 @@ def test_init_then_analyze_reproduces_the_hand_scene_on_the_sample(tmp_path: Pat
         runs[name] = _fit(tmp_path / name)
     assert runs["draft"]["selection"]["chosen"] == runs["hand"]["selection"]["chosen"] == "dry"
     for p in ("gamma", "l_e"):
-        (a, sa), (b, sb) = _value(runs["hand"], p), _value(runs["draft"], p)
+        (a, sa), (b, _) = _value(runs["hand"], p), _value(runs["draft"], p)
         assert abs(a - b) < sa, (p, a, b, sa)
     assert (tmp_path / "draft" / "run.log").is_file()
 
