@@ -444,9 +444,9 @@ def _find_corners(gray: np.ndarray, pattern: tuple[int, int], source: str) -> ND
     cols, rows = pattern
     found, corners = cv2.findChessboardCorners(gray, (cols, rows), flags=cv2.CALIB_CB_ADAPTIVE_THRESH
                                                | cv2.CALIB_CB_NORMALIZE_IMAGE)
-    if not found:
-        found, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=cv2.CALIB_CB_EXHAUSTIVE
-                                                     | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    for sb_flags in (0, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_NORMALIZE_IMAGE):  # boards without a light margin
+        if not found:
+            found, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=sb_flags)
     if not found and min(cols, rows) > 3 and cv2.findChessboardCorners(gray, (cols - 1, rows - 1))[0]:
         raise InputError(f"{source}: no chessboard of {cols}x{rows} inner corners, but one of {cols - 1}x{rows - 1}: "
                          f"--chessboard counts the inner corners, one less than the squares along each side")

@@ -36,12 +36,14 @@ from pileimg.probe import detect_cell_walls, detect_heap_brightness, roi_inside_
 from pileimg.scene import Scene, scene_from_mapping
 from pileimg.surface import Surface
 
-__all__ = ["SceneDraft", "draft_scene", "DRAFT_FRAMES"]
+__all__ = ["SceneDraft", "draft_scene", "DRAFT_FRAMES", "DRAFT_SCAN"]
 
 log = logging.getLogger(__name__)
 
-#: Frames from the start of the input looked at for the heap's brightness and the walls.
+#: Every so many frames from the start of the input is looked at for a heap (its brightness) ...
 DRAFT_FRAMES = 5
+#: ... up to this many frames (a heap that grows from nothing shows only later).
+DRAFT_SCAN = 100
 
 
 @dataclass(frozen=True)
@@ -61,7 +63,7 @@ class SceneDraft:
     calibration : Calibration
         What :func:`pileimg.calibration.calibrate` found with it (plate, fields, rate).
     image : ndarray, shape (H, W)
-        The first frame (undistorted when a camera file says so), for the preview.
+        The first frame that shows the heap (undistorted when a camera file says so), for the preview.
     surface : Surface or None
         The surface detected on it.
     walls : (float or None, float or None)
@@ -126,15 +128,28 @@ class SceneDraft:
                 f"{f'{rate:g} frames/s' if rate else 'frame rate unknown'}; sides {', '.join(s.sides)}")
 
 
-def _first_frames(source: str | os.PathLike[str], n: int) -> list[Frame]:
-    frames = []
+def _heap_frame(source: str | os.PathLike[str], undistort: Any) -> tuple[Frame, np.ndarray, Any, Any, str]:
+    """The first frame (of every :data:`DRAFT_FRAMES`-th, up to :data:`DRAFT_SCAN` frames) that shows
+    a heap whose brightness can be told: the frame, its (undistorted) image, the roi, the guess, why."""
+    seen = 0
+    roi: Any = None
+    roi_why = ""
     for fr in FrameReader(source, fields=False, gray=True):
-        frames.append(fr)
-        if len(frames) >= n:
+        if seen >= DRAFT_SCAN:
             break
-    if not frames:
+        seen += 1
+        if (seen - 1) % DRAFT_FRAMES:
+            continue
+        img = fr.image if undistort is None else undistort.apply(fr.image)
+        if seen == 1:
+            roi, roi_why = roi_inside_walls(img)
+        guess = detect_heap_brightness(img, roi=roi)
+        if guess is not None:
+            return fr, img, roi, guess, roi_why
+    if not seen:
         raise InputError(f"{source}: no frames to read")
-    return frames
+    raise InputError(f"{source}: none of the first {seen} frame(s) shows a heap whose edge with the background can "
+                     f"be told apart (a heap on a plate below a plain background); check the input")
 
 
 def _sides(surface: Surface | None) -> tuple[list[str], str]:
@@ -194,22 +209,12 @@ def draft_scene(source: str | os.PathLike[str], *, out_dir: str | os.PathLike[st
     else:
         section["px_per_cm"] = float(px_per_cm)  # type: ignore[arg-type]
         notes["px_per_cm"] = "given to pileimg init"
-    frames = _first_frames(source, DRAFT_FRAMES)
-    images = [fr.image for fr in frames]
+    und = None
     if cam_model is not None and cam_model.has_distortion:
         from pileimg.camera import Undistorter
 
         und = Undistorter(cam_model)
-        images = [und.apply(im) for im in images]
-    roi, roi_why = roi_inside_walls(images[0])
-    guess = None
-    for im in reversed(images):  # the latest frame has the biggest heap
-        guess = detect_heap_brightness(im, roi=roi)
-        if guess is not None:
-            break
-    if guess is None:
-        raise InputError(f"{src}: the first {len(images)} frame(s) show no heap whose edge with the background "
-                         f"can be told apart (a heap on a plate below a plain background); check the input")
+    first, image, roi, guess, roi_why = _heap_frame(source, und)
     section["heap_brightness"] = guess.heap_brightness
     notes["heap_brightness"] = guess.why
     if roi is not None:
@@ -228,11 +233,11 @@ def draft_scene(source: str | os.PathLike[str], *, out_dir: str | os.PathLike[st
     cal = calibrate(reader, provisional, container=container, source=src)
     surface = None
     try:
-        res = extract_frame(dataclasses.replace(frames[0], field=None), provisional,
+        res = extract_frame(dataclasses.replace(first, field=None), provisional,
                             dataclasses.replace(cal, fields=False))
         surface = res.surface
     except InputError as exc:
-        log.info("%s: no surface on frame %d for the preview (%s)", src, frames[0].index, exc)
+        log.info("%s: no surface on frame %d for the preview (%s)", src, first.index, exc)
     sides, sides_why = _sides(surface)
     section["sides"] = sides
     notes["sides"] = sides_why
@@ -243,6 +248,10 @@ def draft_scene(source: str | os.PathLike[str], *, out_dir: str | os.PathLike[st
         section["field_order"] = {"tff": "top", "bff": "bottom"}[cal.field_order]
         notes["field_order"] = f"detected: {info.get('field_order_why', '')}"
     commented: dict[str, str] = {}
+    if cam_model is None:
+        commented["scene:px_per_cm_rel_uncertainty = 0.002"] = (
+            "the scale's relative 1-sigma: without it the error budget's px/cm term is 0 (a camera file from "
+            "'pileimg calibrate' gives it)")
     if cal.frame_rate is not None:
         section["frame_rate"] = float(cal.frame_rate)
         notes["frame_rate"] = f"detected: {info.get('frame_rate_source', '')}"
@@ -257,5 +266,5 @@ def draft_scene(source: str | os.PathLike[str], *, out_dir: str | os.PathLike[st
     commented["material:grain_size_cm = 0.05"] = "not visible in the frames: the grain diameter (cm) gives r = l/l_e"
     values = {"scene": section, "material": {}}
     scene = scene_from_mapping({"scene": section}, base_dir=out)
-    return SceneDraft(values=values, notes=notes, commented=commented, scene=scene, calibration=cal, image=images[0],
-                      surface=surface, walls=detect_cell_walls(images[0]), source=src)
+    return SceneDraft(values=values, notes=notes, commented=commented, scene=scene, calibration=cal, image=image,
+                      surface=surface, walls=detect_cell_walls(image), source=src)

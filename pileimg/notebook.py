@@ -19,9 +19,9 @@ from pileimg.fit.rounding import closing_line, format_measurement
 if TYPE_CHECKING:
     from pileimg.analysis import Analysis
     from pileimg.compare import Comparison
-    from pileimg.fit.result import FitResult
+    from pileimg.fit.result import FitResult, Param
 
-__all__ = ["fit_repr", "fit_html", "analysis_repr", "analysis_html", "comparison_repr", "comparison_html",
+__all__ = ["param_repr", "fit_repr", "fit_html", "analysis_repr", "analysis_html", "comparison_repr", "comparison_html",
            "REPR_LIMIT"]
 
 #: Text forms of results are shorter than this (characters).
@@ -36,6 +36,31 @@ _STYLE = ("<style>.pileimg-nb table{border-collapse:collapse;margin:0.4em 0}.pil
 
 def _cut(text: str) -> str:
     return text if len(text) < REPR_LIMIT else text[: REPR_LIMIT - 2] + "…"
+
+
+def param_repr(param: Param) -> str:
+    """The text form of a parameter: its value with its uncertainty, rounded to it, and its ci95.
+
+    Parameters
+    ----------
+    param : Param
+        The parameter.
+
+    Returns
+    -------
+    str
+        For example ``Param(gamma = 0.98000 +/- 0.00017, ci95 [0.97966, 0.98034], total; largest: statistical)``.
+    """
+    if param.fixed:
+        return f"Param({param.name} = {param.value:.8g}, fixed)"
+    text = f"Param({param.name} = {format_measurement(param.value, param.stderr)}"
+    lo, hi = param.ci95
+    if math.isfinite(lo) and math.isfinite(hi):
+        text += f", ci95 [{lo:.6g}, {hi:.6g}]"
+    if param.budget is not None:
+        largest = param.budget.get("largest")
+        text += ", total" + (f"; largest: {largest}" if largest else "")
+    return _cut(text + ")")
 
 
 def fit_repr(fit: FitResult) -> str:

@@ -71,6 +71,12 @@ class Param:
     fixed: bool = False
     budget: dict[str, Any] | None = None
 
+    def __repr__(self) -> str:
+        """One line: the value with its (total) uncertainty and ci95, not the budget's dump."""
+        from pileimg.notebook import param_repr
+
+        return param_repr(self)
+
     def to_dict(self) -> dict[str, Any]:
         """The JSON form of the parameter; NaN is written as null.
 

@@ -99,3 +99,11 @@ def test_progress_true_draws_tqdm_bars(capsys) -> None:  # type: ignore[no-untyp
     res = analyze(_table(n=2), model="auto", progress=True)
     assert res.fit.model in ("dry", "wet")
     assert "fit:" in capsys.readouterr().err  # one tqdm.auto bar per stage, on stderr outside a notebook
+
+
+def test_param_repr_is_one_short_line(analysis) -> None:  # type: ignore[no-untyped-def]
+    p = analysis.fit.params["l_e"]
+    text = repr(p)
+    assert text.startswith("Param(l_e = ") and "ci95 [" in text and "total; largest: " in text
+    assert "\n" not in text and len(text) < 200 and "components" not in text
+    assert repr(fit_profiles(_table(), model="dry", gamma=0.98).params["gamma"]) == "Param(gamma = 0.98, fixed)"

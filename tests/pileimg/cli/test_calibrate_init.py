@@ -182,3 +182,22 @@ def test_init_then_analyze_on_test_set_videos(tmp_path: Path, capsys, spec: dict
     for p in ("gamma", "l_e"):
         (a, sa), (b, sb) = _value(fits["hand"], p), _value(fits["draft"], p)
         assert abs(a - b) < max(sa, sb), (p, a, b, sa, sb)
+
+
+def test_init_finds_a_heap_that_appears_late(tmp_path: Path, capsys) -> None:
+    """The first frames show an empty cell: init looks further in for the heap's brightness."""
+    from pileimg.io.frames import write_video
+    from pileimg.synthetic import render_sequence
+
+    hs = HeapScene(width=640, height=400, h_m_cm=6.0, base_y_px=360.0, noise_sigma=2.0, blur_sigma_px=0.8,
+                   heap_brightness="darker", background_level=200.0, plate_level=120.0, contrast=120.0)
+    empty = HeapScene(**{**hs.to_dict(), "heap": False})
+    imgs = [img for img, _ in render_sequence(empty, [0.0] * 12, seed=1)]
+    imgs += [img for img, _ in render_sequence(hs, [0.0, 1.0, 2.0, 3.0], seed=2)]
+    write_video(imgs, tmp_path / "late.avi", fps=25.0)
+    assert main(["init", str(tmp_path / "late.avi"), "--px-per-cm", "40", "--out", str(tmp_path / "s.toml")]) == 0
+    assert load_scene(tmp_path / "s.toml").scene.heap_brightness == "darker"
+    empty_only = tmp_path / "empty.avi"
+    write_video(imgs[:12], empty_only, fps=25.0)
+    assert main(["init", str(empty_only), "--px-per-cm", "40", "--out", str(tmp_path / "e.toml")]) == 2
+    assert "shows a heap" in capsys.readouterr().err
