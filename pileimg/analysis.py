@@ -49,7 +49,7 @@ from pileimg.errors import InputError
 from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
 from pileimg.fit.result import FitResult
 from pileimg.profiles import ProfileTable
-from pileimg.progress import Progress
+from pileimg.progress import Progress, resolve
 from pileimg.scene import Scene
 
 __all__ = ["Analysis", "analyze", "analysis_systematics", "edge_method_spread", "SCENE_BASE_SIGMA_PX", "HMIN_PX",
@@ -120,6 +120,35 @@ class Analysis:
     def budget(self) -> dict[str, Any]:
         """The chosen fit's error budget (``FitResult.info["budget"]``; empty without systematics)."""
         return dict(self.fit.info.get("budget", {}))
+
+    def __repr__(self) -> str:
+        """One line: the verdict and the main parameters with their total uncertainty (the CLI's closing line)."""
+        from pileimg.notebook import analysis_repr
+
+        return analysis_repr(self)
+
+    def _repr_html_(self) -> str:
+        """Jupyter's view: the summary box and the error-budget table (as in the HTML report)."""
+        from pileimg.notebook import analysis_html
+
+        return analysis_html(self)
+
+    def plot(self, ax: Any = None) -> Any:
+        """δ(h) averaged over the profiles, with error bars, and the fitted curve (the paper's Fig. 1c).
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Axes to draw on; a new figure's when None (:func:`pileimg.plots.plot_analysis`).
+
+        Returns
+        -------
+        matplotlib.axes.Axes
+            The axes drawn on.
+        """
+        from pileimg.plots import plot_analysis
+
+        return plot_analysis(self.deviation, self.fit, ax=ax)
 
     def fit_shifts(self) -> pd.DataFrame:
         """The shifts the fit made: each profile's offset ``A_g`` less that of its side's first profile.
@@ -335,7 +364,7 @@ def analyze(
     grain_size: float | None = None,
     apex: pd.DataFrame | None = None,
     systematics: Systematics | None = None,
-    progress: Progress | None = None,
+    progress: bool | Progress | None = None,
 ) -> Analysis:
     """Fit with its error budget, deviation profile and alignment diagnostic of one sample's profiles.
 
@@ -360,8 +389,9 @@ def analyze(
     systematics : Systematics, optional
         Systematic uncertainties of the measurement chain for the error budget
         (:func:`pileimg.fit.budget.fit_with_budget`); its ``hmin`` is the fit window's lower end.
-    progress : callable, optional
-        :data:`pileimg.progress.Progress` callback for the fit (stage ``"fit"``).
+    progress : bool or callable, optional
+        :data:`pileimg.progress.Progress` callback for the fit (stage ``"fit"``); ``True``
+        draws ``tqdm.auto`` bars (:func:`pileimg.progress.resolve`: notebooks).
 
     Returns
     -------
@@ -394,7 +424,7 @@ def analyze(
     unit = table.length_unit
     shifted, stages = _common_axis(df, apex, unit)
     alignment, shifted, st = _align(shifted, h_range, unit)
-    fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics, progress)
+    fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics, resolve(progress))
     fit, fits = _flag_scatter(fit, fits, systematics, unit)
     sel = fit.selection or {}
     stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")

@@ -30,6 +30,8 @@ __all__ = [
     "plot_blocked_density",
     "plot_scan_series",
     "plot_density_between_samples",
+    "plot_scene_preview",
+    "plot_analysis",
     "figure_png",
 ]
 
@@ -117,6 +119,65 @@ def plot_frame_surface(
     return ax
 
 
+def plot_scene_preview(
+    image: np.ndarray,
+    *,
+    base: Any | None = None,
+    roi: Sequence[int] | None = None,
+    walls: tuple[float | None, float | None] = (None, None),
+    surface: Any | None = None,
+    title: str = "",
+    ax: Axes | None = None,
+) -> Axes:
+    """What ``pileimg init`` found, drawn on the frame: plate, region of interest, cell walls, surface.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        The frame (pixel rows down).
+    base : BaseLine, optional
+        The plate's line (px; :class:`pileimg.geometry.BaseLine`).
+    roi : (int, int, int, int), optional
+        ``x0, y0, x1, y1`` (px, half-open).
+    walls : (float or None, float or None)
+        The cell walls' inner faces (px).
+    surface : Surface, optional
+        The detected surface (:class:`pileimg.surface.Surface`).
+    title : str
+        Axes title.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
+    """
+    h, w = image.shape[:2]
+    ax = ax or new_axes(figsize=(9.0, 9.0 * h / max(w, 1) + 0.6))
+    ax.imshow(np.clip(image, 0, 255).astype(np.uint8), cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+    if roi is not None:
+        x0, y0, x1, y1 = roi
+        ax.plot([x0 - 0.5, x1 - 0.5, x1 - 0.5, x0 - 0.5, x0 - 0.5], [y0 - 0.5, y0 - 0.5, y1 - 0.5, y1 - 0.5, y0 - 0.5],
+                color="tab:green", lw=1.2, label="region of interest")
+    for k, x in enumerate(v for v in walls if v is not None):
+        ax.axvline(x, color="tab:blue", lw=1.0, ls="--", label="cell wall" if k == 0 else None)
+    if base is not None:
+        cols = np.array([0.0, w - 1.0])
+        ax.plot(cols, base.y_at(cols), color="tab:orange", lw=1.2, label="plate (base line)")
+    if surface is not None:
+        y = np.where(surface.valid, surface.y, np.nan)
+        ax.plot(surface.columns, y, color="tab:red", lw=1.0, label="detected surface")
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_xlabel("column (px)")
+    ax.set_ylabel("row (px)")
+    if title:
+        ax.set_title(title, fontsize="medium")
+    ax.legend(loc="upper right", fontsize="small")
+    return ax
+
+
 def plot_profiles(
     data: pd.DataFrame,
     *,
@@ -191,6 +252,47 @@ def plot_deviation(
     ax.set_xlabel(f"δ = x − (h_m − h)/γ ({unit})")
     ax.set_ylabel(f"h ({unit})")
     ax.legend(fontsize="small")
+    return ax
+
+
+def plot_analysis(deviation: pd.DataFrame, fit: Any, *, unit: str | None = None, ax: Axes | None = None) -> Axes:
+    """δ(h) of an analysis, averaged over its profiles with error bars, and the fitted curve (Fig. 1c).
+
+    Parameters
+    ----------
+    deviation : DataFrame
+        ``Analysis.deviation``: side, h, mean, std, count (length unit).
+    fit : FitResult
+        The fit (``gamma``, ``l_e``, ``c`` and the per-profile ``h_m``); the curve is drawn with
+        the median ``h_m``, as δ(h) = x_model(h) − (h_m − h)/γ.
+    unit : str, optional
+        Length unit; default the fit's.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new one (:func:`new_axes`) when None.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        The axes drawn on.
+    """
+    from pileimg.models import DryTail, WetTail
+
+    ax = ax or new_axes()
+    unit = unit or str(fit.units.get("l_e", "cm"))
+    fit_h = fit_delta = None
+    h_m_values = [p.value for k, p in fit.params.items() if (k == "h_m" or k.startswith("h_m[")) and np.isfinite(p.value)]
+    if h_m_values and len(deviation):
+        h_m = float(np.median(h_m_values))
+        gamma, l_e = fit.params["gamma"].value, fit.params["l_e"].value
+        tail = (WetTail(gamma, l_e, h_m, fit.params["c"].value) if fit.model == "wet" and "c" in fit.params
+                else DryTail(gamma, l_e, h_m))
+        fit_h = np.linspace(max(float(deviation["h"].min()), 1e-6 * h_m), min(float(deviation["h"].max()), h_m), 200)
+        fit_delta = tail.x_of_h(fit_h) - (h_m - fit_h) / gamma
+    groups = list(deviation.groupby("side", sort=True)) if "side" in deviation else [("all", deviation)]
+    for k, (side, d) in enumerate(groups):
+        last = k == len(groups) - 1  # the fitted curve once, over the last side's points
+        plot_deviation(d, fit_h=fit_h if last else None, fit_delta=fit_delta if last else None, unit=unit,
+                       label=f"{side} side", ax=ax)
     return ax
 
 

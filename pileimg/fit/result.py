@@ -71,6 +71,12 @@ class Param:
     fixed: bool = False
     budget: dict[str, Any] | None = None
 
+    def __repr__(self) -> str:
+        """One line: the value with its (total) uncertainty and ci95, not the budget's dump."""
+        from pileimg.notebook import param_repr
+
+        return param_repr(self)
+
     def to_dict(self) -> dict[str, Any]:
         """The JSON form of the parameter; NaN is written as null.
 
@@ -404,6 +410,18 @@ class FitResult:
             fitted_group=None if doc.get("fitted_group") is None else np.asarray(doc["fitted_group"], dtype=np.intp),
             selection=doc.get("selection"),
         )
+
+    def __repr__(self) -> str:
+        """One line: the verdict and the main parameters with their total uncertainty (the CLI's closing line)."""
+        from pileimg.notebook import fit_repr
+
+        return fit_repr(self)
+
+    def _repr_html_(self) -> str:
+        """Jupyter's view: the summary box and the error-budget table (as in the HTML report)."""
+        from pileimg.notebook import fit_html
+
+        return fit_html(self)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write :meth:`to_json` to *path* atomically.
