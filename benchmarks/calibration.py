@@ -50,7 +50,7 @@ import numpy as np
 import pandas as pd
 
 from pileimg.fit import fit_profiles
-from pileimg.fit.budget import drop_outliers
+from pileimg.fit.outliers import drop_outliers
 from pileimg.fit.select import select_model
 from pileimg.analysis import analysis_systematics
 from pileimg.extraction import ExtractOptions
@@ -176,7 +176,7 @@ def run_spec(spec: dict[str, Any], work: Path, *, methods: tuple[str, ...] = MET
             p = f.params[k]
             rows.append({**base, "method": "budget", "parameter": k, "truth": tv, "value": p.value,
                          "lo": p.ci95[0], "hi": p.ci95[1], "time_s": dt, "verdict": verdict,
-                         "largest": (p.budget or {}).get("largest")})
+                         "largest": p.budget.largest if p.budget is not None else None})
     if not any(r["method"] == "budget" for r in rows):
         rows.append({**base, "method": "budget", "parameter": "none", "verdict": verdict, "time_s": dt})
     return rows

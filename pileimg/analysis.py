@@ -4,7 +4,7 @@ The data flow
 -------------
 One sample's profiles are used in one way, the same for experiment and simulation:
 
-1. **Outliers** (points more than :data:`pileimg.fit.budget.OUTLIER_MADS` robust sigma from the
+1. **Outliers** (points more than :data:`pileimg.fit.outliers.OUTLIER_MADS` robust sigma from the
    wet fit: stray edges) are dropped.
 2. **The fit is the alignment.** The table is fitted *as measured* (x from each frame's own apex
    axis), with the shape (gamma, l_e, c) shared by all profiles and one free offset per
@@ -46,14 +46,16 @@ from pileimg.align import align_profiles
 from pileimg.average import deviation_from_fit
 from pileimg.calibration import Stage, log_stage
 from pileimg.errors import InputError
-from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
+from pileimg.fit.outliers import OUTLIER_MADS, drop_outliers
+from pileimg.fit.uncertainty import Systematics
+from pileimg.fit.terms import HMIN_CUT_SPACINGS, edge_method_spread
 from pileimg.fit.result import FitResult
 from pileimg.profiles import ProfileTable
 from pileimg.progress import Progress
 from pileimg.scene import Scene
 
-__all__ = ["Analysis", "analyze", "analysis_systematics", "edge_method_spread", "SCENE_BASE_SIGMA_PX", "HMIN_PX",
-           "HMIN_ALTERNATIVES_PX", "RMS_LIMIT_PX", "EDGE_METHODS", "EDGE_FRAMES", "ALIGNMENT_COLUMNS"]
+__all__ = ["Analysis", "analyze", "analysis_systematics", "base_line_sigma", "edge_method_spread", "SCENE_BASE_SIGMA_PX",
+           "HMIN_PX", "RMS_LIMIT_PX", "EDGE_METHODS", "EDGE_FRAMES", "ALIGNMENT_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +64,6 @@ SCENE_BASE_SIGMA_PX = 0.3
 #: Lower end of the fitted h-window above the base, px: the lowest few px, where blur mixes heap and
 #: plate, bias the edge (l_e by up to 20 % on blurred scenes of benchmarks/calibration.py).
 HMIN_PX = 6.0
-#: Other lower ends tried for the budget's h-window sensitivity, px.
-HMIN_ALTERNATIVES_PX = (9.0, 12.0)
 #: Residual RMS (px) above which a fit is flagged as unreliable (edge noise is a fraction of a px).
 RMS_LIMIT_PX = 1.5
 #: Sub-pixel methods compared with the run's own for the budget's edge-method spread: every one of
@@ -138,89 +138,58 @@ class Analysis:
         return df.assign(shift=df["offset"] - df.groupby("side")["offset"].transform("first"))
 
 
-def analysis_systematics(scene: Scene, base: dict[str, Any] | None) -> Systematics:
+def base_line_sigma(base: Mapping[str, Any] | None) -> tuple[float, str]:
+    """Standard uncertainty of the height origin from ``run.json``'s ``base`` block, px, and where it came from.
+
+    Parameters
+    ----------
+    base : mapping or None
+        The ``base`` block: a detected base gives its ``stderr_px`` (else ``residual_rms_px /
+        sqrt(n_points)``); a base typed into the scene :data:`SCENE_BASE_SIGMA_PX`.
+
+    Returns
+    -------
+    (float, str)
+        Sigma (px; 0 without a base line) and a note for the budget.
+    """
+    if base is None:
+        return 0.0, "no base line"
+    if base.get("source") == "scene":
+        return SCENE_BASE_SIGMA_PX, f"base_y_px typed in the scene, taken as known to {SCENE_BASE_SIGMA_PX} px"
+    if base.get("stderr_px") is not None and math.isfinite(float(base["stderr_px"])):
+        return float(base["stderr_px"]), "detected base line, its stderr_px"
+    rms, n = base.get("residual_rms_px"), int(base.get("n_points") or 0)
+    if rms is not None and n > 0 and math.isfinite(float(rms)):
+        return float(rms) / math.sqrt(n), f"detected base line, residual rms / sqrt({n} points)"
+    return SCENE_BASE_SIGMA_PX, "detected base line without a residual: assumed"
+
+
+def analysis_systematics(scene: Scene, base: Mapping[str, Any] | None) -> Systematics:
     """The systematic uncertainties of one run, for the error budget (cm).
 
     Parameters
     ----------
     scene : Scene
         ``[scene] px_per_cm_rel_uncertainty`` (when the scene has it) is the calibration's.
-    base : dict or None
-        ``run.json``'s ``base`` block: a detected base uses its ``stderr_px`` (else
-        ``residual_rms_px / sqrt(n_points)``); a base from the scene :data:`SCENE_BASE_SIGMA_PX`.
-        The value used is written back into the block as ``sigma_px_used``.
+    base : mapping or None
+        ``run.json``'s ``base`` block (:func:`base_line_sigma`).
 
     Returns
     -------
     Systematics
         Base-line sigma (cm) and its note, the scale's relative uncertainty, the h-window's lower
-        end and its alternatives, the RMS limit (cm).
+        end (:data:`HMIN_PX` above the base) and its alternatives for the budget (the same number of
+        steps as the budget's default, :data:`pileimg.fit.terms.HMIN_CUT_SPACINGS`, with a step of one
+        image row, 1 px, rather than the median spacing of the profile's points), the RMS limit (cm).
     """
     ppy = scene.px_per_cm_y
-    sigma_px, note = 0.0, "no base line"
-    if base is not None:
-        if base.get("source") == "scene":
-            sigma_px, note = SCENE_BASE_SIGMA_PX, f"base_y_px typed in the scene, taken as known to {SCENE_BASE_SIGMA_PX} px"
-        elif base.get("stderr_px") is not None and math.isfinite(float(base["stderr_px"])):
-            sigma_px, note = float(base["stderr_px"]), "detected base line, its stderr_px"
-        else:
-            rms, n = base.get("residual_rms_px"), int(base.get("n_points") or 0)
-            if rms is not None and n > 0 and math.isfinite(float(rms)):
-                sigma_px, note = float(rms) / math.sqrt(n), f"detected base line, residual rms / sqrt({n} points)"
-            else:
-                sigma_px, note = SCENE_BASE_SIGMA_PX, "detected base line without a residual: assumed"
-        base["sigma_px_used"] = sigma_px
+    sigma_px, note = base_line_sigma(base)
     rel = getattr(scene.scene, "px_per_cm_rel_uncertainty", None)
     return Systematics(
         base_sigma=sigma_px / ppy, base_note=f"{note}; {sigma_px:.3g} px", scale_rel=float(rel or 0.0),
         hmin=HMIN_PX / ppy, rms_limit=RMS_LIMIT_PX / ppy,
-        hmin_alternatives=tuple(s / ppy for s in HMIN_ALTERNATIVES_PX),
+        hmin_alternatives=tuple((HMIN_PX + n) / ppy for n in HMIN_CUT_SPACINGS),
     )
-
-
-def edge_method_spread(tables: Mapping[str, ProfileTable], systematics: Systematics, *, reference: str,
-                       grain_size: float | None = None) -> tuple[dict[str, dict[str, float]], str]:
-    """The spread of the fit between sub-pixel edge methods, for the budget's ``edge_method`` term.
-
-    Parameters
-    ----------
-    tables : mapping
-        Method -> profile table of the same frames extracted with it (at least two methods).
-    systematics : Systematics
-        Its ``hmin`` is the fitted window's lower end (length unit).
-    reference : str
-        The run's own method; the spread is the median ``|change|`` when it is replaced by the others.
-    grain_size : float, optional
-        Grain diameter (length unit), for ``r = grain / l_e``.
-
-    Returns
-    -------
-    (spread, methods)
-        ``spread[model][param]`` (the parameter's unit) for ``dry`` and ``wet``; the other methods, named.
-    """
-    from pileimg.fit import fit_profiles
-
-    kw: dict[str, Any] = {"hmin": systematics.hmin}
-    if grain_size is not None:
-        kw["grain_size"] = grain_size
-    ref = reference if reference in tables else next(iter(tables))
-    spread: dict[str, dict[str, float]] = {}
-    for model in ("dry", "wet"):
-        vals: dict[str, dict[str, float]] = {}
-        for method, t in tables.items():
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                try:
-                    f = fit_profiles(drop_outliers(t, **kw)[0], model=model, **kw)
-                except InputError:
-                    continue
-            for name, p in f.params.items():
-                if "[" not in name and name != "h_m":
-                    vals.setdefault(name, {})[method] = p.value
-        # median distance from the run's own method: one method that fails on a scene cannot blow it up
-        spread[model] = {k: float(np.median([abs(x - v[ref]) for m, x in v.items() if m != ref]))
-                         for k, v in vals.items() if ref in v and len(v) >= 2}
-    return spread, f"{ref} is replaced by {', '.join(m for m in tables if m != ref)}"
 
 
 def _common_axis(df: pd.DataFrame, apex: pd.DataFrame | None, unit: str) -> tuple[pd.DataFrame, list[Stage]]:
@@ -242,31 +211,38 @@ def _common_axis(df: pd.DataFrame, apex: pd.DataFrame | None, unit: str) -> tupl
 def _align(aligned: pd.DataFrame, h_range: tuple[float, float] | None,
            unit: str) -> tuple[pd.DataFrame, pd.DataFrame, list[Stage]]:
     """The alignment diagnostic per side: the shifts table, the shifted profiles and the stages."""
-    src = aligned.copy()
     rows: list[dict[str, Any]] = []
     stages: list[Stage] = []
-    for side, sub in src.groupby("side", sort=True):
-        keys = sorted(cast("Iterable[tuple[str, float]]", sub.groupby(["sample", "time"]).groups.keys()))
-        profiles = []
-        for key in keys:
-            g = sub[(sub["sample"] == key[0]) & (sub["time"] == key[1])]
-            profiles.append((g["h"].to_numpy(), g["x"].to_numpy()))
+    key = ["sample", "time", "side"]
+    codes = aligned.groupby(key, sort=True, observed=True).ngroup().to_numpy()
+    shift_of_code = np.zeros(int(codes.max()) + 1 if codes.size else 0)
+    for side, sub in aligned.groupby("side", sort=True, observed=True):
+        sub_codes = codes[aligned["side"].to_numpy() == side]
+        order = np.argsort(sub_codes, kind="stable")
+        cuts = np.flatnonzero(np.diff(sub_codes[order])) + 1
+        split = np.split(order, cuts)
+        keyed = sorted(((sub["sample"].iat[p[0]], float(sub["time"].iat[p[0]])), i) for i, p in enumerate(split))
+        keys = [k for k, _ in keyed]
+        parts = [split[i] for _, i in keyed]
+        h, x = sub["h"].to_numpy(), sub["x"].to_numpy()
+        profiles = [(h[p], x[p]) for p in parts]
         if len(profiles) < 2:
             stages.append(log_stage(f"align:{side}", False, "a single frame: nothing to align"))
-            for key in keys:
-                rows.append({"frame": int(math.floor(key[1])), "sample": key[0], "time": key[1], "side": side,
+            for k in keys:
+                rows.append({"frame": int(math.floor(k[1])), "sample": k[0], "time": k[1], "side": side,
                              "shift_cm": 0.0, "residual_rms_cm": float("nan"), "n_points": len(sub)})
             continue
         al = align_profiles(profiles, h_range=h_range)
         stages.append(log_stage(f"align:{side}", True, f"{len(profiles)} frames, least squares on h in "
                                                        f"[{al.h_range[0]:.3g}, {al.h_range[1]:.3g}] {unit}"))
-        for key, s, r, n in zip(keys, al.shift, al.residual_rms, al.n_points):
-            rows.append({"frame": int(math.floor(key[1])), "sample": key[0], "time": key[1], "side": side,
-                         "shift_cm": float(s), "residual_rms_cm": float(r), "n_points": int(n)})
-            if np.isfinite(s):
-                m = (aligned["side"] == side) & (aligned["sample"] == key[0]) & (aligned["time"] == key[1])
-                aligned.loc[m, "x"] = aligned.loc[m, "x"] - s
-    return pd.DataFrame(rows, columns=list(ALIGNMENT_COLUMNS)), aligned, stages
+        for k, p, sh, r, n in zip(keys, parts, al.shift, al.residual_rms, al.n_points):
+            rows.append({"frame": int(math.floor(k[1])), "sample": k[0], "time": k[1], "side": side,
+                         "shift_cm": float(sh), "residual_rms_cm": float(r), "n_points": int(n)})
+            if np.isfinite(sh):
+                shift_of_code[sub_codes[p[0]]] = sh
+    shifted = aligned.copy()
+    shifted["x"] = aligned["x"].to_numpy(float) - shift_of_code[codes]
+    return pd.DataFrame(rows, columns=list(ALIGNMENT_COLUMNS)), shifted, stages
 
 
 def _fit(table: ProfileTable, model: str, grain_size: float | None,
@@ -298,23 +274,6 @@ def _fit(table: ProfileTable, model: str, grain_size: float | None,
     for msg in fit_warnings:
         log.warning("fit: %s", msg)
     return fit, dict(fits), fit_warnings, int(n_out), stages
-
-
-def _flag_scatter(fit: FitResult, fits: dict[str, FitResult], systematics: Systematics | None,
-                  unit: str) -> tuple[FitResult, dict[str, FitResult]]:
-    """Flag the fits when the profiles scatter about the curve by more than ``systematics.rms_limit``."""
-    if systematics is None or systematics.rms_limit is None:
-        return fit, fits
-    rms = float(np.sqrt(np.mean(np.square(fit.residuals)))) if fit.n_points else math.nan
-    if not rms > systematics.rms_limit:
-        return fit, fits
-    msg = (f"the profiles scatter about the fitted curve by {rms:.3g} {unit} RMS, more than "
-           f"{systematics.rms_limit:.3g} {unit} (about {RMS_LIMIT_PX:g} px): the surface extraction has "
-           "probably gone wrong (tilt, stray edges); these numbers are not reliable")
-    log.warning(msg)
-    fits = {k: dataclasses.replace(f, info={**f.info, "flags": [*f.info.get("flags", []), msg]})
-            for k, f in fits.items()}
-    return (fits[fit.model] if fit.model in fits else fit), fits
 
 
 def _deviation(table: ProfileTable, fit: FitResult, bin_width: float, unit: str) -> tuple[pd.DataFrame, Stage]:
@@ -395,7 +354,6 @@ def analyze(
     shifted, stages = _common_axis(df, apex, unit)
     alignment, shifted, st = _align(shifted, h_range, unit)
     fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics, progress)
-    fit, fits = _flag_scatter(fit, fits, systematics, unit)
     sel = fit.selection or {}
     stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")
     done = log_stage("fit", True, f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s); verdict "

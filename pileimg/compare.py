@@ -17,9 +17,9 @@ one way:
    (:func:`pileimg.average.deviation_from_fit`).
 3. **Align** (``alignment.csv``, ``profiles_aligned.csv``; :func:`pileimg.align.align_profiles`)
    only to show that the heap grows by a horizontal shift: a diagnostic, no input of 1 or 2.
-4. Before 1, points more than :data:`~pileimg.fit.budget.OUTLIER_MADS` robust sigma from the
+4. Before 1, points more than :data:`~pileimg.fit.outliers.OUTLIER_MADS` robust sigma from the
    wet fit are dropped from an **experiment** (stray edges of the image chain:
-   :func:`pileimg.fit.budget.drop_outliers`, as ``analyze`` does). A simulation's
+   :func:`pileimg.fit.outliers.drop_outliers`, as ``analyze`` does). A simulation's
    profiles are lattice rows without stray edges, so that stage is left out for it, as
    ``simulate`` leaves it out; ``Comparison.stages`` says which ran.
 
@@ -49,7 +49,8 @@ import pandas as pd
 from pileimg.average import deviation_from_fit
 from pileimg.errors import InputError
 from pileimg.fit import FitResult, fit_profiles
-from pileimg.fit.budget import OUTLIER_MADS, Systematics, drop_outliers
+from pileimg.fit.outliers import OUTLIER_MADS, drop_outliers
+from pileimg.fit.uncertainty import Systematics
 from pileimg.fit.select import select_model
 from pileimg.profiles import ProfileTable
 
@@ -168,8 +169,9 @@ def _rows(model: str, fits: dict[str, FitResult], grains: dict[str, float], ci95
 
 def _budget(fits: dict[str, FitResult]) -> pd.DataFrame:
     """The error-budget components of every fit, one row each."""
-    rows = [{"fit": name, "parameter": k, "component": c["name"], "stderr": c["stderr"]}
-            for name, f in fits.items() for k, p in f.params.items() for c in (p.budget or {}).get("components", [])]
+    rows = [{"fit": name, "parameter": k, "component": c.name, "stderr": c.stderr}
+            for name, f in fits.items() for k, p in f.params.items() if p.budget is not None
+            for c in p.budget.components]
     return pd.DataFrame(rows, columns=_BUDGET_COLUMNS)
 
 

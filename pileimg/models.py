@@ -36,6 +36,7 @@ from scipy.special import wrightomega
 from pileimg.errors import InputError
 
 __all__ = [
+    "zero_crossings_many",
     "OverhangError",
     "DryTail",
     "WetTail",
@@ -339,6 +340,63 @@ def zero_crossings_coef(A: float, B: float, C: float, D: float) -> NDArray[np.fl
         elif ga * gb < 0.0:
             roots.append(math.exp(brentq(g, sa, sb, xtol=1e-300, rtol=4 * np.finfo(float).eps, maxiter=500)))
     return np.array(sorted(set(roots)), dtype=float)
+
+
+def zero_crossings_many(A: ArrayLike, B: float, C: float, D: float) -> NDArray[np.float64]:
+    """:func:`zero_crossings_coef` for many offsets at once (one ``B, C, D``), vectorised.
+
+    The curves ``x = A_g + B h + C h**2 + D ln h`` share their turning points, so each offset's
+    roots are bracketed on the same monotonic intervals (open ends grown as in the scalar
+    function) and solved together (Chandrupatla in ``ln h``, to 4 ulp).
+
+    Parameters
+    ----------
+    A : array_like, shape (G,)
+        Offsets.
+    B, C, D : float
+        Shared coefficients.
+
+    Returns
+    -------
+    ndarray, shape (G, m)
+        The roots ``h > 0`` of each offset on each of the ``m <= 3`` monotonic intervals, in
+        ascending order along each row; NaN where an interval has none.
+    """
+    a = np.asarray(A, dtype=float).ravel()
+    edges = [0.0, *turning_points_coef(B, C, D).tolist(), math.inf]
+    out = np.full((a.size, len(edges) - 1), np.nan)
+
+    def g(s: NDArray[np.float64], off: NDArray[np.float64]) -> NDArray[np.float64]:
+        with np.errstate(over="ignore", invalid="ignore"):
+            return x_of_h_coef(np.exp(s), off, B, C, D)
+
+    for j, (lo_h, hi_h) in enumerate(zip(edges[:-1], edges[1:])):
+        open_a, open_b = not lo_h > 0.0, not math.isfinite(hi_h)
+        if open_a and open_b:
+            sa, sb = np.full(a.size, -1.0), np.full(a.size, 1.0)
+        else:
+            sa = np.full(a.size, math.log(lo_h) if not open_a else math.log(hi_h) - 1.0)
+            sb = np.full(a.size, math.log(hi_h) if not open_b else math.log(lo_h) + 1.0)
+        while True:
+            grow = g(sa, a) * g(sb, a) > 0.0
+            grow &= (open_a & (sa > -700.0)) | (open_b & (sb < 700.0))
+            if not grow.any():
+                break
+            width = sb[grow] - sa[grow]
+            if open_a:
+                sa[grow] = np.maximum(sa[grow] - 2.0 * width, -700.0)
+            if open_b:
+                sb[grow] = np.minimum(sb[grow] + 2.0 * width, 700.0)
+        ga, gb = g(sa, a), g(sb, a)
+        finite = np.isfinite(ga) & np.isfinite(gb)
+        at_a = finite & (ga == 0.0)
+        out[at_a, j] = np.exp(sa[at_a])
+        cross = finite & ~at_a & (ga * gb < 0.0)
+        if cross.any():
+            sol = _elementwise.find_root(g, (sa[cross], sb[cross]), args=(a[cross],),
+                                         tolerances={"xatol": 0.0, "xrtol": 4 * np.finfo(float).eps})
+            out[cross, j] = np.exp(sol.x)
+    return out
 
 
 # --- the models --------------------------------------------------------------------------------

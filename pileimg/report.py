@@ -21,6 +21,7 @@ import pandas as pd
 
 from pileimg import __version__, plots
 from pileimg.fit.rounding import format_measurement
+from pileimg.fit.uncertainty import Budget
 from pileimg.io.rundir import RunOutputs
 
 __all__ = ["render_report", "fit_deviation_curve", "params_table", "budget_table", "summary_box", "dry_wet_pairs",
@@ -106,11 +107,17 @@ def params_table(fit: Mapping[str, Any], *, per_profile: bool = True) -> pd.Data
         if v is not None:
             shown = format_measurement(float(v), float(se) if se is not None else math.nan,
                                        str(units.get(name.split("[")[0], "")))
-            if (p.get("budget") or {}).get("at_bound"):
+            if _budget_of(p) is not None and _budget_of(p).at_bound:
                 shown += " (at the bound)"
         rows.append({"parameter": name, "value ± total": shown, "value": v, "stderr": se,
                      "ci95 low": ci[0], "ci95 high": ci[1]})
     return pd.DataFrame(rows, columns=["parameter", "value ± total", "value", "stderr", "ci95 low", "ci95 high"])
+
+
+def _budget_of(p: Any) -> Budget | None:
+    """The typed budget of one parameter of a fit JSON, or None."""
+    b = p.get("budget") if isinstance(p, Mapping) else None
+    return Budget.from_dict(b) if isinstance(b, Mapping) and b.get("components") else None
 
 
 def budget_table(fit: Mapping[str, Any]) -> pd.DataFrame:
@@ -130,15 +137,15 @@ def budget_table(fit: Mapping[str, Any]) -> pd.DataFrame:
     """
     rows = []
     for name, p in (fit.get("params") or {}).items():
-        b = p.get("budget") if isinstance(p, Mapping) else None
-        if not b:
+        b = _budget_of(p)
+        if b is None:
             continue
         row: dict[str, Any] = {"parameter": name}
-        for c in b.get("components", []):
-            row[str(c.get("name"))] = c.get("stderr")
-        row["total"] = b.get("total_stderr")
-        row["covariance only"] = b.get("covariance_stderr")
-        row["largest"] = b.get("largest")
+        for c in b.components:
+            row[c.name] = c.stderr
+        row["total"] = b.total_stderr
+        row["covariance only"] = b.covariance_stderr
+        row["largest"] = b.largest
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -183,13 +190,13 @@ def summary_box(fit: Mapping[str, Any], *, title: str = "Result") -> str:
             continue
         se = p.get("stderr")
         text = format_measurement(float(p["value"]), float(se) if se is not None else math.nan, str(units.get(name, "")))
-        b = p.get("budget") or {}
-        if b.get("at_bound"):
+        b = _budget_of(p)
+        if b is not None and b.at_bound:
             text += " (at the bound c ≥ 0)"
-        if b.get("largest"):
-            largest[name] = str(b["largest"])
+        if b is not None:
+            largest[name] = b.largest
         items.append(f"<li><b>{_e(name)}</b> = {_e(text)}"
-                     + (f' <span class="muted">(largest item: {_e(b["largest"])})</span>' if b.get("largest") else "")
+                     + (f' <span class="muted">(largest item: {_e(b.largest)})</span>' if b is not None else "")
                      + "</li>")
     flags = list((fit.get("info") or {}).get("flags") or [])
     flag_html = "".join(f'<p class="flag">{_e(f)}</p>' for f in flags)

@@ -16,7 +16,7 @@ from scipy.special import ndtri, stdtrit, wrightomega
 
 from pileimg.fit._linear import CoefFit
 from pileimg.fit.result import Param
-from pileimg.models import dxdh_coef, zero_crossings_coef
+from pileimg.models import dxdh_coef, zero_crossings_many
 
 __all__ = ["solve_h_m", "derive_params", "quantile95"]
 
@@ -63,11 +63,14 @@ def solve_h_m(A: NDArray[np.float64], B: float, C: float, D: float, s_top: NDArr
     if C == 0.0 and B < 0.0 and D < 0.0:
         # Unique root, Wright omega: (B/D) h + ln h = -A/D.
         return (D / B) * np.real(wrightomega(-A / D + math.log(B / D)))
+    roots = zero_crossings_many(A, B, C, D)  # (G, m), NaN where an interval has no root
     out = np.full(A.shape, np.nan)
-    for g, a in enumerate(A):
-        roots = zero_crossings_coef(float(a), B, C, D)
-        if roots.size:
-            out[g] = roots[np.argmin(np.abs(np.log(roots / s_top[g])))]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dist = np.abs(np.log(roots / np.asarray(s_top, dtype=float)[:, None]))
+    has = np.isfinite(dist).any(axis=1)
+    if has.any():
+        pick = np.nanargmin(np.where(np.isfinite(dist[has]), dist[has], np.nan), axis=1)
+        out[has] = roots[has, pick]
     return out
 
 

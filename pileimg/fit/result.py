@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pileimg.errors import InputError
 from pileimg.io.files import read_text
+from pileimg.fit.uncertainty import Budget
 from pileimg.io.atomic import jsonable, write_text_atomic
 from pileimg.models import x_of_h_coef
 
@@ -58,10 +59,10 @@ class Param:
         95 % confidence interval ``(lo, hi)``.
     fixed : bool
         Held fixed (not fitted), e.g. ``gamma`` with ``gamma=...``.
-    budget : dict, optional
-        Error budget (:func:`pileimg.fit.budget.fit_with_budget`): ``components`` (name, stderr, ...),
-        ``total_stderr``, ``largest``, the covariance-only ``covariance_ci95``. When present,
-        ``stderr`` and ``ci95`` are the totals.
+    budget : Budget, optional
+        Error budget (:func:`pileimg.fit.budget.fit_with_budget`): its components, the total, the
+        largest item and the covariance-only interval. When present, ``stderr`` and ``ci95`` are
+        the totals.
     """
 
     name: str
@@ -69,7 +70,7 @@ class Param:
     stderr: float = math.nan
     ci95: tuple[float, float] = (math.nan, math.nan)
     fixed: bool = False
-    budget: dict[str, Any] | None = None
+    budget: Budget | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form of the parameter; NaN is written as null.
@@ -88,7 +89,7 @@ class Param:
         if self.fixed:
             d["fixed"] = True
         if self.budget is not None:
-            d["budget"] = jsonable(self.budget)
+            d["budget"] = jsonable(self.budget.to_dict())
         return d
 
     @classmethod
@@ -109,7 +110,7 @@ class Param:
         lo, hi = d.get("ci95", [None, None])
         budget = d.get("budget")
         return cls(name, _unnum(d.get("value")), _unnum(d.get("stderr")), (_unnum(lo), _unnum(hi)),
-                   bool(d.get("fixed", False)), budget)
+                   bool(d.get("fixed", False)), None if budget is None else Budget.from_dict(budget))
 
 
 @dataclass
@@ -318,20 +319,20 @@ class FitResult:
             lo, hi = round_to_uncertainty(p.ci95[0], p.stderr)[0], round_to_uncertainty(p.ci95[1], p.stderr)[0]
             rel = abs(p.stderr / p.value) * 100 if p.value != 0 and math.isfinite(p.stderr) else math.nan
             tag = " (total)" if p.budget is not None else ""
-            if p.budget is not None and p.budget.get("at_bound"):
+            if p.budget is not None and p.budget.at_bound:
                 tag += " (at the bound c >= 0)"
             lines.append(f"    {k:<{width}} = {v} +/- {e} ({rel:.2g}%) ci95 [{lo}, {hi}] {unit}{tag}".rstrip())
         budgeted = [(k, p.budget) for k, p in self.params.items() if p.budget is not None]
         if budgeted:
             lines.append("[[Error budget]] (standard uncertainties)")
-            names = [c["name"] for c in budgeted[0][1]["components"]]
+            names = budgeted[0][1].names
             lines.append("    " + f"{'':<{width}}  " + "  ".join(f"{n:>17}" for n in names) + f"  {'total':>12}")
             for k, b in budgeted:
-                comp = {c["name"]: c["stderr"] for c in b["components"]}
+                comp = {c.name: c.stderr for c in b.components}
                 cells = "  ".join(f"{_g(comp.get(n)):>17}" for n in names)
-                lines.append(f"    {k:<{width}}  {cells}  {_g(b.get('total_stderr')):>12}")
-            st = budgeted[0][1]["components"][0]
-            lines.append(f"    statistical part: {st.get('method')} (dof {_g(st.get('dof'))})")
+                lines.append(f"    {k:<{width}}  {cells}  {_g(b.total_stderr):>12}")
+            st = budgeted[0][1].statistical
+            lines.append(f"    statistical part: {st.method} (dof {_g(st.dof)})")
         for w in self.info.get("warnings", []):
             lines.append(f"    warning: {w}")
         for f in self.info.get("flags", []):

@@ -89,7 +89,7 @@ def closing_line(fit: "FitResult") -> str:
             continue
         unit = fit.units.get(k, "")
         text = f"{k} = {format_measurement(p.value, p.stderr, unit)}"
-        if (p.budget or {}).get("at_bound"):
+        if p.budget is not None and p.budget.at_bound:
             text += " (at the bound)"
         parts.append(text)
     verdict = (fit.selection or {}).get("chosen", fit.model)

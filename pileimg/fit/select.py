@@ -12,7 +12,7 @@ The heap is called **wet** only when
 
 Otherwise it is **dry**. ``c`` is a physical non-negative quantity (``c = (sqrt 3 / 2) c' eta``):
 the wet result reported for a fitted ``c < 0`` is held at the bound ``c = 0`` (the dry curve),
-with ``ci95 = [0, 1.96 sigma_c]`` and ``budget["at_bound"] = True``.
+with ``ci95 = [0, 1.96 sigma_c]`` and ``budget.at_bound``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from pileimg.fit.budget import Systematics, fit_with_budget
+from pileimg.fit.budget import fit_with_budget
+from pileimg.fit.uncertainty import Systematics
 from pileimg.fit.result import FitResult, Param
 from pileimg.profiles import ProfileTable
 from pileimg.progress import Progress, report
@@ -40,9 +41,7 @@ CRITERION = (f"Wald test of c > 0 with the total uncertainty (statistical part r
 
 
 def _sys_sigma(p: Param) -> float:
-    comps = (p.budget or {}).get("components", [])
-    return math.sqrt(sum(float(c["stderr"]) ** 2 for c in comps[1:] if c.get("stderr") is not None
-                         and math.isfinite(float(c["stderr"]))))
+    return p.budget.systematic_stderr if p.budget is not None else 0.0
 
 
 def _h_m_max(fit: FitResult) -> float:
@@ -80,9 +79,8 @@ def bound_wet(wet: FitResult, dry: FitResult) -> FitResult:
         params = dict(wet.params)
         params["c"] = replace(c, ci95=(0.0, c.ci95[1]))  # the interval ends at the physical bound
         return replace(wet, params=params)
-    q = float((c.budget or {}).get("quantile", 1.96))
-    budget = dict(c.budget or {})
-    budget.update({"at_bound": True, "unconstrained_value": c.value, "unconstrained_ci95": list(c.ci95)})
+    q = c.budget.quantile if c.budget is not None else 1.96
+    budget = c.budget.held_at_bound(c.value, c.ci95) if c.budget is not None else None
     params = dict(dry.params)
     params["c"] = Param("c", 0.0, c.stderr, (0.0, q * c.stderr), budget=budget)
     info = dict(dry.info)
@@ -110,9 +108,9 @@ def physics_flags(fit: FitResult) -> list[str]:
         out.append(f"r = l / l_e = {r.value:.3g} > 1: r is a trapping probability and cannot exceed 1; the grain size "
                    "or l_e is wrong (the paper's materials give r close to 1/3).")
     c = fit.params.get("c")
-    cb = (c.budget if c is not None else None) or {}
-    if cb.get("at_bound"):
-        out.append(f"The wet fit gave c = {cb['unconstrained_value']:.3g} < 0, which has no physical meaning "
+    cb = c.budget if c is not None else None
+    if cb is not None and cb.at_bound and cb.unconstrained_value is not None:
+        out.append(f"The wet fit gave c = {cb.unconstrained_value:.3g} < 0, which has no physical meaning "
                    "(c = (sqrt 3/2) c' eta >= 0); c is reported at the bound c = 0.")
     return out
 
@@ -131,7 +129,8 @@ def select_model(
         Known systematic errors of the measurement chain, for both budgets; default: none
         included (``Systematics()``).
     progress : callable, optional
-        :data:`pileimg.progress.Progress` callback: stage ``"fit"``, one unit per model.
+        :data:`pileimg.progress.Progress` callback: stage ``"fit"``, one unit per model, and each
+        model's ``"budget:<model>"`` (:func:`~pileimg.fit.budget.fit_with_budget`).
     **kw
         Passed to :func:`pileimg.fit.budget.fit_with_budget`.
 
@@ -143,9 +142,9 @@ def select_model(
         ``{"dry": FitResult, "wet": FitResult}`` (wet held at the bound), both with the selection.
     """
     report(progress, "fit", 0, 2)
-    dry = fit_with_budget(table, model="dry", systematics=systematics, **kw)
+    dry = fit_with_budget(table, model="dry", systematics=systematics, progress=progress, **kw)
     report(progress, "fit", 1, 2)
-    wet_free = fit_with_budget(table, model="wet", systematics=systematics, **kw)
+    wet_free = fit_with_budget(table, model="wet", systematics=systematics, progress=progress, **kw)
     report(progress, "fit", 2, 2)
     c = wet_free.params["c"]
     sig = c.stderr
@@ -186,6 +185,6 @@ def select_model(
     out = {}
     for name, f in (("dry", dry), ("wet", wet)):
         info = dict(f.info)
-        info["flags"] = physics_flags(f)
+        info["flags"] = [*info.get("flags", []), *physics_flags(f)]
         out[name] = replace(f, selection=selection, info=info)
     return out[chosen], out

@@ -184,11 +184,13 @@ _IS_TABLE: _Check = (lambda v: isinstance(v, dict) and all(isinstance(t, dict) a
 
 _SELECTION = {"chosen": _IS_STRING, "criterion": _IS_STRING, "reasons": _IS_STRING, "evidence": _IS_OBJECT}
 _SYSTEMATICS = {"base_sigma": _IS_NUMBER, "scale_rel": _IS_NUMBER, "hmin": _IS_NUMBER, "rms_limit": _IS_NUMBER,
-                "hmin_alternatives": _IS_NUMBERS, "edge_method": _IS_TABLE, "base_note": _IS_STRING, "edge_note": _IS_STRING}
+                "hmin_alternatives": _IS_NUMBERS, "edge_method": _IS_TABLE, "base_note": _IS_STRING, "edge_note": _IS_STRING,
+                "top_cuts": _IS_NUMBERS}
 _PARAM_BUDGET = {"components": _IS_OBJECTS, "total_stderr": _IS_NUMBER, "covariance_stderr": _IS_NUMBER,
                  "dof_effective": _IS_NUMBER, "quantile": _IS_NUMBER, "largest": _IS_STRING, "at_bound": _IS_BOOL,
                  "covariance_ci95": _IS_NUMBERS}
-_COMPONENT = {"name": _IS_STRING, "stderr": _IS_NUMBER, "dof": _IS_NUMBER, "method": _IS_STRING, "note": _IS_STRING}
+_COMPONENT = {"name": _IS_STRING, "stderr": _IS_NUMBER, "dof": _IS_NUMBER, "method": _IS_STRING, "note": _IS_STRING,
+              "included": _IS_BOOL}
 _INFO = {"flags": _IS_STRINGS, "warnings": _IS_STRINGS, "budget": _IS_OBJECT}
 
 

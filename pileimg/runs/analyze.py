@@ -31,10 +31,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pileimg.analysis import EDGE_FRAMES, EDGE_METHODS, Analysis, analysis_systematics, analyze, edge_method_spread
+from pileimg.analysis import EDGE_FRAMES, EDGE_METHODS, Analysis, analysis_systematics, analyze, base_line_sigma
 from pileimg.errors import InputError
 from pileimg.extraction import ExtractOptions, extract_profiles, profile_table
-from pileimg.fit.budget import Systematics
+from pileimg.fit.uncertainty import Systematics
+from pileimg.fit.terms import edge_method_spread
 from pileimg.io.atomic import write_json_atomic
 from pileimg.io.frames import FrameReader
 from pileimg.io.tables import write_profiles, write_table
@@ -109,7 +110,7 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
     A few frames (:func:`edge_frames`) are read once and extracted with each of
     :data:`pileimg.analysis.EDGE_METHODS` with the run's own calibration (``pr.calibration``:
     the same base, tilt and fields for all methods), then fitted with each
-    (:func:`pileimg.analysis.edge_method_spread`).
+    (:func:`pileimg.fit.terms.edge_method_spread`). Each picked frame is read on its own.
 
     Parameters
     ----------
@@ -137,9 +138,8 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
         return systematics
     t0 = _time.perf_counter()
     cal = pr.calibration
-    reader = FrameReader(source, start=pick[0], stop=pick[-1] + 1, fields=cal.fields, gray=True)
-    wanted = set(pick)
-    frames = [f for f in reader if f.index in wanted]
+    # one reader per picked frame: no decoding of the frames between them
+    frames = [f for k in pick for f in FrameReader(source, start=k, stop=k + 1, fields=cal.fields, gray=True)]
     tables: dict[str, ProfileTable] = {}
     for method in EDGE_METHODS:
         opts = dataclasses.replace(options, method=method)
@@ -151,7 +151,7 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
     if len(tables) < 2:
         record.skipped("edge-spread", "fewer than two sub-pixel methods gave profiles")
         return systematics
-    spread, methods = edge_method_spread(tables, systematics, reference=options.method,
+    spread, methods = edge_method_spread(tables, reference=options.method, hmin=systematics.hmin,
                                          grain_size=scene.material.grain_size_cm)
     note = f"median |change| of the fit when the sub-pixel method {methods}, on frame(s) {', '.join(map(str, pick))}"
     record.ran("edge-spread", f"{note} ({_time.perf_counter() - t0:.2g} s)")
@@ -194,7 +194,7 @@ def run_analyze(
 
     The budget's systematics come from the run (:func:`pileimg.analysis.analysis_systematics`):
     the base line's uncertainty, the scene's ``px_per_cm_rel_uncertainty``, the h-window's lower
-    end (fitted from :data:`pileimg.analysis.HMIN_PX` above the base; 9 and 12 px tried) and the
+    end (fitted from :data:`pileimg.analysis.HMIN_PX` above the base; 3 and 6 px higher tried) and the
     spread between sub-pixel methods (:func:`with_edge_spread`).
 
     Parameters
@@ -233,7 +233,10 @@ def run_analyze(
         raise InputError(f"{source}: no profile points above h_min in any frame")
     with record.timer.stage("analyze"):
         apex = pr.frames[pr.frames["status"] == "ok"][["time", "apex_u_cm"]]
-        systematics = analysis_systematics(scene, record.extra.get("base"))
+        base = record.extra.get("base")
+        systematics = analysis_systematics(scene, base)
+        if base is not None:
+            base["sigma_px_used"] = base_line_sigma(base)[0]
         systematics = with_edge_spread(source, scene, options or ExtractOptions(), pr, systematics, record)
         record.extra.setdefault("budget", {})["systematics"] = systematics.to_dict()
         res = analyze(pr.table, model=model, bin_width=bin_width, grain_size=scene.material.grain_size_cm,

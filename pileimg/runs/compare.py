@@ -18,7 +18,7 @@ from typing import Any
 
 from pileimg.compare import Comparison, compare_tables
 from pileimg.errors import InputError
-from pileimg.fit.budget import Systematics
+from pileimg.fit.uncertainty import Systematics
 from pileimg.io.atomic import write_json_atomic
 from pileimg.io.rundir import RunOutputs, load_run_dir
 from pileimg.io.tables import write_table
@@ -83,11 +83,8 @@ def _recorded_systematics(run: RunOutputs) -> Systematics | None:
     recorded = (run.run.get("budget") or {}).get("systematics")
     if not isinstance(recorded, Mapping):
         return None
-    fields = dict(recorded)
-    if fields.get("hmin_alternatives") is not None:
-        fields["hmin_alternatives"] = tuple(fields["hmin_alternatives"])
     try:
-        return Systematics(**fields)
+        return Systematics.from_dict(recorded)
     except TypeError as exc:
         log.warning("%s: run.json's budget systematics not understood (%s); none used", run.path, exc)
         return None

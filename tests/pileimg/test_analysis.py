@@ -16,7 +16,7 @@ from pileimg.analysis import Analysis, analysis_systematics, analyze, edge_metho
 from pileimg.calibration import calibrate
 from pileimg.errors import InputError
 from pileimg.extraction import extract_profiles
-from pileimg.fit.budget import Systematics
+from pileimg.fit.uncertainty import Systematics
 from pileimg.models import DryTail
 from pileimg.profiles import ProfileTable, make_profile_table
 
@@ -113,11 +113,10 @@ def test_edge_method_spread_is_the_median_distance_from_the_reference():
         x = DryTail(0.98, l_e, 3.0).x_of_h(h) + rng.normal(0, 1e-4, h.size)
         return make_profile_table(h, x)
 
-    sysm = Systematics(hmin=0.05)
-    same, _ = edge_method_spread({"linear": table(0.15), "erf": table(0.15)}, sysm, reference="linear")
+    same, _ = edge_method_spread({"linear": table(0.15), "erf": table(0.15)}, reference="linear", hmin=0.05)
     assert same["dry"]["l_e"] < 2e-4
-    apart, named = edge_method_spread({"linear": table(0.15), "erf": table(0.16), "mass": table(0.18)}, sysm,
-                                      reference="linear")
+    apart, named = edge_method_spread({"linear": table(0.15), "erf": table(0.16), "mass": table(0.18)},
+                                      reference="linear", hmin=0.05)
     assert apart["dry"]["l_e"] == pytest.approx(0.02, abs=2e-3)  # median of 0.01 and 0.03
     assert named == "linear is replaced by erf, mass"
 

@@ -14,7 +14,10 @@ import pandas as pd
 import pytest
 
 from pileimg.fit import FitResult, fit_profiles
-from pileimg.fit.budget import Systematics, drop_outliers, excess_change, fit_with_budget
+from pileimg.fit.budget import fit_with_budget
+from pileimg.fit.outliers import drop_outliers
+from pileimg.fit.terms import excess_change
+from pileimg.fit.uncertainty import Systematics
 from pileimg.fit.rounding import format_measurement, round_to_uncertainty
 from pileimg.fit.select import Z_CRIT, select_model
 from pileimg.models import WetTail
@@ -85,8 +88,8 @@ def test_excess_change(d, var_d, expect):
 
 
 def _component(p, name):
-    c = {x["name"]: x for x in p.budget["components"]}
-    return c[name]["stderr"], c["statistical"]["stderr"], c[name]["note"]
+    c = p.budget.component(name)
+    return c.stderr, p.budget.statistical.stderr, c.note
 
 
 def _raw(note, name):
@@ -124,7 +127,7 @@ def test_top_window_term_keeps_an_apex_bias_whole():
 def _change_scatter_ratio(seed, n, rows_of, coef="B", **table_kw):
     """sqrt(mean estimated var) / real sd of the change of one coefficient (B = -1/gamma) when the rows
     ``rows_of(df)`` are kept, over ``n`` heaps of pure noise."""
-    from pileimg.fit.budget import change_cov
+    from pileimg.fit.terms import change_cov
 
     d, est = [], []
     for rng in [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]:
@@ -160,14 +163,14 @@ def test_budget_components_json_round_trip_and_report():
     res = fit_with_budget(t, model="dry", grain_size=0.05,
                           systematics=Systematics(base_sigma=0.0125, base_note="0.5 px", scale_rel=0.01))
     p = res.params["l_e"]
-    names = [c["name"] for c in p.budget["components"]]
+    names = list(p.budget.names)
     assert names == ["statistical", "base line", "px/cm calibration", "h-window (hmin)", "h-window (top)", "left/right",
                      "edge method"]
-    comp = {c["name"]: c["stderr"] for c in p.budget["components"]}
+    comp = {c.name: c.stderr for c in p.budget.components}
     assert comp["px/cm calibration"] == pytest.approx(0.01 * p.value)
-    assert res.params["gamma"].budget["components"][2]["stderr"] == 0.0  # a scale error leaves gamma alone
+    assert res.params["gamma"].budget.component("px/cm calibration").stderr == 0.0  # a scale error leaves gamma alone
     assert p.stderr == pytest.approx(math.sqrt(sum(v**2 for v in comp.values())))
-    q = p.budget["quantile"]
+    q = p.budget.quantile
     assert p.ci95 == pytest.approx((p.value - q * p.stderr, p.value + q * p.stderr))
     back = FitResult.from_json(res.to_json())
     assert back.params["l_e"] == p and back.params["l_e"].budget == p.budget
@@ -214,7 +217,7 @@ def test_c_at_the_bound_is_flagged():
     t = _heap_table(np.random.default_rng(7), c=-0.004)  # a curve the wet fit can only meet with c < 0
     _, fits = select_model(t, grain_size=0.05)
     wet = fits["wet"]
-    assert wet.params["c"].value == 0.0 and wet.params["c"].budget["at_bound"]
+    assert wet.params["c"].value == 0.0 and wet.params["c"].budget.at_bound
     assert any("bound" in f for f in wet.info["flags"])
     assert "at the bound" in wet.report()
 
