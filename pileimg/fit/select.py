@@ -23,13 +23,14 @@ from typing import Any
 
 import numpy as np
 
+from pileimg.fit.api import fit_profiles
 from pileimg.fit.budget import fit_with_budget
 from pileimg.fit.uncertainty import Systematics
 from pileimg.fit.result import FitResult, Param
 from pileimg.profiles import ProfileTable
 from pileimg.progress import Progress, report
 
-__all__ = ["select_model", "bound_wet", "physics_flags", "Z_CRIT", "FLOOR_MIN", "CRITERION"]
+__all__ = ["select_model", "fit_wet", "bound_wet", "physics_flags", "Z_CRIT", "FLOOR_MIN", "CRITERION"]
 
 #: One-sided threshold of ``c / sigma_c,total`` for a wet verdict.
 Z_CRIT = 3.0
@@ -79,7 +80,10 @@ def bound_wet(wet: FitResult, dry: FitResult) -> FitResult:
         params = dict(wet.params)
         params["c"] = replace(c, ci95=(0.0, c.ci95[1]))  # the interval ends at the physical bound
         return replace(wet, params=params)
-    q = c.budget.quantile if c.budget is not None else 1.96
+    if c.budget is not None:
+        q = c.budget.quantile
+    else:  # a covariance interval: its own quantile
+        q = (c.ci95[1] - c.value) / c.stderr if c.stderr > 0 and math.isfinite(c.ci95[1]) else 1.96
     budget = c.budget.held_at_bound(c.value, c.ci95) if c.budget is not None else None
     params = dict(dry.params)
     params["c"] = Param("c", 0.0, c.stderr, (0.0, q * c.stderr), budget=budget)
@@ -94,8 +98,8 @@ def physics_flags(fit: FitResult) -> list[str]:
     Parameters
     ----------
     fit : FitResult
-        A dry or wet fit; a wet one held at ``c >= 0`` by :func:`bound_wet` records ``at_bound``
-        in the budget of ``c``.
+        A dry or wet fit; a wet one held at ``c >= 0`` by :func:`bound_wet` records
+        ``info["c_at_bound"]``.
 
     Returns
     -------
@@ -107,12 +111,36 @@ def physics_flags(fit: FitResult) -> list[str]:
     if r is not None and math.isfinite(r.value) and r.value > 1.0:
         out.append(f"r = l / l_e = {r.value:.3g} > 1: r is a trapping probability and cannot exceed 1; the grain size "
                    "or l_e is wrong (the paper's materials give r close to 1/3).")
-    c = fit.params.get("c")
-    cb = c.budget if c is not None else None
-    if cb is not None and cb.at_bound and cb.unconstrained_value is not None:
-        out.append(f"The wet fit gave c = {cb.unconstrained_value:.3g} < 0, which has no physical meaning "
+    at_bound = fit.info.get("c_at_bound")
+    if isinstance(at_bound, dict) and at_bound.get("unconstrained_c") is not None:
+        out.append(f"The wet fit gave c = {float(at_bound['unconstrained_c']):.3g} < 0, which has no physical meaning "
                    "(c = (sqrt 3/2) c' eta >= 0); c is reported at the bound c = 0.")
     return out
+
+
+def fit_wet(table: ProfileTable, **kw: Any) -> FitResult:
+    """The wet fit, eq. (6), held at the physical bound ``c >= 0``: what ``--model wet`` reports.
+
+    Both models are fitted with :func:`pileimg.fit.fit_profiles` (covariance or bootstrap
+    intervals; no error budget) and combined by :func:`bound_wet`; :func:`physics_flags` notes a
+    ``c`` held at the bound and an ``r > 1``.
+
+    Parameters
+    ----------
+    table : ProfileTable
+        The profiles (length unit of the table).
+    **kw
+        Passed to :func:`pileimg.fit.fit_profiles` (``grain_size``, ``hmin``, ``eta``, ``gamma`` ...).
+
+    Returns
+    -------
+    FitResult
+        The wet result (``model="wet"``), with ``info["flags"]``.
+    """
+    wet = bound_wet(fit_profiles(table, model="wet", **kw), fit_profiles(table, model="dry", **kw))
+    info = dict(wet.info)
+    info["flags"] = [*info.get("flags", []), *physics_flags(wet)]
+    return replace(wet, info=info)
 
 
 def select_model(

@@ -294,3 +294,88 @@ def test_chance_scatter_of_the_h_window_change_matches_its_real_scatter():
     # must say how large it is
     ratio = _change_scatter_ratio(5, 24, lambda df: df["h"].to_numpy() >= 0.3, coef="D")  # D: l_e's ln h term
     assert 0.75 < ratio < 1.5, ratio
+
+
+def test_budget_types_round_trip_and_read_older_files():
+    from pileimg.fit.uncertainty import Budget
+
+    res = fit_with_budget(_heap_table(np.random.default_rng(21)), model="dry", grain_size=0.05,
+                          systematics=Systematics(base_sigma=0.01, base_note="1 px", scale_rel=0.005))
+    b = res.params["gamma"].budget
+    assert Budget.from_dict(b.to_dict()) == b
+    assert b.statistical.is_statistical and b.statistical.dof is not None
+    assert [c.name for c in b.systematics] == ["base line", "px/cm calibration", "h-window (hmin)", "h-window (top)",
+                                               "left/right", "edge method"]
+    assert b.component("base line").included and not b.component("edge method").included
+    assert b.component("edge method").note.startswith("not included")
+    assert b.systematic_stderr == pytest.approx(math.sqrt(sum(c.stderr**2 for c in b.systematics)))
+    # a file written before components carried "method"/"included" still reads
+    old = b.to_dict()
+    for comp in old["components"][1:]:
+        comp.pop("method"), comp.pop("included")
+    back = Budget.from_dict(old)
+    assert [c.included for c in back.components] == [c.included for c in b.components]
+
+
+def test_a_failed_base_line_refit_is_a_flagged_term_not_a_missing_one(monkeypatch):
+    import pileimg.fit.terms as terms
+
+    real = terms.BudgetContext.refit
+
+    def failing(self, table=None, **changes):
+        if table is not None and "hmin" in changes:  # the base-line refit: moved heights and window
+            return None
+        return real(self, table, **changes)
+
+    monkeypatch.setattr(terms.BudgetContext, "refit", failing)
+    res = fit_with_budget(_heap_table(np.random.default_rng(22)), model="dry", grain_size=0.05, hmin=0.3,
+                          systematics=Systematics(base_sigma=0.01, hmin_alternatives=(0.4, 0.5)))
+    c = res.params["gamma"].budget.component("base line")
+    assert not c.included and "failed" in c.note
+    assert any("base line term could not be measured" in f for f in res.info["flags"])
+
+
+def test_jackknife_degrees_of_freedom_count_the_replicates_it_has(monkeypatch):
+    import pileimg.fit.terms as terms
+
+    real = terms.refit
+
+    def fail_without_heap0(table, model, options):
+        if "heap0" not in set(table.data["sample"].astype(str)):
+            return None
+        return real(table, model, options)
+
+    monkeypatch.setattr(terms, "refit", fail_without_heap0)
+    res = fit_with_budget(_heap_table(np.random.default_rng(23), heaps=6, frames=1), model="dry", grain_size=0.05)
+    stat = res.info["budget"]["statistical"]
+    assert stat["method"] == "jackknife over heaps" and stat["failed_heaps"] == ["heap0"]
+    assert stat["dof"] == 4.0  # 5 leave-one-out fits, not 6
+
+
+def test_systematics_hmin_and_rms_limit_are_used_by_the_budget_itself():
+    t = _heap_table(np.random.default_rng(24), frames=2)
+    res = fit_with_budget(t, model="dry", grain_size=0.05, systematics=Systematics(hmin=0.5, rms_limit=1e-4))
+    assert res.info["hmin"] == 0.5 and float(np.min(res.fitted_h)) >= 0.5
+    assert any("not reliable" in f for f in res.info["flags"])
+
+
+def test_the_budget_reports_its_progress_term_by_term():
+    from pileimg.fit.terms import SYSTEMATIC_TERMS
+
+    seen: list[tuple[str, int, int | None]] = []
+    fit_with_budget(_heap_table(np.random.default_rng(25), frames=2), model="wet", grain_size=0.05,
+                    progress=lambda s, d, t: seen.append((s, d, t)))
+    total = 1 + len(SYSTEMATIC_TERMS)
+    assert seen == [("budget:wet", i, total) for i in range(total + 1)]
+
+
+def test_fit_wet_holds_c_at_the_bound_and_says_so():
+    from pileimg.fit.select import fit_wet
+
+    t = _heap_table(np.random.default_rng(7), c=-0.004)
+    raw = fit_profiles(t, model="wet", grain_size=0.05)
+    assert raw.params["c"].ci95[1] < 0  # the unconstrained fit excludes 0 from below
+    wet = fit_wet(t, grain_size=0.05)
+    c = wet.params["c"]
+    assert wet.model == "wet" and c.value == 0.0 and c.ci95[0] == 0.0 and c.ci95[1] > 0
+    assert any("c is reported at the bound" in f for f in wet.info["flags"])
