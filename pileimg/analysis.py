@@ -356,9 +356,10 @@ def analyze(
     fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics, progress)
     sel = fit.selection or {}
     stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")
-    done = log_stage("fit", True, f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s); verdict "
-                                  f"{sel.get('chosen')} ({sel.get('reasons', '')}); ci95 = total error budget, "
-                                  f"statistical part: {stat}")
+    done = log_stage("fit", True, f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s), all of them "
+                                  "(no thinning: the budget's cost is linear in the profiles; the frames of one heap "
+                                  f"count once per height block in its statistical part); verdict {sel.get('chosen')} "
+                                  f"({sel.get('reasons', '')}); ci95 = total error budget, statistical part: {stat}")
     if bin_width is None:
         bin_width = grain_size / 2 if grain_size is not None else float(df["h"].max()) / 50.0
     deviation, avg = _deviation(table, fit, bin_width, unit)
