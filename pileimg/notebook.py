@@ -58,8 +58,7 @@ def param_repr(param: Param) -> str:
     if math.isfinite(lo) and math.isfinite(hi):
         text += f", ci95 [{lo:.6g}, {hi:.6g}]"
     if param.budget is not None:
-        largest = param.budget.get("largest")
-        text += ", total" + (f"; largest: {largest}" if largest else "")
+        text += f", total; largest: {param.budget.largest}"
     return _cut(text + ")")
 
 
