@@ -44,7 +44,7 @@ import pandas as pd
 
 from pileimg.align import align_profiles
 from pileimg.average import deviation_from_fit
-from pileimg.calibration import Stage, log_stage
+from pileimg.calibration import StageDecision, log_stage
 from pileimg.errors import InputError
 from pileimg.fit.outliers import OUTLIER_MADS, drop_outliers
 from pileimg.fit.uncertainty import Systematics
@@ -98,7 +98,7 @@ class Analysis:
         Warnings the fit raised (``Category: message``).
     n_outliers : int
         Points dropped as stray edges before the fit.
-    stages : tuple of Stage
+    stages : tuple of StageDecision
         The stages that ran or were skipped, in order.
     """
 
@@ -109,7 +109,7 @@ class Analysis:
     deviation: pd.DataFrame
     fit_warnings: tuple[str, ...] = ()
     n_outliers: int = 0
-    stages: tuple[Stage, ...] = ()
+    stages: tuple[StageDecision, ...] = ()
 
     @property
     def selection(self) -> dict[str, Any] | None:
@@ -186,7 +186,9 @@ def base_line_sigma(base: Mapping[str, Any] | None) -> tuple[float, str]:
     if base.get("source") == "scene":
         return SCENE_BASE_SIGMA_PX, f"base_y_px typed in the scene, taken as known to {SCENE_BASE_SIGMA_PX} px"
     if base.get("stderr_px") is not None and math.isfinite(float(base["stderr_px"])):
-        return float(base["stderr_px"]), "detected base line, its stderr_px"
+        allowance = float(base.get("systematic_px") or 0.0)
+        return float(base["stderr_px"]), "detected base line, its stderr_px" + (
+            f" (of which a {allowance:.3g} px systematic allowance, in quadrature)" if allowance > 0 else "")
     rms, n = base.get("residual_rms_px"), int(base.get("n_points") or 0)
     if rms is not None and n > 0 and math.isfinite(float(rms)):
         return float(rms) / math.sqrt(n), f"detected base line, residual rms / sqrt({n} points)"
@@ -221,7 +223,7 @@ def analysis_systematics(scene: Scene, base: Mapping[str, Any] | None) -> System
     )
 
 
-def _common_axis(df: pd.DataFrame, apex: pd.DataFrame | None, unit: str) -> tuple[pd.DataFrame, list[Stage]]:
+def _common_axis(df: pd.DataFrame, apex: pd.DataFrame | None, unit: str) -> tuple[pd.DataFrame, list[StageDecision]]:
     """x measured from the median apex of all frames (the source, hence the axis, is fixed)."""
     aligned = df.copy()
     if apex is None:
@@ -238,10 +240,10 @@ def _common_axis(df: pd.DataFrame, apex: pd.DataFrame | None, unit: str) -> tupl
 
 
 def _align(aligned: pd.DataFrame, h_range: tuple[float, float] | None,
-           unit: str) -> tuple[pd.DataFrame, pd.DataFrame, list[Stage]]:
+           unit: str) -> tuple[pd.DataFrame, pd.DataFrame, list[StageDecision]]:
     """The alignment diagnostic per side: the shifts table, the shifted profiles and the stages."""
     rows: list[dict[str, Any]] = []
-    stages: list[Stage] = []
+    stages: list[StageDecision] = []
     key = ["sample", "time", "side"]
     codes = aligned.groupby(key, sort=True, observed=True).ngroup().to_numpy()
     shift_of_code = np.zeros(int(codes.max()) + 1 if codes.size else 0)
@@ -275,7 +277,7 @@ def _align(aligned: pd.DataFrame, h_range: tuple[float, float] | None,
 
 
 def _fit(table: ProfileTable, model: str, grain_size: float | None,
-         systematics: Systematics | None, progress: Progress | None = None) -> tuple[FitResult, dict[str, FitResult], tuple[str, ...], int, list[Stage]]:
+         systematics: Systematics | None, progress: Progress | None = None) -> tuple[FitResult, dict[str, FitResult], tuple[str, ...], int, list[StageDecision]]:
     """Outliers dropped, both models fitted and one chosen; the warnings the fit raised."""
     from pileimg.fit.select import select_model
 
@@ -285,7 +287,7 @@ def _fit(table: ProfileTable, model: str, grain_size: float | None,
     if grain_size is not None:
         kw["grain_size"] = grain_size
 
-    stages: list[Stage] = []
+    stages: list[StageDecision] = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         clean, n_out = drop_outliers(table, **kw)
@@ -305,7 +307,7 @@ def _fit(table: ProfileTable, model: str, grain_size: float | None,
     return fit, dict(fits), fit_warnings, int(n_out), stages
 
 
-def _deviation(table: ProfileTable, fit: FitResult, bin_width: float, unit: str) -> tuple[pd.DataFrame, Stage]:
+def _deviation(table: ProfileTable, fit: FitResult, bin_width: float, unit: str) -> tuple[pd.DataFrame, StageDecision]:
     """δ(h) per side with the fitted gamma and each profile's own h_m."""
     gamma = float(fit.params["gamma"].value)
     deviation = deviation_from_fit(table, fit, bin_width=bin_width, by="side")

@@ -76,11 +76,6 @@ class StageDecision:
     why: str
 
 
-# the old name, for modules not yet moved to StageDecision (not public: pileimg.io.outdir.Stage is
-# the staging directory of a run)
-Stage = StageDecision
-
-
 def log_stage(name: str, ran: bool, why: str) -> StageDecision:
     """Log a stage decision at INFO (as ``stage NAME: ran (why)``) and return it.
 
@@ -185,7 +180,8 @@ class Calibration:
         -------
         dict
             intercept_px, slope, slope_ci95, source, n_points, tilt_deg, residual_rms_px,
-            stderr_px, stderr_column_px (px; None where unknown), tilt_corrected.
+            stderr_px (with systematic_px, its systematic allowance, in quadrature), stderr_column_px
+            (px; None where unknown), tilt_corrected.
         """
         b = self.base
 
@@ -197,7 +193,8 @@ class Calibration:
             "source": b.source, "n_points": b.n_points,
             "tilt_deg": b.tilt_deg(scene.px_per_cm_x, scene.px_per_cm_y),
             "residual_rms_px": num(b.residual_rms_px), "stderr_px": num(b.stderr_px),
-            "stderr_column_px": num(b.stderr_column_px), "tilt_corrected": self.correct_tilt,
+            "stderr_column_px": num(b.stderr_column_px), "systematic_px": b.systematic_px,
+            "tilt_corrected": self.correct_tilt,
         }
 
 
@@ -299,7 +296,8 @@ def _plate_then_surface(image: np.ndarray, scene: Scene, first: BaseLine, *, met
         alt = None
     if alt is not None:
         # the surface's sub-pixel edge is biased on some plates: a systematic term
-        alt = dataclasses.replace(alt, stderr_px=math.hypot(alt.stderr_px, SURFACE_BASE_SYSTEMATIC_PX))
+        alt = dataclasses.replace(alt, stderr_px=math.hypot(alt.stderr_px, SURFACE_BASE_SYSTEMATIC_PX),
+                                  systematic_px=SURFACE_BASE_SYSTEMATIC_PX)
     if alt is not None and math.isfinite(alt.stderr_px) and alt.stderr_px < base.stderr_px:
         gap = abs(float(alt.y_at(apex)) - float(base.y_at(apex)))
         if gap <= 3.0 * math.hypot(alt.stderr_px, base.stderr_px) + 0.05 and abs(alt.slope - base.slope) < 0.002:

@@ -154,10 +154,10 @@ def _auto_fits(tables: dict[str, ProfileTable], grains: dict[str, float], exp_sy
     selected = {}
     for ds, table in tables.items():
         kw: dict[str, Any] = {"grain_size": grains[ds]}
-        sysm = exp_systematics if ds == "experiment" else None
-        if sysm is not None and sysm.hmin is not None:
-            kw["hmin"] = sysm.hmin
-        selected[ds] = select_model(table, systematics=sysm, **kw)
+        known = exp_systematics if ds == "experiment" else None
+        if known is not None and known.hmin is not None:
+            kw["hmin"] = known.hmin
+        selected[ds] = select_model(table, systematics=known, **kw)
     return selected
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pileimg._numeric import robust_std
 from pileimg.errors import InputError
 from pileimg.surface import extract_surface
 
@@ -106,7 +107,7 @@ def field_motion(
     if dd.size < 3:
         return FieldMotion(float("nan"), float("nan"), int(dd.size))
     med = float(np.median(dd))
-    mad = 1.4826 * float(np.median(np.abs(dd - med)))
+    mad = robust_std(dd, about=med)
     se = 1.2533 * mad / math.sqrt(max(1.0, dd.size / 4.0))  # median's efficiency; ~4 correlated columns
     return FieldMotion(med, se, int(dd.size))
 

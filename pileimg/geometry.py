@@ -64,6 +64,10 @@ class BaseLine:
         columns taken into account; NaN when unknown (a base given in the scene).
     stderr_column_px : float
         Column (px) at which ``stderr_px`` holds; NaN when unknown.
+    systematic_px : float
+        The part of ``stderr_px`` that is a systematic allowance rather than scatter (px; 0 when
+        none), added in quadrature (the surface's sub-pixel edge on a bare plate,
+        :data:`pileimg.calibration.SURFACE_BASE_SYSTEMATIC_PX`).
     """
 
     intercept_px: float
@@ -74,6 +78,7 @@ class BaseLine:
     residual_rms_px: float = float("nan")
     stderr_px: float = float("nan")
     stderr_column_px: float = float("nan")
+    systematic_px: float = 0.0
 
     def y_at(self, column: np.ndarray | float) -> np.ndarray | float:
         """Row of the base at ``column``.

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from pileimg._numeric import robust_std
 from pileimg.errors import InputError
 from pileimg.extraction import frame_surface
 from pileimg.io.frames import Frame
@@ -115,7 +116,7 @@ def detect_heap_brightness(image: np.ndarray, *, roi: tuple[int, int, int, int] 
     n_top = max(3, h // 40)
     top = np.median(img[:n_top], axis=0)
     span = float(np.percentile(img, 99) - np.percentile(img, 1))
-    noise = float(1.4826 * np.median(np.abs(np.diff(img[:n_top], axis=1)))) if w > 1 else 0.0
+    noise = robust_std(np.diff(img[:n_top], axis=1), about=0.0) if w > 1 else 0.0
     thr = max(0.2 * span, 6.0 * noise, 5.0)
     dev = img - top[None, :]
     exceed = np.abs(dev) > thr

@@ -105,14 +105,14 @@ def fit_with_budget(
     for bad in ("fit_h0", "by", "bootstrap"):
         if kw.get(bad):
             raise InputError(f"fit_with_budget does not support {bad}")
-    sysm = systematics or Systematics()
-    if kw.get("hmin") is None and sysm.hmin is not None:
-        kw = {**kw, "hmin": sysm.hmin}
+    known = systematics or Systematics()
+    if kw.get("hmin") is None and known.hmin is not None:
+        kw = {**kw, "hmin": known.hmin}
     with single_blas_thread():
-        return _fit_with_budget(table, model, sysm, progress, kw)
+        return _fit_with_budget(table, model, known, progress, kw)
 
 
-def _fit_with_budget(table: ProfileTable, model: str, sysm: Systematics, progress: Progress | None,
+def _fit_with_budget(table: ProfileTable, model: str, known: Systematics, progress: Progress | None,
                      kw: dict[str, Any]) -> FitResult:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -122,7 +122,7 @@ def _fit_with_budget(table: ProfileTable, model: str, sysm: Systematics, progres
     assert isinstance(fit, FitResult)
     stage, total = f"budget:{model}", 1 + len(SYSTEMATIC_TERMS)
     report(progress, stage, 0, total)
-    ctx = BudgetContext(table, fit, model, dict(kw), sysm)
+    ctx = BudgetContext(table, fit, model, dict(kw), known)
     stat = ctx.statistical()
     report(progress, stage, 1, total)
     terms: list[BudgetTerm] = []
@@ -140,9 +140,9 @@ def _fit_with_budget(table: ProfileTable, model: str, sysm: Systematics, progres
         params[k] = replace(p, stderr=s, ci95=(p.value - q * s, p.value + q * s), budget=budget)
     info = dict(fit.info)
     info["budget"] = {"statistical": {"method": stat.method, "dof": stat.dof, **stat.detail},
-                      "systematics": sysm.to_dict()}
+                      "systematics": known.to_dict()}
     flags = [f"budget: the {t.name} term could not be measured ({t.note})" for t in terms if t.failed]
-    scatter = _scatter_flag(fit, sysm.rms_limit)
+    scatter = _scatter_flag(fit, known.rms_limit)
     if scatter is not None:
         log.warning(scatter)
         flags.append(scatter)

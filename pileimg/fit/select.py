@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 
@@ -118,7 +118,15 @@ def physics_flags(fit: FitResult) -> list[str]:
     return out
 
 
-def fit_wet(table: ProfileTable, **kw: Any) -> FitResult:
+@overload
+def fit_wet(table: ProfileTable, *, by: None = ..., **kw: Any) -> FitResult: ...
+
+
+@overload
+def fit_wet(table: ProfileTable, *, by: str, **kw: Any) -> dict[str, FitResult]: ...
+
+
+def fit_wet(table: ProfileTable, *, by: str | None = None, **kw: Any) -> FitResult | dict[str, FitResult]:
     """The wet fit, eq. (6), held at the physical bound ``c >= 0``: what ``--model wet`` reports.
 
     Both models are fitted with :func:`pileimg.fit.fit_profiles` (covariance or bootstrap
@@ -129,18 +137,26 @@ def fit_wet(table: ProfileTable, **kw: Any) -> FitResult:
     ----------
     table : ProfileTable
         The profiles (length unit of the table).
+    by : {None, "sample", "time", "side"}
+        Fit each value of this column separately (as :func:`pileimg.fit.fit_profiles`).
     **kw
         Passed to :func:`pileimg.fit.fit_profiles` (``grain_size``, ``hmin``, ``eta``, ``gamma`` ...).
 
     Returns
     -------
-    FitResult
-        The wet result (``model="wet"``), with ``info["flags"]``.
+    FitResult or dict of str to FitResult
+        The wet result (``model="wet"``) with ``info["flags"]``; with *by*, one per value.
     """
-    wet = bound_wet(fit_profiles(table, model="wet", **kw), fit_profiles(table, model="dry", **kw))
-    info = dict(wet.info)
-    info["flags"] = [*info.get("flags", []), *physics_flags(wet)]
-    return replace(wet, info=info)
+    if by is not None:
+        wets, drys = fit_profiles(table, model="wet", by=by, **kw), fit_profiles(table, model="dry", by=by, **kw)
+        return {k: _flagged(bound_wet(w, drys[k])) for k, w in wets.items()}
+    return _flagged(bound_wet(fit_profiles(table, model="wet", **kw), fit_profiles(table, model="dry", **kw)))
+
+
+def _flagged(fit: FitResult) -> FitResult:
+    info = dict(fit.info)
+    info["flags"] = [*info.get("flags", []), *physics_flags(fit)]
+    return replace(fit, info=info)
 
 
 def select_model(

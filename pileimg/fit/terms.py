@@ -584,22 +584,22 @@ def base_line_term(ctx: BudgetContext) -> BudgetTerm:
     BudgetTerm
     """
     how = "refit with every height moved by the base line's sigma"
-    sysm = ctx.systematics
-    if not sysm.base_sigma > 0:
-        return BudgetTerm.left_out("base line", ctx.values, how, sysm.base_note)
+    known = ctx.systematics
+    if not known.base_sigma > 0:
+        return BudgetTerm.left_out("base line", ctx.values, how, known.base_note)
     moved = ctx.table.data.copy()
-    moved["h"] = moved["h"].to_numpy(float) + sysm.base_sigma
+    moved["h"] = moved["h"].to_numpy(float) + known.base_sigma
     hmin = ctx.fit_options.get("hmin")
     # the window's lower end is measured from the base too: the same points stay in the fit
-    changes = {"hmin": hmin + sysm.base_sigma} if hmin is not None else {}
+    changes = {"hmin": hmin + known.base_sigma} if hmin is not None else {}
     r = ctx.refit(ProfileTable(moved, ctx.table.meta), **changes)
     if r is None:
         log.warning("budget: the refit with the base line moved by %.3g failed; the base-line term is not included",
-                    sysm.base_sigma)
+                    known.base_sigma)
         return BudgetTerm.left_out("base line", ctx.values, how, f"the refit with the heights moved by "
-                                   f"{sysm.base_sigma:.3g} failed; {sysm.base_note}", failed=True)
+                                   f"{known.base_sigma:.3g} failed; {known.base_note}", failed=True)
     return BudgetTerm("base line", {k: abs(r.params[k].value - v) for k, v in ctx.values.items()}, how,
-                      f"all heights moved by the base line's sigma = {sysm.base_sigma:.3g} ({sysm.base_note})")
+                      f"all heights moved by the base line's sigma = {known.base_sigma:.3g} ({known.base_note})")
 
 
 def scale_term(ctx: BudgetContext) -> BudgetTerm:
@@ -727,11 +727,11 @@ def edge_method_term(ctx: BudgetContext) -> BudgetTerm:
     BudgetTerm
     """
     how = "median change of the fit when the sub-pixel edge method is replaced"
-    sysm = ctx.systematics
-    if sysm.edge_method is None or ctx.model not in sysm.edge_method:
-        return BudgetTerm.left_out("edge method", ctx.values, how, sysm.edge_note)
-    spread = sysm.edge_method[ctx.model]
-    return BudgetTerm("edge method", {k: abs(float(spread.get(k, 0.0))) for k in ctx.values}, how, sysm.edge_note)
+    known = ctx.systematics
+    if known.edge_method is None or ctx.model not in known.edge_method:
+        return BudgetTerm.left_out("edge method", ctx.values, how, known.edge_note)
+    spread = known.edge_method[ctx.model]
+    return BudgetTerm("edge method", {k: abs(float(spread.get(k, 0.0))) for k in ctx.values}, how, known.edge_note)
 
 
 def edge_method_spread(tables: Mapping[str, ProfileTable], *, reference: str, hmin: float | None = None,

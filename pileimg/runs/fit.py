@@ -1,7 +1,8 @@
 """``pileimg fit``'s run: a profile table in, the tail fit and its ``fit.json`` document out.
 
 :func:`run_fit` reads the table, times the stages in a :class:`~pileimg.provenance.RunRecord`,
-fits the chosen model (or, with ``model="auto"``, both with error budgets and a dry/wet
+fits the chosen model (``"wet"`` held at the physical bound ``c >= 0``,
+:func:`pileimg.fit.select.fit_wet`; with ``model="auto"``, both with error budgets and a dry/wet
 selection, :func:`pileimg.fit.select.select_model`) and writes the document atomically when
 given a path. The command line (``pileimg.cli.fit_cmd``) only parses its arguments into a
 :class:`FitOptions` and prints.
@@ -204,12 +205,18 @@ def run_fit(profiles: str | os.PathLike[str], options: FitOptions | None = None,
                 from pileimg.fit.select import select_model  # only here: it loads the error budgets
 
                 results, _ = select_model(table, **kw)
+            elif opts.model == "wet":
+                from pileimg.fit.select import fit_wet
+
+                results = fit_wet(table, by=opts.by, method=opts.method, fit_h0=opts.fit_h0, **kw)
             else:
                 results = fit_profiles(table, model=opts.model, by=opts.by, method=opts.method, fit_h0=opts.fit_h0,
                                        **kw)
     for w in caught:
         log.warning("warning: %s", w.message)
-    record.ran("fit", f"{opts.model} model, method {opts.method}" + (f", by {opts.by}" if opts.by else ", joint"))
+    record.ran("fit", f"{opts.model} model, method {opts.method}" + (f", by {opts.by}" if opts.by else ", joint")
+               + (" (wet: c held at the physical bound c >= 0, the dry fit where the free c < 0)"
+                  if opts.model == "wet" else ""))
     run = FitRun(results, opts, record)
     if json_out is not None:
         write_json_atomic(Path(json_out), run.summary())
