@@ -309,7 +309,7 @@ def zero_crossings_coef(A: float, B: float, C: float, D: float) -> NDArray[np.fl
     roots = []
 
     def g(s: float) -> float:
-        with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             return float(x_of_h_coef(np.exp(s), A, B, C, D))
 
     for a, b in zip(edges[:-1], edges[1:]):
@@ -367,7 +367,7 @@ def zero_crossings_many(A: ArrayLike, B: float, C: float, D: float) -> NDArray[n
     out = np.full((a.size, len(edges) - 1), np.nan)
 
     def g(s: NDArray[np.float64], off: NDArray[np.float64]) -> NDArray[np.float64]:
-        with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             return x_of_h_coef(np.exp(s), off, B, C, D)
 
     for j, (lo_h, hi_h) in enumerate(zip(edges[:-1], edges[1:])):
@@ -378,7 +378,7 @@ def zero_crossings_many(A: ArrayLike, B: float, C: float, D: float) -> NDArray[n
             sa = np.full(a.size, math.log(lo_h) if not open_a else math.log(hi_h) - 1.0)
             sb = np.full(a.size, math.log(hi_h) if not open_b else math.log(lo_h) + 1.0)
         while True:
-            grow = g(sa, a) * g(sb, a) > 0.0
+            grow = np.sign(g(sa, a)) * np.sign(g(sb, a)) > 0.0  # signs: the product of two large x overflows
             grow &= (open_a & (sa > -700.0)) | (open_b & (sb < 700.0))
             if not grow.any():
                 break
@@ -391,7 +391,7 @@ def zero_crossings_many(A: ArrayLike, B: float, C: float, D: float) -> NDArray[n
         finite = np.isfinite(ga) & np.isfinite(gb)
         at_a = finite & (ga == 0.0)
         out[at_a, j] = np.exp(sa[at_a])
-        cross = finite & ~at_a & (ga * gb < 0.0)
+        cross = finite & ~at_a & (np.sign(ga) * np.sign(gb) < 0.0)
         if cross.any():
             sol = _elementwise.find_root(g, (sa[cross], sb[cross]), args=(a[cross],),
                                          tolerances={"xatol": 0.0, "xrtol": 4 * np.finfo(float).eps})

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from pileimg.fit._linear import basis
@@ -96,6 +96,8 @@ def test_corr_length_matches_the_reference(seed: int, G: int) -> None:
 @settings(max_examples=60, deadline=None)
 @given(B=st.floats(-3, 3).filter(lambda v: abs(v) > 1e-3), C=st.floats(-0.5, 0.5), D=st.floats(-1, 1),
        seed=st.integers(0, 2**31))
+@example(B=1.0, C=6.46331366989185e-301, D=0.0, seed=0)  # x overflows as the bracket grows: no warning
+@example(B=1.0, C=0.0, D=-5e-324, seed=0)  # a subnormal turning point: exp(ln h) underflows to 0
 def test_zero_crossings_many_equals_one_at_a_time(B: float, C: float, D: float, seed: int) -> None:
     A = np.random.default_rng(seed).uniform(-30, 30, 20)
     many = zero_crossings_many(A, B, C, D)
