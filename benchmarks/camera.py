@@ -1,6 +1,6 @@
 """Camera calibration: error against run time of each target, and what it does to gamma and l_e.
 
-1. **Targets** (rendered through known lenses, :func:`pileimg.synthetic.render_chessboard`;
+1. **Targets** (rendered through known lenses, :func:`pileimg.targets.render_chessboard`;
    1560 x 720 px at 40 px/cm, tilted 0.5 degrees), per target and lens, over ``--seeds`` noise seeds:
 
    ``px_per_cm_err_pct``   mean |px/cm error| along x (%), truth 40;
@@ -35,7 +35,8 @@ import numpy as np
 import pandas as pd
 
 from pileimg.camera import calibrate_chessboard, distortion_field
-from pileimg.synthetic import HeapScene, Lens, render_chessboard, write_scene
+from pileimg.synthetic import HeapScene, write_scene
+from pileimg.targets import Lens, render_chessboard
 
 SIZE = (1560, 720)
 TARGETS = {"17x7 of 1.8 cm": ((17, 7), 1.8), "35x14 of 1.0 cm": ((35, 14), 1.0)}

@@ -1,6 +1,6 @@
 """Bias of the fitted tail from the sub-pixel edge: l_e, gamma and surface error against run time, per method.
 
-Every method measures the same rendered heaps (:func:`pileimg.synthetic.render_heaps`; each family
+Every method measures the same rendered heaps (:func:`pileimg.specs.render_heaps`; each family
 is a plain-data spec below). The chain after the edge is held fixed and exact, so that only the
 edge method differs: the true base line (per column, tilt included) and the true apex axis, the
 surface converted to (h, x) by :func:`pileimg.geometry.to_base_frame`, the points with
@@ -49,8 +49,8 @@ import pandas as pd
 
 from pileimg.fit import fit_tail
 from pileimg.geometry import BaseLine, to_base_frame
+from pileimg.specs import RenderedScene, render_heaps
 from pileimg.surface import SUBPIXEL_METHODS, extract_surface
-from pileimg.synthetic import RenderedScene, render_heaps
 
 PPC = 40.0
 #: The common scene: a polenta heap (0.5 mm grains, gamma = 0.98, l_e = 1.5 mm) at 40 px/cm.

@@ -535,7 +535,7 @@ def calibrate_chessboard(image: np.ndarray, pattern: tuple[int, int], square_cm:
 
     Examples
     --------
-    >>> from pileimg.synthetic import Lens, render_chessboard
+    >>> from pileimg.targets import Lens, render_chessboard
     >>> lens = Lens(k1=-0.06, focal_px=700.0)
     >>> img = render_chessboard((640, 400), (12, 7), 1.0, px_per_cm=40.0, lens=lens, seed=0)
     >>> cam = calibrate_chessboard(img, (12, 7), 1.0)

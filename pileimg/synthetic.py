@@ -34,26 +34,17 @@ displayed by ``tilt_deg`` (base line rising to the right) about the point
 shifts: frame rows 0, 2, ... (field 0) from the first, rows 1, 3, ... (field 1)
 from the second.
 
-Scene specs
------------
-A *spec* is plain data (a JSON/TOML-ready dict) naming a whole rendered experiment:
-every :class:`HeapScene` option (``model``, ``gamma``, ``l_e_cm``, ``h_m_cm``,
-``c_per_cm`` for a wet heap, ``grain_size_cm``, ``blur_sigma_px``, ``noise_sigma``,
-``illumination_gradient``, ``tilt_deg``, ``jpeg_quality``, ``base_y_px``, ...) plus the
-keys of :data:`SPEC_KEYS` (frames, and the analysis's view of the scene).
-:func:`render_spec` turns a spec and a seed into frames with their truth;
-:func:`render_heaps` renders independent heaps of one spec (seeds spawned from one root).
-
 This module is array-only; :func:`write_scene` writes files through :mod:`pileimg.io`.
+Scenes given as plain data (specs) are rendered by :mod:`pileimg.specs`; lenses and
+calibration targets are in :mod:`pileimg.targets`.
 """
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, cast
@@ -64,6 +55,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pileimg.errors import InputError
 from pileimg.models import DryTail, WetTail
+from pileimg.targets import Lens, distort_image
 
 __all__ = [
     "HeapScene",
@@ -74,14 +66,6 @@ __all__ = [
     "surface_rows",
     "frame_truth",
     "write_scene",
-    "SPEC_KEYS",
-    "RenderedScene",
-    "scene_from_spec",
-    "render_spec",
-    "render_heaps",
-    "Lens",
-    "distort_image",
-    "render_chessboard",
 ]
 
 logger = logging.getLogger(__name__)
@@ -589,6 +573,10 @@ def _clean_image(scene: HeapScene, shift_px: float, texture: NDArray[np.float32]
     return img
 
 
+def _lensed(img: NDArray[np.float32], lens: Lens | None) -> NDArray[np.float32]:
+    return img if lens is None else distort_image(img, lens)
+
+
 def render_frame(
     scene: HeapScene,
     shift_px: float = 0.0,
@@ -798,413 +786,3 @@ def write_scene(
         "y_true_px": [t.y_true_px for t in truths],
         **({"lens": lens.to_dict()} if lens is not None else {}),
     }
-
-
-# --- scene specs (plain data) -------------------------------------------------------------------
-#: Spec keys beyond the :class:`HeapScene` options, with their defaults:
-#: ``n_frames`` (1), ``shift_step_px`` (1.0, outward shift per frame, px) and
-#: ``shift_start_px`` (0.0), or ``shifts_px`` (a list, overriding the three);
-#: ``base_offset_px`` (0.0): error of the base row handed to the analysis (px, positive
-#: down), for studies of a mis-set ``base_y_px``; ``sides`` (``["left", "right"]``).
-SPEC_KEYS: tuple[str, ...] = ("n_frames", "shift_step_px", "shift_start_px", "shifts_px", "base_offset_px", "sides")
-
-
-def _spec_shifts(extra: Mapping[str, Any]) -> NDArray[np.float64]:
-    if "shifts_px" in extra:
-        s = np.asarray(extra["shifts_px"], dtype=float)
-        if s.ndim != 1 or s.size == 0 or not np.all(np.isfinite(s)):
-            raise InputError("spec: shifts_px must be a non-empty list of finite numbers")
-        return s
-    n = extra.get("n_frames", 1)
-    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-        raise InputError(f"spec: n_frames must be a positive integer, got {n!r}")
-    step = float(extra.get("shift_step_px", 1.0))
-    start = float(extra.get("shift_start_px", 0.0))
-    if not (math.isfinite(step) and math.isfinite(start)):
-        raise InputError("spec: shift_step_px and shift_start_px must be finite")
-    return start + step * np.arange(n, dtype=float)
-
-
-def scene_from_spec(spec: Mapping[str, Any]) -> tuple[HeapScene, NDArray[np.float64], dict[str, Any]]:
-    """Split a spec into its scene, its per-frame shifts and its other keys.
-
-    Parameters
-    ----------
-    spec : mapping
-        :class:`HeapScene` options and the keys of :data:`SPEC_KEYS`.
-
-    Returns
-    -------
-    scene : HeapScene
-        The rendering options (heap lengths in cm, image geometry in px).
-    shifts_px : ndarray, shape (n_frames,)
-        Outward shift of the sides per frame (px).
-    extra : dict
-        The :data:`SPEC_KEYS` entries given.
-
-    Raises
-    ------
-    InputError
-        An unknown key (named) or a bad value.
-    """
-    if not isinstance(spec, Mapping):
-        raise InputError(f"spec must be a mapping, got {type(spec).__name__}")
-    extra = {k: v for k, v in spec.items() if k in SPEC_KEYS}
-    scene = HeapScene.from_dict({k: v for k, v in spec.items() if k not in SPEC_KEYS})
-    off = extra.get("base_offset_px", 0.0)
-    if not (isinstance(off, (int, float)) and math.isfinite(off)):
-        raise InputError(f"spec: base_offset_px must be a finite number, got {off!r}")
-    sides = extra.get("sides", ["left", "right"])
-    if not sides or any(x not in ("left", "right") for x in sides):
-        raise InputError(f"spec: sides must be a list of 'left'/'right', got {sides!r}")
-    return scene, _spec_shifts(extra), extra
-
-
-@dataclass(frozen=True)
-class RenderedScene:
-    """Frames of a spec with their truth (from :func:`render_spec`).
-
-    Attributes
-    ----------
-    spec : dict
-        The spec rendered (plain data).
-    seed : int or None
-        Root seed (None when rendered from a spawned SeedSequence: see ``entropy``).
-    entropy : list of int
-        ``(entropy, spawn_key)`` of the root SeedSequence, enough to render it again.
-    scene : HeapScene
-        The rendering options (heap lengths in cm, image geometry in px).
-    shifts_px : ndarray, shape (n,)
-    images : list of ndarray, shape (H, W), uint8
-    truths : list of FrameTruth
-    """
-
-    spec: dict[str, Any]
-    seed: int | None
-    entropy: list[int]
-    scene: HeapScene
-    shifts_px: NDArray[np.float64]
-    images: list[NDArray[np.uint8]]
-    truths: list[FrameTruth]
-
-    def scene_mapping(self) -> dict[str, Any]:
-        """The analysis's scene file for these frames (a mapping for :func:`pileimg.scene.scene_from_mapping`).
-
-        ``base_y_px`` is the true plate row plus the spec's ``base_offset_px``; it is left out
-        for a tilted scene (a horizontal base would be wrong: the pipeline detects it).
-        ``roi`` keeps the glass walls out when the scene has them.
-
-        Returns
-        -------
-        dict
-            ``{"scene": {...}}`` and, with a grain size, ``{"material": {"grain_size_cm": ...}}``.
-        """
-        sc = self.scene
-        section: dict[str, Any] = {"heap_brightness": sc.heap_brightness,
-                                   "sides": list(self.spec.get("sides", ["left", "right"]))}
-        if sc.px_per_cm_x == sc.px_per_cm_y:
-            section["px_per_cm"] = sc.px_per_cm_x
-        else:
-            section["px_per_cm_x"], section["px_per_cm_y"] = sc.px_per_cm_x, sc.px_per_cm_y
-        if sc.tilt_deg == 0.0:
-            section["base_y_px"] = sc.base_y + float(self.spec.get("base_offset_px", 0.0))
-        if sc.cell_x_px is not None:
-            left, right = sc.cell_x_px
-            section["roi"] = [int(math.ceil(left + 4)), 0, int(math.floor(right - 4)), sc.height]
-        out: dict[str, Any] = {"scene": section}
-        if sc.grain_size_cm is not None:
-            out["material"] = {"grain_size_cm": sc.grain_size_cm}
-        return out
-
-    def truth(self) -> dict[str, Any]:
-        """JSON-ready truth: model parameters, the spec, the seed and per-frame geometry.
-
-        Returns
-        -------
-        dict
-            ``model``, ``gamma``, ``l_e_cm``, ``c_per_cm``, ``grain_size_cm``, ``spec``, ``seed``,
-            ``entropy`` and ``frames`` (per frame: ``index``, ``h_m_cm`` and :meth:`FrameTruth.to_dict`).
-        """
-        sc = self.scene
-        return {
-            "model": sc.model, "gamma": sc.gamma, "l_e_cm": sc.l_e_cm, "c_per_cm": sc.c_per_cm,
-            "grain_size_cm": sc.grain_size_cm, "spec": self.spec, "seed": self.seed, "entropy": self.entropy,
-            "frames": [{"index": k, "h_m_cm": sc.apex_height_cm(shift_px=float(s)), **t.to_dict()}
-                       for k, (s, t) in enumerate(zip(self.shifts_px, self.truths))],
-        }
-
-
-def render_spec(spec: Mapping[str, Any], *, seed: int | np.random.SeedSequence = 0) -> RenderedScene:
-    """Render the frames of a scene spec (see the module notes) and their truth.
-
-    Parameters
-    ----------
-    spec : mapping
-        Plain data: :class:`HeapScene` options plus :data:`SPEC_KEYS`. For example a wet
-        polenta heap, blurred, noisy and JPEG-compressed, growing over 8 frames::
-
-            {"model": "wet", "c_per_cm": 0.01, "gamma": 0.98, "l_e_cm": 0.15, "h_m_cm": 8.0,
-             "grain_size_cm": 0.05, "blur_sigma_px": 1.0, "noise_sigma": 3.0,
-             "illumination_gradient": [0.2, 0.05], "tilt_deg": 1.0, "jpeg_quality": 80,
-             "n_frames": 8, "shift_step_px": 1.5}
-
-    seed : int or SeedSequence
-        Root seed of the grain texture and the noise (as :func:`render_sequence`).
-
-    Returns
-    -------
-    RenderedScene
-    """
-    scene, shifts, _ = scene_from_spec(spec)
-    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-    images, truths = [], []
-    for img, tr in render_sequence(scene, shifts, seed=ss):
-        images.append(img)
-        truths.append(tr)
-    entropy = [int(cast(int, ss.entropy)), *(int(v) for v in ss.spawn_key)]
-    return RenderedScene(spec=dict(spec), seed=None if isinstance(seed, np.random.SeedSequence) else int(seed),
-                         entropy=entropy, scene=scene, shifts_px=shifts, images=images, truths=truths)
-
-
-def render_heaps(spec: Mapping[str, Any], n: int, *, seed: int = 0) -> list[RenderedScene]:
-    """``n`` independent heaps of one spec: the same geometry, their own grains and noise.
-
-    Parameters
-    ----------
-    spec : mapping
-        A scene spec: :class:`HeapScene` options plus :data:`SPEC_KEYS` (see :func:`render_spec`).
-    n : int
-        Number of heaps.
-    seed : int
-        Root seed; heap ``i`` renders from ``SeedSequence(seed).spawn(n)[i]``, so heap ``i``
-        is the same whatever ``n``.
-
-    Returns
-    -------
-    list of RenderedScene
-        The ``n`` heaps, in order.
-    """
-    if n < 1:
-        raise InputError(f"render_heaps: n must be >= 1, got {n}")
-    return [render_spec(spec, seed=child) for child in np.random.SeedSequence(seed).spawn(n)]
-
-
-# --- lens distortion and calibration targets -----------------------------------------------------
-@dataclass(frozen=True)
-class Lens:
-    """A lens in OpenCV's model, to render what a real camera shows (see :mod:`pileimg.camera`).
-
-    An undistorted (pinhole) image point at normalised ``(x, y) = ((u - c_x)/f, (v - c_y)/f)``
-    is seen at ``x (1 + k1 r**2 + k2 r**4 + k3 r**6) + 2 p1 x y + p2 (r**2 + 2 x**2)`` (and the
-    same for ``y``), ``r**2 = x**2 + y**2``.
-
-    Parameters
-    ----------
-    k1, k2, k3 : float
-        Radial coefficients (barrel: ``k1 < 0``).
-    p1, p2 : float
-        Tangential coefficients.
-    focal_px : float or None
-        The focal length ``f`` the coefficients refer to (px); None: the larger image side.
-    center_offset_px : (float, float)
-        The centre of distortion's offset from the image centre ``((W - 1)/2, (H - 1)/2)`` (px).
-    """
-
-    k1: float = 0.0
-    k2: float = 0.0
-    p1: float = 0.0
-    p2: float = 0.0
-    k3: float = 0.0
-    focal_px: float | None = None
-    center_offset_px: tuple[float, float] = (0.0, 0.0)
-
-    def camera_matrix(self, size: tuple[int, int]) -> NDArray[np.float64]:
-        """The 3 x 3 camera matrix for images of *size* = (width, height) px.
-
-        Parameters
-        ----------
-        size : (int, int)
-            Width and height (px).
-
-        Returns
-        -------
-        ndarray, shape (3, 3)
-        """
-        w, h = size
-        f = float(max(w, h)) if self.focal_px is None else float(self.focal_px)
-        dx, dy = self.center_offset_px
-        return np.array([[f, 0.0, (w - 1) / 2.0 + dx], [0.0, f, (h - 1) / 2.0 + dy], [0.0, 0.0, 1.0]])
-
-    @property
-    def dist_coeffs(self) -> NDArray[np.float64]:
-        """``(k1, k2, p1, p2, k3)``, shape (5,)."""
-        return np.array([self.k1, self.k2, self.p1, self.p2, self.k3], dtype=float)
-
-    def undistort_points(self, points: ArrayLike, size: tuple[int, int]) -> NDArray[np.float64]:
-        """Where points seen through the lens lie in the undistorted image.
-
-        Parameters
-        ----------
-        points : array_like, shape (n, 2)
-            ``(u, v)`` as seen (px).
-        size : (int, int)
-            Image width and height (px).
-
-        Returns
-        -------
-        ndarray, shape (n, 2)
-            Undistorted positions (px).
-        """
-        K = self.camera_matrix(size)
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
-        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-13)
-        return np.asarray(cv2.undistortPoints(p, K, self.dist_coeffs, R=None, P=K, criteria=crit), dtype=float).reshape(-1, 2)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready options.
-
-        Returns
-        -------
-        dict
-            Field name to value.
-        """
-        d = asdict(self)
-        d["center_offset_px"] = list(self.center_offset_px)
-        return d
-
-
-@functools.lru_cache(maxsize=4)
-def _lens_map(lens: Lens, size: tuple[int, int]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """For every pixel of the image as seen, where it lies in the undistorted image (remap tables)."""
-    w, h = size
-    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    und = lens.undistort_points(np.column_stack([uu.ravel(), vv.ravel()]), size)
-    return (np.ascontiguousarray(und[:, 0].reshape(h, w).astype(np.float32)),
-            np.ascontiguousarray(und[:, 1].reshape(h, w).astype(np.float32)))
-
-
-def distort_image(image: np.ndarray, lens: Lens) -> NDArray[np.float32]:
-    """An undistorted (pinhole) image as seen through *lens*.
-
-    Parameters
-    ----------
-    image : ndarray, shape (H, W)
-        The undistorted image (any real dtype).
-    lens : Lens
-        The lens.
-
-    Returns
-    -------
-    ndarray of float32, shape (H, W)
-        Each pixel samples the undistorted image where the lens maps it from (bicubic).
-    """
-    h, w = image.shape[:2]
-    mx, my = _lens_map(lens, (w, h))
-    out = cv2.remap(np.asarray(image, dtype=np.float32), mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-    return np.asarray(out, dtype=np.float32)
-
-
-def _lensed(img: NDArray[np.float32], lens: Lens | None) -> NDArray[np.float32]:
-    return img if lens is None else distort_image(img, lens)
-
-
-def render_chessboard(
-    size: tuple[int, int],
-    pattern: tuple[int, int],
-    square_cm: float,
-    *,
-    px_per_cm: float | None = 40.0,
-    px_per_cm_x: float | None = None,
-    px_per_cm_y: float | None = None,
-    tilt_deg: float = 0.0,
-    center_px: tuple[float, float] | None = None,
-    lens: Lens | None = None,
-    dark: float = 35.0,
-    light: float = 215.0,
-    surround: float = 90.0,
-    blur_sigma_px: float = 0.8,
-    noise_sigma: float = 2.0,
-    seed: int = 0,
-) -> NDArray[np.uint8]:
-    """A chessboard target in the cell's plane, photographed through a lens.
-
-    The board has ``(cols + 1) x (rows + 1)`` squares (``pattern`` counts the inner corners,
-    as OpenCV does) inside a light margin one square wide; it is centred at ``center_px``,
-    rotated by ``tilt_deg`` (counter-clockwise as displayed) and imaged at ``px_per_cm``
-    in the undistorted image. Each edge is anti-aliased by the fraction of the pixel's width
-    on either side of it (exact for a straight edge seen along an axis), so corners have no
-    sub-pixel bias.
-
-    Parameters
-    ----------
-    size : (int, int)
-        Width and height (px).
-    pattern : (int, int)
-        Inner corners (columns, rows).
-    square_cm : float
-        Side of a square (cm).
-    px_per_cm : float or None
-        Scale for square pixels (px/cm); or give both of
-    px_per_cm_x, px_per_cm_y : float, optional
-        Scales along columns and rows (px/cm).
-    tilt_deg : float
-        The board's rotation (degrees).
-    center_px : (float, float), optional
-        The board's centre in the undistorted image (px); default the image centre.
-    lens : Lens, optional
-        Seen through this lens.
-    dark, light, surround : float
-        Grey levels of the dark squares, the light squares and margin, and what lies around the board.
-    blur_sigma_px : float
-        Gaussian blur of the optics (px).
-    noise_sigma : float
-        Gaussian noise (grey levels).
-    seed : int
-        Seed of the noise.
-
-    Returns
-    -------
-    ndarray of uint8, shape (H, W)
-    """
-    w, h = size
-    cols, rows = pattern
-    sx = px_per_cm_x if px_per_cm_x is not None else px_per_cm
-    sy = px_per_cm_y if px_per_cm_y is not None else px_per_cm
-    if sx is None or sy is None or not (sx > 0 and sy > 0 and square_cm > 0):
-        raise InputError("render_chessboard: give a positive px_per_cm (or px_per_cm_x and px_per_cm_y) and square_cm")
-    cx, cy = ((w - 1) / 2.0, (h - 1) / 2.0) if center_px is None else center_px
-    if lens is None:
-        ux = np.broadcast_to(np.arange(w, dtype=np.float64)[None, :], (h, w))
-        uy = np.broadcast_to(np.arange(h, dtype=np.float64)[:, None], (h, w))
-    else:
-        mx, my = _lens_map(lens, (w, h))
-        ux, uy = mx.astype(np.float64), my.astype(np.float64)
-    a = math.radians(tilt_deg)
-    ca, sa = math.cos(a), math.sin(a)
-    px, py = (ux - cx) / sx, (uy - cy) / sy  # cm along the image axes
-    # board coordinates in squares, from the board's outer corner
-    tx = (ca * px - sa * py) / square_cm + (cols + 1) / 2.0
-    ty = (sa * px + ca * py) / square_cm + (rows + 1) / 2.0
-    half = 0.5 / (min(sx, sy) * square_cm)  # half a pixel, in squares
-
-    def cover(d: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Fraction of a pixel on the inner side of an edge at signed distance d (squares)."""
-        return np.clip(d / (2.0 * half) + 0.5, 0.0, 1.0)
-
-    def wave(t: NDArray[np.float64]) -> NDArray[np.float64]:
-        """+1 in even squares, -1 in odd ones, anti-aliased across the edges."""
-        q = t - np.floor(t)
-        sign = 1.0 - 2.0 * (np.floor(t) % 2)
-        return sign * (2.0 * cover(np.minimum(q, 1.0 - q)) - 1.0)
-
-    checker = wave(tx) * wave(ty)  # +1 on dark squares
-    board = cover(np.minimum(np.minimum(tx, cols + 1 - tx), np.minimum(ty, rows + 1 - ty)))
-    margin = cover(np.minimum(np.minimum(tx + 1, cols + 2 - tx), np.minimum(ty + 1, rows + 2 - ty)))
-    squares = 0.5 * (light + dark) - 0.5 * (light - dark) * checker
-    img = (surround * (1 - margin) + margin * (light * (1 - board) + board * squares)).astype(np.float32)
-    if blur_sigma_px > 0:
-        img = np.asarray(cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE),
-                         dtype=np.float32)
-    if noise_sigma > 0:
-        img = img + np.float32(noise_sigma) * np.random.default_rng(seed).standard_normal(img.shape, dtype=np.float32)
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)

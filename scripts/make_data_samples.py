@@ -38,7 +38,8 @@ import numpy as np
 
 from pileimg import __version__
 from pileimg.io.atomic import write_json_atomic, write_text_atomic
-from pileimg.synthetic import HeapScene, Lens, render_chessboard, write_scene
+from pileimg.synthetic import HeapScene, write_scene
+from pileimg.targets import Lens, render_chessboard
 
 SEED = 20261216
 N_FRAMES = 30

@@ -15,7 +15,7 @@ import pytest
 from pileimg.camera import CameraModel, Undistorter, calibrate_chessboard, calibrate_ruler, distortion_field
 from pileimg.errors import ConfigError, InputError
 from pileimg.io.camera import camera_toml, read_camera, write_camera
-from pileimg.synthetic import Lens, distort_image, render_chessboard
+from pileimg.targets import Lens, distort_image, render_chessboard
 
 SIZE = (1560, 720)
 LENS = Lens(k1=-0.06, focal_px=2000.0)  # about 9.8 px at the corners

@@ -13,7 +13,8 @@ from pileimg.errors import ConfigError
 from pileimg.extraction import extract_profiles, profile_table
 from pileimg.io.camera import write_camera
 from pileimg.scene import load_scene, scene_from_mapping
-from pileimg.synthetic import HeapScene, Lens, render_chessboard, render_sequence
+from pileimg.synthetic import HeapScene, render_sequence
+from pileimg.targets import Lens, render_chessboard
 
 LENS = Lens(k1=-0.06, focal_px=900.0)
 SIZE = (800, 500)

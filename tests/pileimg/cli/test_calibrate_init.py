@@ -17,7 +17,9 @@ import pytest
 from pileimg.cli import main
 from pileimg.runs.demo import data_samples_dir
 from pileimg.scene import load_scene
-from pileimg.synthetic import HeapScene, Lens, render_chessboard, render_spec, write_scene
+from pileimg.specs import render_spec
+from pileimg.synthetic import HeapScene, write_scene
+from pileimg.targets import Lens, render_chessboard
 
 SAMPLES = data_samples_dir()
 
