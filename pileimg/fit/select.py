@@ -147,10 +147,11 @@ def fit_wet(table: ProfileTable, *, by: str | None = None, **kw: Any) -> FitResu
     FitResult or dict of str to FitResult
         The wet result (``model="wet"``) with ``info["flags"]``; with *by*, one per value.
     """
+    dry_kw = {k: v for k, v in kw.items() if k != "eta"}  # eta only sets c_prime, which the dry model has not
     if by is not None:
-        wets, drys = fit_profiles(table, model="wet", by=by, **kw), fit_profiles(table, model="dry", by=by, **kw)
+        wets, drys = fit_profiles(table, model="wet", by=by, **kw), fit_profiles(table, model="dry", by=by, **dry_kw)
         return {k: _flagged(bound_wet(w, drys[k])) for k, w in wets.items()}
-    return _flagged(bound_wet(fit_profiles(table, model="wet", **kw), fit_profiles(table, model="dry", **kw)))
+    return _flagged(bound_wet(fit_profiles(table, model="wet", **kw), fit_profiles(table, model="dry", **dry_kw)))
 
 
 def _flagged(fit: FitResult) -> FitResult:
