@@ -87,6 +87,11 @@ def bound_wet(wet: FitResult, dry: FitResult) -> FitResult:
     budget = c.budget.held_at_bound(c.value, c.ci95) if c.budget is not None else None
     params = dict(dry.params)
     params["c"] = Param("c", 0.0, c.stderr, (0.0, q * c.stderr), budget=budget)
+    cp = wet.params.get("c_prime")
+    if cp is not None:  # c' = 2 c / (gamma l eta) is at its bound with c
+        qp = cp.budget.quantile if cp.budget is not None else q
+        params["c_prime"] = Param("c_prime", 0.0, cp.stderr, (0.0, qp * cp.stderr),
+                                  budget=cp.budget.held_at_bound(cp.value, cp.ci95) if cp.budget is not None else None)
     info = dict(dry.info)
     info["c_at_bound"] = {"unconstrained_c": c.value}
     return replace(dry, model="wet", params=params, info=info)
@@ -187,7 +192,8 @@ def select_model(
         ``{"dry": FitResult, "wet": FitResult}`` (wet held at the bound), both with the selection.
     """
     report(progress, "fit", 0, 2)
-    dry = fit_with_budget(table, model="dry", systematics=systematics, progress=progress, **kw)
+    dry_kw = {k: v for k, v in kw.items() if k != "eta"}  # eta only sets c_prime, which the dry model has not
+    dry = fit_with_budget(table, model="dry", systematics=systematics, progress=progress, **dry_kw)
     report(progress, "fit", 1, 2)
     wet_free = fit_with_budget(table, model="wet", systematics=systematics, progress=progress, **kw)
     report(progress, "fit", 2, 2)

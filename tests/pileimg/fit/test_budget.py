@@ -379,3 +379,14 @@ def test_fit_wet_holds_c_at_the_bound_and_says_so():
     c = wet.params["c"]
     assert wet.model == "wet" and c.value == 0.0 and c.ci95[0] == 0.0 and c.ci95[1] > 0
     assert any("c is reported at the bound" in f for f in wet.info["flags"])
+
+
+def test_eta_gives_c_prime_at_the_bound_too_and_auto_accepts_it():
+    from pileimg.fit.select import fit_wet
+
+    t = _heap_table(np.random.default_rng(7), c=-0.004)
+    wet = fit_wet(t, grain_size=0.05, eta=0.005)
+    cp = wet.params["c_prime"]
+    assert cp.value == 0.0 and cp.ci95[0] == 0.0 and cp.ci95[1] > 0
+    chosen, fits = select_model(t, grain_size=0.05, eta=0.005)  # the dry budget is fitted without eta
+    assert chosen.selection["chosen"] == "dry" and fits["wet"].params["c_prime"].value == 0.0
