@@ -3,18 +3,33 @@
 Both the simulator's ensembles and batches of videos go through joblib; with
 ``backend="dask"`` they run on a ``dask.distributed`` cluster through joblib's
 Dask backend. :func:`dask_cluster` opens (and closes) the client a command needs.
+
+The frames of one video go through :func:`map_arrays_ordered`: the parent process reads
+them one at a time and copies each into a slot of one shared-memory block, and worker
+processes compute on chunks of slots in place; the results come back in input order.
+Pickling the frames instead would cost about as much as decoding them. The workers are
+loky's (they exit with this process and do not re-run ``__main__``), started ahead of the
+work (:func:`start_workers`), since each spends seconds importing OpenCV and SciPy.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
-from collections.abc import Iterator
+import pickle
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from multiprocessing import shared_memory
 from typing import Any
+
+import numpy as np
 
 from pileimg.errors import InputError
 
-__all__ = ["BACKENDS", "available_cores", "available_memory", "check_memory", "parse_bytes", "cap_jobs", "die_with_parent", "loky_backend", "dask_cluster"]
+__all__ = ["BACKENDS", "available_cores", "available_memory", "check_memory", "parse_bytes", "cap_jobs", "die_with_parent",
+           "loky_backend", "dask_cluster", "map_arrays_ordered", "resolve_workers", "start_workers"]
 
 #: Parallel back-ends of batches and ensembles.
 BACKENDS = ("sequential", "loky", "dask")
@@ -243,3 +258,234 @@ def dask_cluster(address: str | None = None, *, n_workers: int = -1) -> Iterator
     finally:
         client.close()
         cluster.close()
+
+
+def resolve_workers(workers: int | None, n_items: int | None, *, min_items: int = 48) -> int:
+    """Worker processes for one input's frames: all cores for a long input, none for a short one.
+
+    Parameters
+    ----------
+    workers : int or None
+        Asked for: ``None`` (or ``-1``) chooses, ``1`` is sequential (in this process).
+    n_items : int or None
+        Frames (fields) to process; None when unknown (then a long input is assumed).
+    min_items : int
+        Below this many frames the choice is sequential: starting workers costs more than it saves.
+
+    Returns
+    -------
+    int
+        At least 1 (1: run in this process).
+    """
+    if workers is not None and workers >= 1:
+        return int(min(workers, max(1, n_items))) if n_items is not None else int(workers)
+    if n_items is not None and n_items < min_items:
+        return 1
+    return available_cores()
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """Where one array lies in the shared block: byte offset, shape and dtype."""
+
+    offset: int
+    shape: tuple[int, ...]
+    dtype: str
+
+
+# the worker's view of the latest shared block: (name, SharedMemory, the arguments stored in it)
+_ATTACHED: dict[str, Any] = {}
+
+
+def _attach(name: str, args_size: int) -> tuple[shared_memory.SharedMemory, tuple[Any, ...]]:
+    """The shared block *name* in a worker (the previous one closed) and the arguments stored at its start."""
+    if _ATTACHED.get("name") == name:
+        return _ATTACHED["shm"], _ATTACHED["args"]
+    old = _ATTACHED.pop("shm", None)
+    if old is not None:
+        old.close()
+    try:
+        shm = shared_memory.SharedMemory(name=name, track=False)  # type: ignore[call-arg]  # Python >= 3.13
+    except TypeError:
+        # Python < 3.13 registers the block again, with the resource tracker the workers share with
+        # their parent: a second registration of the parent's, which its unlink ends.
+        shm = shared_memory.SharedMemory(name=name)
+    args = pickle.loads(shm.buf[:args_size])
+    _ATTACHED.update(name=name, shm=shm, args=args)
+    return shm, args
+
+
+def _run_chunk(fn: Callable[..., list[Any]], name: str, args_size: int, slots: Sequence[_Slot],
+               metas: Sequence[Any]) -> list[Any]:
+    """In a worker: ``fn(arrays, metas, *args)`` on views of the chunk's slots (no copies)."""
+    shm, args = _attach(name, args_size)
+    arrays = [np.ndarray(s.shape, dtype=np.dtype(s.dtype), buffer=shm.buf, offset=s.offset) for s in slots]
+    try:
+        return fn(arrays, list(metas), *args)
+    finally:
+        del arrays  # the block may be closed only when no view of it remains
+
+
+def _executor(workers: int, preload: Sequence[str] = ()) -> Any:
+    """joblib's reusable loky executor of *workers* processes, each having imported *preload*.
+
+    loky, not ``multiprocessing``: its workers do not run the caller's ``__main__`` again (a
+    script without an ``if __name__ == "__main__"`` guard works), and they exit with this
+    process (:func:`die_with_parent`).
+    """
+    from joblib.externals.loky import get_reusable_executor
+
+    # idle workers stay 5 minutes (loky's default, 10 s, would let them go while this process calibrates)
+    return get_reusable_executor(max_workers=workers, timeout=300, initializer=_init_worker,
+                                 initargs=(tuple(preload),))
+
+
+def _init_worker(preload: tuple[str, ...]) -> None:
+    import importlib
+
+    die_with_parent()
+    for name in preload:
+        importlib.import_module(name)
+
+
+def _ready() -> int:
+    return os.getpid()
+
+
+def start_workers(workers: int, preload: Sequence[str] = ()) -> None:
+    """Start the worker processes of :func:`map_arrays_ordered` ahead of the work (returns at once).
+
+    Their start (each importing *preload*: seconds for OpenCV and SciPy) then overlaps what this
+    process does meanwhile.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+    preload : sequence of str
+        Modules the workers import as they start (those of the function they will run).
+    """
+    if workers > 1:
+        pool = _executor(workers, preload)
+        for _ in range(workers):
+            pool.submit(_ready)
+
+
+def map_arrays_ordered(
+    fn: Callable[..., list[Any]],
+    items: Iterable[tuple[np.ndarray, Any]],
+    *,
+    workers: int,
+    chunk: int = 4,
+    args: tuple[Any, ...] = (),
+    in_flight: int | None = None,
+    preload: Sequence[str] = (),
+    copy_back: bool = True,
+) -> Iterator[tuple[Any, np.ndarray | None, Any]]:
+    """``fn`` over chunks of arrays in worker processes, through shared memory; results in input order.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(arrays, metas, *args) -> list`` with one result per array; a module-level function
+        (workers import it by name). It gets read-only views of the shared block: it must not
+        keep them beyond its return nor put them into its results.
+    items : iterable of (ndarray, meta)
+        The arrays (any shape and dtype; none larger than the first) and what goes with each
+        (picklable). Consumed lazily: at most ``in_flight`` chunks are held.
+    workers : int
+        Worker processes (joblib's loky executor, reused between calls; they exit with this process).
+    chunk : int
+        Arrays per task.
+    args : tuple
+        Further arguments of *fn*, pickled once into the shared block (not once per task).
+    in_flight : int, optional
+        Chunks submitted and not yet collected (default ``2 * workers + 1``): bounds the memory.
+    preload : sequence of str
+        Modules the workers import as they start (:func:`start_workers`).
+    copy_back : bool
+        Yield a copy of each item's array (else None: saves a copy per item).
+
+    Yields
+    ------
+    (meta, array, result)
+        In the order of *items*; *array* is a copy of the item's array out of the shared block
+        (None without *copy_back*).
+
+    Notes
+    -----
+    The memory held is ``in_flight * chunk`` slots of the first array's size, whatever the
+    number of items. An exception in *fn* is raised here, from the chunk's turn in the order.
+    """
+    if chunk < 1 or workers < 1:
+        raise InputError(f"map_arrays_ordered: need chunk >= 1 and workers >= 1, got {chunk}, {workers}")
+    window = in_flight if in_flight is not None else 2 * workers + 1
+    it = iter(items)
+    first = next(it, None)
+    if first is None:
+        return
+    slot_bytes = max(1, first[0].nbytes)
+    n_slots = window * chunk
+    blob = pickle.dumps(args, protocol=pickle.HIGHEST_PROTOCOL)
+    head = -(-len(blob) // 64) * 64  # slots aligned to 64 bytes
+    shm = shared_memory.SharedMemory(create=True, size=head + n_slots * slot_bytes)
+    executor = _executor(workers, preload)
+    pending: deque[tuple[Any, list[int], list[_Slot], list[Any]]] = deque()
+    free = list(range(n_slots - 1, -1, -1))
+    try:
+        shm.buf[: len(blob)] = blob
+
+        def collect() -> Iterator[tuple[Any, np.ndarray | None, Any]]:
+            future, ids, slots, metas = pending.popleft()
+            results = future.result()
+            for s, meta, res in zip(slots, metas, results):
+                if not copy_back:
+                    yield meta, None, res
+                    continue
+                view = np.ndarray(s.shape, dtype=np.dtype(s.dtype), buffer=shm.buf, offset=s.offset)
+                pixels = view.copy()
+                del view
+                yield meta, pixels, res
+            free.extend(ids)
+
+        def submit(batch: list[tuple[np.ndarray, Any]]) -> Iterator[tuple[Any, np.ndarray | None, Any]]:
+            while len(free) < len(batch) or len(pending) >= window:
+                yield from collect()
+            ids, slots, metas = [], [], []
+            for arr, meta in batch:
+                a = np.ascontiguousarray(arr)
+                if a.nbytes > slot_bytes:
+                    raise InputError(f"map_arrays_ordered: array of {a.nbytes} bytes is larger than the first "
+                                     f"({slot_bytes} bytes)")
+                k = free.pop()
+                off = head + k * slot_bytes
+                view = np.ndarray(a.shape, dtype=a.dtype, buffer=shm.buf, offset=off)
+                view[...] = a
+                del view
+                ids.append(k)
+                slots.append(_Slot(off, a.shape, a.dtype.str))
+                metas.append(meta)
+            pending.append((executor.submit(_run_chunk, fn, shm.name, len(blob), slots, metas), ids, slots, metas))
+            while pending and pending[0][0].done():  # stream what is ready
+                yield from collect()
+
+        batch: list[tuple[np.ndarray, Any]] = []
+        for item in itertools.chain([first], it):
+            batch.append(item)
+            if len(batch) == chunk:
+                yield from submit(batch)
+                batch = []
+        if batch:
+            yield from submit(batch)
+        while pending:
+            yield from collect()
+    finally:
+        for future, *_ in pending:
+            future.cancel()
+        for future, *_ in pending:  # let running chunks finish reading before the block goes
+            with contextlib.suppress(Exception):
+                future.result()
+        pending.clear()
+        shm.close()
+        with contextlib.suppress(FileNotFoundError):
+            shm.unlink()

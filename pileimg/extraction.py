@@ -50,9 +50,6 @@ class ExtractOptions:
         ``"lines"`` or ``"max"`` (:func:`pileimg.geometry.find_apex`).
     tilt_threshold_deg : float
         Smallest tilt corrected (degrees), see :data:`pileimg.geometry.TILT_THRESHOLD_DEG`.
-    start, stop, step : int
-        Frame selection (``range(start, stop, step)`` over frame indices) of the readers that
-        :mod:`pileimg.runs` opens; :func:`extract_profiles` takes the frames it is given.
     min_ok_fraction : float
         A run in which fewer than this fraction of the selected frames (fields) give profiles
         fails (:class:`~pileimg.errors.InputError`), naming the reasons.
@@ -62,9 +59,6 @@ class ExtractOptions:
     h_min_px: float = 1.0
     apex_method: str = "lines"
     tilt_threshold_deg: float = TILT_THRESHOLD_DEG
-    start: int = 0
-    stop: int | None = None
-    step: int = 1
     min_ok_fraction: float = 0.5
 
     def __post_init__(self) -> None:
@@ -323,7 +317,8 @@ def as_frames(frames: Iterable[Frame | np.ndarray], *, fields: bool = False) -> 
 
 
 def extract_profiles(frames: Iterable[Frame | np.ndarray], scene: Scene, calibration: Calibration, *,
-                     options: ExtractOptions | None = None) -> Iterator[FrameResult]:
+                     options: ExtractOptions | None = None, workers: int = 1,
+                     chunk: int = 4, keep_images: bool = True) -> Iterator[FrameResult]:
     """Surface and profiles of each frame, one :class:`FrameResult` at a time.
 
     Parameters
@@ -336,7 +331,16 @@ def extract_profiles(frames: Iterable[Frame | np.ndarray], scene: Scene, calibra
     calibration : Calibration
         From :func:`pileimg.calibration.calibrate` on the same input.
     options : ExtractOptions, optional
-        Sub-pixel method, h_min, apex method (its frame selection is for readers).
+        Sub-pixel method, h_min, apex method.
+    workers : int
+        Worker processes extracting chunks of frames while this process reads the next ones
+        (through shared memory: ``pileimg._parallel.map_arrays_ordered``); 1: all in this process. The results are
+        the same, bit for bit, and come in the same order.
+    chunk : int
+        Frames (fields) per task of a worker.
+    keep_images : bool
+        Give each result its frame's pixels (``FrameResult.image``); with workers that costs a
+        copy per frame.
 
     Yields
     ------
@@ -364,8 +368,44 @@ def extract_profiles(frames: Iterable[Frame | np.ndarray], scene: Scene, calibra
     >>> round(res.fit.params["gamma"].value, 2)  # HeapScene's default: the polenta heap
     0.98
     """
-    for frame in as_frames(frames, fields=calibration.fields):
-        yield extract_frame(frame, scene, calibration, options=options)
+    opts = options or ExtractOptions()
+    frames_in = as_frames(frames, fields=calibration.fields)
+    if workers <= 1:
+        for frame in frames_in:
+            res = extract_frame(frame, scene, calibration, options=opts)
+            yield res if keep_images else dataclasses.replace(res, image=None)
+        return
+    from pileimg._parallel import map_arrays_ordered
+
+    items = ((f.image, (f.index, f.field, f.source)) for f in frames_in)
+    for _, image, res in map_arrays_ordered(_extract_chunk, items, workers=workers, chunk=chunk,
+                                            args=(scene, calibration, opts), preload=WORKER_MODULES,
+                                            copy_back=keep_images):
+        yield dataclasses.replace(res, image=image) if keep_images else res
+
+
+#: Modules the extraction's worker processes import as they start (``pileimg._parallel.start_workers``).
+WORKER_MODULES = ("pileimg.extraction",)
+
+
+def _extract_chunk(images: list[np.ndarray], metas: list[tuple[int, int | None, str]], scene: Scene,
+                   calibration: Calibration, options: ExtractOptions) -> list[FrameResult]:
+    """A worker's share of :func:`extract_profiles`: the frames' results without their pixels."""
+    _one_thread()
+    out = []
+    for img, (index, field_, source) in zip(images, metas):
+        res = extract_frame(Frame(index=index, image=img, field=field_, source=source), scene, calibration,
+                            options=options)
+        out.append(dataclasses.replace(res, image=None))  # the pixels are the caller's already
+    return out
+
+
+def _one_thread() -> None:
+    """One OpenCV thread in a worker: the workers already take every core."""
+    import cv2
+
+    if cv2.getNumThreads() != 1:
+        cv2.setNumThreads(1)
 
 
 def profile_table(results: Iterable[FrameResult], *, sample: str = "0",

@@ -80,6 +80,18 @@ class Timer:
     def __init__(self) -> None:
         self.timings: dict[str, float] = {}
 
+    def add(self, name: str, seconds: float) -> None:
+        """Add *seconds* measured elsewhere to ``timings[name]``.
+
+        Parameters
+        ----------
+        name : str
+            Stage name; repeated stages add up.
+        seconds : float
+            Wall-clock time (s).
+        """
+        self.timings[name] = self.timings.get(name, 0.0) + float(seconds)
+
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
         """Time the enclosed block and add it to ``timings[name]``.

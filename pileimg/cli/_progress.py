@@ -2,7 +2,8 @@
 
 Each helper is a context manager that yields ``None`` when there is nothing to show or connect
 to, so that a command passes its result straight on as the library's optional callback or
-client.
+client. :func:`stage_bars` turns the library's ``progress(stage, done, total)`` reports
+(:mod:`pileimg.progress`) into one tqdm bar per stage, with its rate and time left.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-__all__ = ["show_progress", "progress_bar", "stage_progress", "dask_client"]
+__all__ = ["show_progress", "progress_bar", "stage_progress", "stage_bars", "StageBars", "dask_client"]
 
 
 def show_progress(args: argparse.Namespace) -> bool:
@@ -90,6 +91,83 @@ def stage_progress(args: argparse.Namespace, names: Sequence[str], desc: str) ->
             bar.set_postfix_str(name)
 
         yield on_stage
+
+
+#: Units of the stages' bars (others count "step").
+_UNITS = {"extract": "frame", "calibrate": "step", "fit": "model", "edge-spread": "method"}
+
+
+class StageBars:
+    """A :data:`pileimg.progress.Progress` callback drawing one tqdm bar per stage on stderr.
+
+    A bar appears once its stage has run for *delay* seconds (short stages draw nothing), shows
+    the rate and the time left when the stage's total is known, and goes when the stage reaches
+    its total. Stages reported inside another (the budget's terms inside the fit) get their own
+    bar below it.
+
+    Parameters
+    ----------
+    delay : float
+        Seconds a stage runs before its bar is drawn.
+    prefix : str
+        Put before each stage's name (e.g. the input's name).
+    """
+
+    def __init__(self, *, delay: float = 2.0, prefix: str = "") -> None:
+        self.delay, self.prefix = delay, prefix
+        self._bars: dict[str, Any] = {}
+
+    def __call__(self, stage: str, done: int, total: int | None) -> None:
+        bar = self._bars.get(stage)
+        if bar is None:
+            if total is not None and done >= total:
+                return  # a stage that ended before it was seen running: nothing to draw
+            from tqdm import tqdm
+
+            unit = _UNITS.get(stage.split(":", 1)[0], "step")
+            bar = tqdm(total=total, desc=f"{self.prefix}{stage}", unit=unit, delay=self.delay, leave=False,
+                       file=sys.stderr, dynamic_ncols=True, initial=done)
+            self._bars[stage] = bar
+        if total is not None and bar.total != total:
+            bar.total = total
+            bar.refresh()
+        if done != bar.n:
+            bar.update(done - bar.n)
+        if total is not None and done >= total:
+            self._bars.pop(stage).close()
+
+    def close(self) -> None:
+        """Close every bar still open."""
+        for bar in self._bars.values():
+            bar.close()
+        self._bars.clear()
+
+
+@contextlib.contextmanager
+def stage_bars(args: argparse.Namespace, *, prefix: str = "", delay: float = 2.0) -> Iterator[StageBars | None]:
+    """A :class:`StageBars` callback (``None`` with ``-q`` or off a terminal), its bars closed however the block ends.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments (``quiet``).
+    prefix : str
+        Put before each stage's name.
+    delay : float
+        Seconds a stage runs before its bar is drawn.
+
+    Yields
+    ------
+    StageBars or None
+    """
+    if not show_progress(args):
+        yield None
+        return
+    bars = StageBars(prefix=prefix, delay=delay)
+    try:
+        yield bars
+    finally:
+        bars.close()
 
 
 @contextlib.contextmanager

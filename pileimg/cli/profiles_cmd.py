@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import sys
@@ -10,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from pileimg.cli import add_common, add_output_policy, out_path
-from pileimg.cli._progress import dask_client, progress_bar
+from pileimg.cli._progress import dask_client, progress_bar, stage_bars
 from pileimg.errors import InputError
 
 __all__ = ["register", "add_extraction_parser", "run_extraction", "parse_frames", "SUBPIXEL_METHODS", "DEFAULT_METHOD"]
@@ -114,6 +115,9 @@ def add_extraction_parser(subparsers: Any, name: str, helptext: str, epilog: str
                    help="points less than this above the base are plate, not heap (default: 1)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="inputs processed in parallel through joblib (default: 1)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="processes extracting chunks of one input's frames (default: one per core for inputs "
+                        "of more than a few dozen frames, when inputs run one at a time; 1: none)")
     p.add_argument("--backend", choices=("loky", "dask"), default="loky",
                    help="where parallel inputs run: joblib worker processes here, or a Dask cluster (default: loky)")
     p.add_argument("--dask-scheduler", default=None, metavar="ADDRESS",
@@ -161,9 +165,11 @@ def run_extraction(args: argparse.Namespace) -> int:
 
     name = args.command_name
     # every option checked before any work
-    start, stop, step = parse_frames(args.frames)
+    frames = parse_frames(args.frames)
     if args.jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
     if args.checkpoint_every is not None and args.checkpoint_every < 1:
         raise InputError(f"--checkpoint-every must be >= 1 frame, got {args.checkpoint_every}")
     bin_width = getattr(args, "bin_width", None)
@@ -175,20 +181,22 @@ def run_extraction(args: argparse.Namespace) -> int:
     for src in args.inputs:
         if not Path(src).exists():
             raise InputError(f"{src}: no such file or directory")
-    opts = {"method": args.method, "h_min_px": args.h_min_px, "start": start, "stop": stop, "step": step}
-    ExtractOptions(**{**opts, "start": max(start, 0), "stop": None if stop is None or stop < 0 else stop})
-    kw = dict(command=name, options=opts, model=getattr(args, "model", "auto"), bin_width=bin_width,
-              resume=args.resume, checkpoint_every=args.checkpoint_every)
+    opts = ExtractOptions(method=args.method, h_min_px=args.h_min_px)  # checked here, once
+    kw = dict(command=name, options=opts, frames=frames, model=getattr(args, "model", "auto"),
+              bin_width=bin_width, resume=args.resume, checkpoint_every=args.checkpoint_every)
     staged = dict(command=name, force=args.force, resume=args.resume, fresh=args.fresh)
     if len(args.inputs) == 1:
         with (staged_output(args.out, **staged) as stage,
-              progress_bar(args, desc=Path(args.inputs[0]).name, unit="frame", leave=False) as bar):
-            r = process_input(args.inputs[0], args.scene, stage.path, progress=bar.update if bar else None, **kw)
-            if not r["ok"]:
-                raise InputError(r["error"])
-            r["out"] = str(stage.shown(r["out"]))
+              stage_bars(args, prefix=f"{Path(args.inputs[0]).name}: ") as bars):
+            r = process_input(args.inputs[0], args.scene, stage.path, progress=bars, workers=args.workers,
+                              check_first=True, **kw)
+            if not r.ok:
+                raise InputError(str(r.error))
+            r = dataclasses.replace(r, out=str(stage.shown(r.out)))
         _summary(r)
         return 0
+    if args.workers is not None:
+        kw["workers"] = args.workers
     jobs, note = cap_jobs(args.jobs, len(args.inputs))
     if note:
         log.warning("--jobs %d: %s", args.jobs, note)
@@ -198,30 +206,29 @@ def run_extraction(args: argparse.Namespace) -> int:
               dask_client(backend, args.dask_scheduler, n_workers=jobs) as client):
             results = run_batch(args.inputs, args.scene, stage.path, jobs=jobs, backend=backend, client=client,
                                 on_result=(lambda r: bar.update(1)) if bar else None, **kw)
-        failed = [r for r in results if not r["ok"]]
+        failed = [r for r in results if not r.ok]
         for r in failed:
-            print(f"pileimg {name}: error: {r['error']}", file=sys.stderr)
+            print(f"pileimg {name}: error: {r.error}", file=sys.stderr)
         if len(failed) == len(results):
             raise InputError(f"none of the {len(results)} inputs gave profiles; {args.out} is left as it was")
         discard_failed(results, args.inputs, stage)
-        for r in results:
-            r["out"] = str(stage.shown(r["out"]))
+        results = [dataclasses.replace(r, out=str(stage.shown(r.out))) for r in results]
     for r in results:
-        if r["ok"]:
+        if r.ok:
             _summary(r)
-    return 2 if any(not r["ok"] for r in results) else 0
+    return 2 if any(not r.ok for r in results) else 0
 
 
-def _summary(r: dict[str, Any]) -> None:
-    msg = f"{r['input']}: {r['analysed']} of {r['frames']} frame(s) analysed -> {r['out']}"
-    if r.get("skipped"):
-        msg += f" ({r['skipped']} skipped, see frames.csv)"
-    if r.get("truncated"):
-        msg += f" (truncated input: last good frame {r['last_good_index']})"
-    if r.get("touching_roi_edge"):
-        msg += f" ({r['touching_roi_edge']} touch the ROI edge)"
-    if "closing" in r:
-        msg += f"; {r['closing']}"
-    elif "gamma" in r:
-        msg += f"; gamma = {r['gamma']:.4g}, l_e = {r['l_e']:.4g} cm"
+def _summary(r: Any) -> None:
+    msg = f"{r.input}: {r.analysed} of {r.frames} frame(s) analysed -> {r.out}"
+    if r.skipped:
+        msg += f" ({r.skipped} skipped, see frames.csv)"
+    if r.truncated:
+        msg += f" (truncated input: last good frame {r.last_good_index})"
+    if r.touching_roi_edge:
+        msg += f" ({r.touching_roi_edge} touch the ROI edge)"
+    if r.closing is not None:
+        msg += f"; {r.closing}"
+    elif r.gamma is not None:
+        msg += f"; gamma = {r.gamma:.4g}, l_e = {r.l_e:.4g} cm"
     print(msg)

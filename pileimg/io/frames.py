@@ -2,9 +2,17 @@
 
 All frames come out as :class:`Frame` items from a :class:`FrameReader`, one at a
 time (constant memory, whatever the length of the input). Videos are decoded
-sequentially through ``cv2.VideoCapture`` and their frames are counted here:
-the reader never seeks, because seeking is not frame-exact for MPEG-2 (and other
-inter-frame codecs) in OpenCV.
+sequentially and their frames are counted here: the reader never seeks, because
+seeking is not frame-exact for MPEG-2 (and other inter-frame codecs).
+
+Videos are decoded by PyAV (FFmpeg) with the codec's own threads (``thread_type="AUTO"``:
+frame and slice threads), or by ``cv2.VideoCapture`` where PyAV cannot open the file
+(``decoder="opencv"`` forces it). Grey frames from PyAV are the decoded luma plane, with
+no colour conversion: the Y plane as it is for full-range (JPEG) streams such as MJPG, and
+expanded from 16..235 to 0..255 for limited-range (MPEG) streams such as H.264, MPEG-2 and DV
+(as FFmpeg's own conversion to grey does). OpenCV decodes to BGR and converts back to grey;
+the two differ by at most a grey level or two, where chroma is rounded
+(``benchmarks/video_scaling.py`` measures both decoders).
 
 Conventions
 -----------
@@ -41,6 +49,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 import cv2
 import numpy as np
@@ -52,6 +61,8 @@ from pileimg.io._native_log import NativeStderr
 __all__ = [
     "Frame",
     "FrameReader",
+    "FrameSelection",
+    "DECODERS",
     "read_frames",
     "write_video",
     "write_frames",
@@ -70,6 +81,16 @@ IMAGE_EXTENSIONS: frozenset[str] = frozenset({".png", ".jpg", ".jpeg", ".tif", "
 _TIFF = frozenset({".tif", ".tiff"})
 # Containers without a frame index: OpenCV's frame count is only an estimate.
 _UNINDEXED = frozenset({".mpg", ".mpeg", ".m2v", ".vob", ".ts", ".m2ts"})
+
+#: Video decoders of :class:`FrameReader`: PyAV where it opens the file, else OpenCV ("auto").
+DECODERS = ("auto", "pyav", "opencv")
+
+# 8-bit pixel formats whose first plane is the luma (FFmpeg's names); "yuvj" ones are full range
+_LUMA_FULL = frozenset({"gray", "yuvj420p", "yuvj422p", "yuvj444p", "yuvj411p", "yuvj440p"})
+_LUMA_LIMITED = frozenset({"yuv420p", "yuv422p", "yuv444p", "yuv411p", "yuv410p", "yuv440p", "nv12", "nv21"})
+_AVCOL_RANGE_JPEG = 2  # FFmpeg's AVCOL_RANGE_JPEG: full-range samples
+# limited-range luma (16..235) to 0..255, rounded, as FFmpeg's conversion to grey does
+_LIMITED_TO_FULL = np.clip(np.rint((np.arange(256) - 16.0) * 255.0 / 219.0), 0, 255).astype(np.uint8)
 
 #: fourcc written by :func:`write_video` for each extension (checked with opencv-python-headless 5.1:
 #: all round-trip; FFV1 is lossless; DV only at PAL size 720 x 576).
@@ -105,6 +126,77 @@ class Frame:
     image: np.ndarray
     field: int | None
     source: str
+
+
+@dataclass(frozen=True)
+class FrameSelection:
+    """Which frames of an input are read: ``range(start, stop, step)`` over frame indices.
+
+    Parameters
+    ----------
+    start : int
+        First frame (>= 0).
+    stop : int or None
+        End of the selection (exclusive, >= 0); None: to the end.
+    step : int
+        Frames between two selected frames (>= 1).
+
+    Raises
+    ------
+    InputError
+        Not integers, negative indices or ``step < 1``. (Negative indices counted from the
+        end are resolved against the input first: :func:`pileimg.runs.batch.resolve_frames`.)
+    """
+
+    start: int = 0
+    stop: int | None = None
+    step: int = 1
+
+    def __post_init__(self) -> None:
+        for name, value in (("start", self.start), ("step", self.step)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise InputError(f"{name} must be an integer, got {value!r}")
+        if self.stop is not None and (isinstance(self.stop, bool) or not isinstance(self.stop, (int, np.integer))):
+            raise InputError(f"stop must be an integer or None, got {self.stop!r}")
+        if self.start < 0 or self.step < 1 or (self.stop is not None and self.stop < 0):
+            raise InputError(f"bad frame selection start={self.start}, stop={self.stop}, step={self.step} "
+                             "(need start, stop >= 0, step >= 1)")
+        object.__setattr__(self, "start", int(self.start))
+        object.__setattr__(self, "stop", None if self.stop is None else int(self.stop))
+        object.__setattr__(self, "step", int(self.step))
+
+    def count(self, n_frames: int | None) -> int | None:
+        """Frames selected from an input of *n_frames* frames (None when that is unknown).
+
+        Parameters
+        ----------
+        n_frames : int or None
+            Frames in the input.
+
+        Returns
+        -------
+        int or None
+            ``len(range(n_frames)[start:stop:step])``, or None.
+        """
+        if n_frames is None:
+            return None
+        return len(range(n_frames)[self.start:self.stop:self.step])
+
+    def reader(self, source: str | os.PathLike[str], **options: Any) -> "FrameReader":
+        """A :class:`FrameReader` of *source* with this selection.
+
+        Parameters
+        ----------
+        source : str or os.PathLike
+            The input.
+        **options
+            Further :class:`FrameReader` options (``fields``, ``gray``, ``decoder``, ``threads``).
+
+        Returns
+        -------
+        FrameReader
+        """
+        return FrameReader(source, start=self.start, stop=self.stop, step=self.step, **options)
 
 
 def field_row_to_frame_row(y: float | np.ndarray, field: int) -> float | np.ndarray:
@@ -175,6 +267,11 @@ class FrameReader:
         (not line-doubled: halve ``px_per_cm_y``).
     gray : bool
         Convert to grey (H, W) (default); else keep colour as RGB (H, W, 3).
+    decoder : {"auto", "pyav", "opencv"}
+        Video decoder: PyAV (FFmpeg, with the codec's threads) where it opens the file, else
+        OpenCV (``"auto"``); or the one named.
+    threads : int
+        Decoder threads of PyAV (0: as many as FFmpeg sees fit, one per core; 1: none).
 
     Attributes
     ----------
@@ -191,6 +288,8 @@ class FrameReader:
         the count it announces, or its time stamps showed lost frames.
     frame_shape : tuple or None
         Shape of the frames (of the whole frame, not of a field).
+    decoded_by : str or None
+        The decoder of the latest iteration of a video (``"pyav"`` or ``"opencv"``).
 
     Raises
     ------
@@ -214,22 +313,25 @@ class FrameReader:
         step: int = 1,
         fields: bool = False,
         gray: bool = True,
+        decoder: str = "auto",
+        threads: int = 0,
     ) -> None:
-        for name, value in (("start", start), ("step", step)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                raise InputError(f"{name} must be an integer, got {value!r}")
-        if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, np.integer))):
-            raise InputError(f"stop must be an integer or None, got {stop!r}")
-        if start < 0 or step < 1 or (stop is not None and stop < 0):
-            raise InputError(f"bad frame selection start={start}, stop={stop}, step={step} (need start, stop >= 0, step >= 1)")
+        sel = FrameSelection(start, stop, step)
+        if decoder not in DECODERS:
+            raise InputError(f"decoder must be one of {', '.join(DECODERS)}, got {decoder!r}")
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 0:
+            raise InputError(f"threads must be an integer >= 0, got {threads!r}")
         self.path = Path(source)
-        self.start, self.stop, self.step = int(start), (None if stop is None else int(stop)), int(step)
+        self.start, self.stop, self.step = sel.start, sel.stop, sel.step
         self.fields, self.gray = bool(fields), bool(gray)
+        self.decoder, self.threads = decoder, int(threads)
+        self.decoded_by: str | None = None
         self.n_yielded = 0
         self.last_good_index: int | None = None
         self.truncated = False
         self.frame_shape: tuple[int, ...] | None = None
         self.expected_count: int | None = None
+        self._complete: int | None = None  # raw DV: complete frames in the file
         self._files: tuple[Path, ...] = ()
         if not self.path.exists():
             raise InputError(f"{self.path}: no such file or directory")
@@ -252,7 +354,7 @@ class FrameReader:
                     if not cap.isOpened():
                         raise InputError(f"{self.path}: cannot open video (unreadable, unsupported codec, or "
                                          "truncated before its index)")
-                    self.expected_count = _announced_count(cap, self.path)[0]
+                    self.expected_count, self._complete = _announced_count(cap, self.path)
                 finally:
                     cap.release()
             elif ext in _TIFF:
@@ -268,7 +370,7 @@ class FrameReader:
 
     def __repr__(self) -> str:
         return (f"FrameReader({str(self.path)!r}, kind={self.kind!r}, start={self.start}, stop={self.stop}, "
-                f"step={self.step}, fields={self.fields}, gray={self.gray})")
+                f"step={self.step}, fields={self.fields}, gray={self.gray}, decoder={self.decoder!r})")
 
     def _selected(self, i: int) -> bool:
         return i >= self.start and (i - self.start) % self.step == 0
@@ -370,67 +472,203 @@ class FrameReader:
     # --- video -------------------------------------------------------------------------------
     def _iter_video(self) -> Iterator[tuple[int, np.ndarray, str]]:
         native = NativeStderr(logger, str(self.path))  # FFmpeg's own messages go through logging
-        with native:
-            cap = cv2.VideoCapture(str(self.path))
+        source: _Decoded | None = None
         try:
-            if not cap.isOpened():
-                raise InputError(f"{self.path}: cannot open video (unreadable, unsupported codec, or truncated "
-                                 "before its index)")
-            self.expected_count, complete = _announced_count(cap, self.path)
-            fps = cap.get(cv2.CAP_PROP_FPS)
-            check_time = 0.0 < fps < 1000.0  # raw DV reports nonsense here
-            t0: float | None = None
-            warned = [False]
-            i = -1  # index of the last frame decoded
-            pending: tuple[int, np.ndarray] | None = None  # one frame held back: it may be the damaged one
-            damage: str | None = None  # why decoding stopped early
-            drop_pending = False
-            while not self._past_stop(i + 1):
-                wanted = self._selected(i + 1)
-                with native:
-                    if wanted:
-                        ok, img = cap.read()
-                        ok = ok and img is not None and img.size > 0
-                    else:
-                        ok, img = cap.grab(), None  # decoded (inter-frame codecs need it) but not converted
-                if not ok:
-                    if self.expected_count is not None and i + 1 < self.expected_count:
-                        damage = f"decoding stopped after {i + 1} of the {self.expected_count} frames it announces"
-                        drop_pending = True  # the frame decoded at the cut may be partial
+            if self.decoder != "opencv":
+                source = _PyAVSource.open(self.path, threads=self.threads, required=self.decoder == "pyav")
+            if source is None:
+                source = _OpenCVSource(self.path, native)
+            self.decoded_by = source.name
+            yield from self._checked(source)
+        finally:
+            if source is not None:
+                source.close()
+            native.close()
+
+    def _checked(self, source: "_Decoded") -> Iterator[tuple[int, np.ndarray, str]]:
+        """The frames of *source*, counted, stopped at damage (the frame next to it held back)."""
+        complete = self._complete
+        fps = source.fps
+        check_time = fps is not None and 0.0 < fps < 1000.0  # OpenCV reports nonsense for raw DV
+        t0: float | None = None
+        warned = [False]
+        i = -1  # index of the last frame decoded
+        pending: tuple[int, np.ndarray] | None = None  # one frame held back: it may be the damaged one
+        damage: str | None = None  # why decoding stopped early
+        drop_pending = False
+        while not self._past_stop(i + 1):
+            wanted = self._selected(i + 1)
+            got = source.next(convert=wanted, gray=self.gray)
+            if isinstance(got, _Failed):
+                damage = f"the decoder failed after {i + 1} frames ({got.why})"
+                drop_pending = True  # the frame before the failure may be damaged too
+                break
+            if got is None:
+                if self.expected_count is not None and i + 1 < self.expected_count:
+                    damage = f"decoding stopped after {i + 1} of the {self.expected_count} frames it announces"
+                    drop_pending = True  # the frame decoded at the cut may be partial
+                break
+            img, t = got
+            if complete is not None and i + 1 >= complete:
+                damage = f"raw DV: frame {i + 1} is incomplete ({complete} complete frames)"
+                break
+            if check_time and t is not None:
+                # time stamps reveal frames the decoder skipped over damaged data
+                t *= fps
+                t0 = t if t0 is None else t0
+                if round(t - t0) > i + 1:
+                    damage = (f"frames {i + 1} to {round(t - t0) - 1} are missing (damaged stream; "
+                              "frame numbers after it would be wrong)")
+                    drop_pending = True  # the frame before the gap may be damaged too
                     break
-                if complete is not None and i + 1 >= complete:
-                    damage = f"raw DV: frame {i + 1} is incomplete ({complete} complete frames)"
-                    break
-                if check_time:
-                    # time stamps reveal frames the decoder skipped over damaged data
-                    t = cap.get(cv2.CAP_PROP_POS_MSEC) * fps / 1000.0
-                    t0 = t if t0 is None else t0
-                    if round(t - t0) > i + 1:
-                        damage = (f"frames {i + 1} to {round(t - t0) - 1} are missing (damaged stream; "
-                                  "frame numbers after it would be wrong)")
-                        drop_pending = True  # the frame before the gap may be damaged too
-                        break
-                i += 1
-                if img is None:
-                    continue
-                frame = _normalise(img, gray=self.gray, bgr=True, where=f"{self.path} frame {i}", warned=warned)
-                if pending is not None:
-                    yield pending[0], pending[1], f"{self.path} frame {pending[0]}"
-                pending = (i, frame)
-            if damage is not None:
-                self.truncated = True
-                dropped = ""
-                if drop_pending and pending is not None and pending[0] == i:
-                    dropped = f"; frame {i}, next to the damage, was dropped"
-                    pending = None
-                last = pending[0] if pending is not None else self.last_good_index
-                logger.warning("%s: truncated or corrupt video: %s%s; last good frame: %s", self.path, damage,
-                               dropped, "none" if last is None else last)
+            i += 1
+            if img is None:
+                continue
+            frame = _normalise(img, gray=self.gray, bgr=source.bgr, where=f"{self.path} frame {i}", warned=warned)
             if pending is not None:
                 yield pending[0], pending[1], f"{self.path} frame {pending[0]}"
-        finally:
-            cap.release()
-            native.close()
+            pending = (i, frame)
+        if damage is not None:
+            self.truncated = True
+            dropped = ""
+            if drop_pending and pending is not None and pending[0] == i:
+                dropped = f"; frame {i}, next to the damage, was dropped"
+                pending = None
+            last = pending[0] if pending is not None else self.last_good_index
+            logger.warning("%s: truncated or corrupt video: %s%s; last good frame: %s", self.path, damage,
+                           dropped, "none" if last is None else last)
+        if pending is not None:
+            yield pending[0], pending[1], f"{self.path} frame {pending[0]}"
+
+
+@dataclass(frozen=True)
+class _Failed:
+    """The decoder gave up (damaged data)."""
+
+    why: str
+
+
+class _Decoded:
+    """A video decoder as :meth:`FrameReader._checked` drives it, one frame at a time."""
+
+    name = ""
+    bgr = False  # colour images come out in BGR order
+    fps: float | None = None
+
+    def next(self, *, convert: bool, gray: bool) -> tuple[np.ndarray | None, float | None] | _Failed | None:
+        """The next frame (pixels when *convert*, else None) and its time stamp (s, None when unknown);
+        None at the end of the stream, :class:`_Failed` on damage."""
+        raise NotImplementedError  # pragma: no cover
+
+    def close(self) -> None:
+        """Release the file."""
+
+
+class _OpenCVSource(_Decoded):
+    """``cv2.VideoCapture``: decodes to BGR."""
+
+    name, bgr = "opencv", True
+
+    def __init__(self, path: Path, native: NativeStderr) -> None:
+        self.native = native
+        with native:
+            self.cap = cv2.VideoCapture(str(path))
+        if not self.cap.isOpened():
+            self.cap.release()
+            raise InputError(f"{path}: cannot open video (unreadable, unsupported codec, or truncated "
+                             "before its index)")
+        self.fps = float(self.cap.get(cv2.CAP_PROP_FPS))
+
+    def next(self, *, convert: bool, gray: bool) -> tuple[np.ndarray | None, float | None] | _Failed | None:
+        with self.native:
+            if convert:
+                ok, img = self.cap.read()
+                ok = ok and img is not None and img.size > 0
+            else:
+                ok, img = self.cap.grab(), None  # decoded (inter-frame codecs need it) but not converted
+        if not ok:
+            return None
+        return img, self.cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+class _PyAVSource(_Decoded):
+    """PyAV (FFmpeg) with the codec's frame and slice threads; grey is the luma plane."""
+
+    name = "pyav"
+
+    def __init__(self, container: Any, threads: int) -> None:
+        import av
+
+        self._av = av
+        self.container = container
+        stream = container.streams.video[0]
+        if threads != 1:
+            stream.thread_type = "AUTO"
+        stream.codec_context.thread_count = threads
+        self.time_base = stream.time_base
+        rate = None
+        for cand in (stream.guessed_rate, stream.average_rate):
+            if cand is not None and 0 < float(cand) <= 1000:
+                rate = float(cand)
+                break
+        self.fps = rate
+        self._frames = self._decode(stream)
+
+    @classmethod
+    def open(cls, path: Path, *, threads: int, required: bool) -> "_PyAVSource | None":
+        """The decoder of *path*, or None where PyAV cannot open it (and *required* is False)."""
+        try:
+            import av
+        except ImportError as exc:  # pragma: no cover - a dependency
+            if required:
+                raise InputError(f"{path}: decoder 'pyav' needs PyAV (pip install av)") from exc
+            return None
+        try:
+            container = av.open(str(path))
+        except (av.error.FFmpegError, OSError, ValueError) as exc:
+            if required:
+                raise InputError(f"{path}: cannot open video with PyAV ({exc})") from exc
+            logger.info("%s: PyAV cannot open it (%s); decoding with OpenCV", path, exc)
+            return None
+        if not container.streams.video:
+            container.close()
+            if required:
+                raise InputError(f"{path}: no video stream")
+            return None
+        return cls(container, threads)
+
+    def _decode(self, stream: Any) -> Iterator[Any]:
+        for packet in self.container.demux(stream):
+            yield from packet.decode()
+
+    def next(self, *, convert: bool, gray: bool) -> tuple[np.ndarray | None, float | None] | _Failed | None:
+        try:
+            frame = next(self._frames)
+        except StopIteration:
+            return None
+        except self._av.error.FFmpegError as exc:
+            return _Failed(str(exc))
+        t = None if frame.pts is None or self.time_base is None else float(frame.pts * self.time_base)
+        if not convert:
+            return None, t
+        return (_luma(frame) if gray else frame.to_ndarray(format="rgb24")), t
+
+    def close(self) -> None:
+        self.container.close()
+
+
+def _luma(frame: Any) -> np.ndarray:
+    """Grey (H, W) uint8 pixels of a decoded PyAV frame: its luma plane (full range), else via BGR."""
+    fmt = frame.format.name
+    full = fmt in _LUMA_FULL or (fmt in _LUMA_LIMITED and frame.color_range == _AVCOL_RANGE_JPEG)
+    if full or fmt in _LUMA_LIMITED:
+        plane = frame.planes[0]
+        y = np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)[: frame.height, : frame.width]
+        return np.ascontiguousarray(y) if full else cv2.LUT(y, _LIMITED_TO_FULL)
+    return cv2.cvtColor(frame.to_ndarray(format="bgr24"), cv2.COLOR_BGR2GRAY)
 
 
 def _announced_count(cap: cv2.VideoCapture, path: Path) -> tuple[int | None, int | None]:

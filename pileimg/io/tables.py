@@ -4,6 +4,13 @@ CSV files are plain (the header is the first line, so any tool reads them); thei
 JSON in a sidecar ``<name>.meta.json`` beside them (:func:`meta_path`), written only when there
 is metadata. Parquet files carry it in the schema metadata under the key ``pileimg``. Files of
 the older form, whose first line is ``# pileimg-meta: {...}``, are still read.
+
+CSV rows are formatted by pyarrow's writer where the columns allow it (numbers, booleans and
+strings that need no quoting), about ten times faster than pandas, in pandas' manner: the
+shortest decimal that reads back to the same float64, empty for NaN, ``True``/``False``, and
+``.0`` on the values of a float column whose values are all whole numbers (so that it reads back
+as floats; in a column with decimals a whole number may be written ``3``, and large or small
+numbers in exponent form). Other tables go through ``DataFrame.to_csv``.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ import contextlib
 import json
 import logging
 import os
+import re
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,8 +31,8 @@ from pileimg.errors import InputError
 from pileimg.io.atomic import atomic_path
 from pileimg.profiles import COLUMNS, ProfileTable, validate_profile_frame
 
-__all__ = ["read_profiles", "write_profiles", "read_table", "write_table", "CsvTableWriter", "count_duplicate_rows",
-           "meta_path"]
+__all__ = ["read_profiles", "write_profiles", "read_table", "write_table", "CsvTableWriter", "CsvAppendWriter",
+           "csv_rows", "count_duplicate_rows", "meta_path"]
 
 log = logging.getLogger(__name__)
 
@@ -244,6 +252,97 @@ def _csv_outputs(p: Path, meta: dict | None) -> Iterator[Path]:
             meta_path(p).unlink()
 
 
+_NEEDS_QUOTES = re.compile(r'[,"\r\n]')
+
+
+def _float_column(v: np.ndarray) -> Any:
+    """A float64 column as pandas writes it: shortest round-trip digits, '.0' on whole numbers, NaN empty."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    arr = pa.array(v, from_pandas=True)  # NaN -> null -> empty field
+    finite = np.isfinite(v)
+    with np.errstate(invalid="ignore"):
+        whole = finite & (v == np.trunc(v)) & (np.abs(v) < 1e16)
+    if not whole.any() or np.count_nonzero(whole) < np.count_nonzero(finite):
+        return arr  # some values have decimals: the column reads back as floats whatever "3" or "3.0"
+    # every value is whole: pyarrow would write 3.0 as "3" (and 1e10 as "1e+10"), and the column would read
+    # back as integers; pandas writes "3.0"
+    text = pc.cast(arr, pa.string())
+    plain = pc.and_(pa.array(whole), pc.invert(pc.match_substring(text, "e")))
+    return pc.if_else(plain, pc.binary_join_element_wise(text, ".0", ""), text)
+
+
+def _string_column(values: Sequence[Any], codes: np.ndarray | None = None) -> Any:
+    """Strings (as a dictionary of *values* indexed by *codes*, or plain), or None if one needs quoting."""
+    import pyarrow as pa
+
+    names = ["" if v is None else str(v) for v in values]
+    if any(_NEEDS_QUOTES.search(n) for n in names):
+        return None
+    if codes is None:
+        return pa.array(names)
+    return pa.DictionaryArray.from_arrays(pa.array(codes, mask=codes < 0), pa.array(names))
+
+
+def _arrow_column(col: pd.Series) -> Any:
+    """One column for pyarrow's CSV writer in pandas' format, or None where pandas must write it."""
+    import pyarrow as pa
+
+    dtype = col.dtype
+    if isinstance(dtype, pd.CategoricalDtype):
+        return _string_column(list(dtype.categories), col.cat.codes.to_numpy())
+    if dtype == np.float64:
+        return _float_column(col.to_numpy())
+    if dtype.kind in "iu":
+        return pa.array(col.to_numpy())
+    if dtype == np.bool_:
+        return _string_column(["False", "True"], col.to_numpy().astype(np.int8))
+    if dtype == object:
+        v = col.to_numpy()
+        if not all(isinstance(x, str) for x in v):
+            return None  # NaN, numbers, ...: pandas' own formatting
+        codes, uniques = pd.factorize(v)
+        return _string_column(list(uniques), codes.astype(np.int32))
+    return None
+
+
+def csv_rows(df: pd.DataFrame, columns: Sequence[str] | None = None) -> bytes:
+    """The rows of *df* as CSV bytes without a header, as ``DataFrame.to_csv`` writes them.
+
+    Parameters
+    ----------
+    df : DataFrame
+        The rows; its index is not written.
+    columns : sequence of str, optional
+        Columns in order (default: all of *df*'s).
+
+    Returns
+    -------
+    bytes
+        UTF-8, one line per row, each ended by a newline; every float reads back to the same float64.
+    """
+    cols = list(df.columns) if columns is None else list(columns)
+    if not len(df):
+        return b""
+    arrays = {}
+    for c in cols:
+        a = _arrow_column(df[c])
+        if a is None:
+            return df[cols].to_csv(header=False, index=False, lineterminator="\n").encode("utf-8")
+        arrays[c] = a
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    buf = pa.BufferOutputStream()
+    pacsv.write_csv(pa.table(arrays), buf, pacsv.WriteOptions(include_header=False, quoting_style="none"))
+    return bytes(buf.getvalue().to_pybytes())
+
+
+def _csv_header(columns: Sequence[str]) -> bytes:
+    return (pd.DataFrame(columns=list(columns)).to_csv(index=False, lineterminator="\n")).encode("utf-8")
+
+
 def write_table(df: pd.DataFrame, path: str | os.PathLike[str], *, meta: dict | None = None) -> Path:
     """Write a DataFrame as CSV or Parquet (by suffix), atomically, with metadata.
 
@@ -266,8 +365,9 @@ def write_table(df: pd.DataFrame, path: str | os.PathLike[str], *, meta: dict | 
     fmt = _format_of(p)
     meta = meta or {}
     if fmt == "csv":
-        with _csv_outputs(p, meta) as tmp:
-            df.to_csv(tmp, index=False, lineterminator="\n", encoding="utf-8")
+        with _csv_outputs(p, meta) as tmp, tmp.open("wb") as fh:
+            fh.write(_csv_header([str(c) for c in df.columns]))
+            fh.write(csv_rows(df))
         return p
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -418,8 +518,8 @@ class CsvTableWriter:
         self.n_rows = 0
         self._stack = contextlib.ExitStack()
         tmp = self._stack.enter_context(_csv_outputs(self.path, meta))
-        self._fh = self._stack.enter_context(tmp.open("w", encoding="utf-8", newline=""))
-        self._fh.write(",".join(self.columns) + "\n")
+        self._fh = self._stack.enter_context(tmp.open("wb"))
+        self._fh.write(_csv_header(self.columns))
 
     def write(self, df: pd.DataFrame) -> None:
         """Append the rows of *df* (its columns in the writer's order).
@@ -430,7 +530,7 @@ class CsvTableWriter:
             Rows to append; it must have the writer's columns (others are ignored).
         """
         if len(df):
-            df[self.columns].to_csv(self._fh, header=False, index=False, lineterminator="\n")
+            self._fh.write(csv_rows(df, self.columns))
             self.n_rows += len(df)
 
     def close(self) -> Path:
@@ -459,3 +559,101 @@ class CsvTableWriter:
             self.close()
         else:
             self.abort()
+
+
+class CsvAppendWriter:
+    """A CSV table grown by appending rows to a work file, resumable at a recorded size, then committed.
+
+    For long runs that checkpoint: rows are appended to *work* (a file of a work folder such as
+    ``DIR/.partial``) as they come; :meth:`size` gives the length to record with a checkpoint, and
+    a writer opened with ``resume_size`` cuts the file back to it and goes on appending, so that
+    rows written after the last checkpoint are not kept twice. :meth:`commit` moves the file
+    onto its place (its metadata sidecar first): the rows are written once, never copied.
+
+    Parameters
+    ----------
+    work : str or path
+        The work file (``.csv``), created with the header line unless resuming.
+    columns : sequence of str
+        Column names, in order.
+    resume_size : int, optional
+        Continue the existing work file from this size (bytes), as :meth:`size` returned it.
+
+    Raises
+    ------
+    InputError
+        A work file to resume that is missing or shorter than *resume_size*, or whose header is
+        not *columns*.
+    """
+
+    def __init__(self, work: str | os.PathLike[str], *, columns: Sequence[str], resume_size: int | None = None) -> None:
+        self.work = Path(work)
+        if _format_of(self.work) != "csv":
+            raise InputError(f"{self.work}: CsvAppendWriter writes .csv files only")
+        self.columns = list(columns)
+        header = _csv_header(self.columns)
+        if resume_size is None:
+            self._fh = self.work.open("wb")
+            self._fh.write(header)
+            return
+        try:
+            fh = self.work.open("r+b")
+        except FileNotFoundError:
+            raise InputError(f"{self.work}: the checkpoint's table is missing (run without --resume to start "
+                             "again)") from None
+        have = os.fstat(fh.fileno()).st_size
+        if have < resume_size or resume_size < len(header) or fh.read(len(header)) != header:
+            fh.close()
+            raise InputError(f"{self.work}: the checkpoint's table is damaged ({have} bytes, header "
+                             f"expected {','.join(self.columns)}); run without --resume to start again")
+        fh.truncate(resume_size)
+        fh.seek(resume_size)
+        self._fh = fh
+
+    def write(self, df: pd.DataFrame) -> None:
+        """Append the rows of *df* (its columns in the writer's order; others ignored).
+
+        Parameters
+        ----------
+        df : DataFrame
+            Rows to append.
+        """
+        if len(df):
+            self._fh.write(csv_rows(df, self.columns))
+
+    def size(self) -> int:
+        """Flush and return the file's length (bytes): what a checkpoint records.
+
+        Returns
+        -------
+        int
+            Bytes written so far, the header included.
+        """
+        self._fh.flush()
+        return int(self._fh.tell())
+
+    def commit(self, path: str | os.PathLike[str], *, meta: dict | None = None) -> Path:
+        """Close the work file and move it onto *path* (same file system), its sidecar first.
+
+        Parameters
+        ----------
+        path : str or path
+            The table's place.
+        meta : dict, optional
+            Metadata for its sidecar (:func:`meta_path`); without it a stale sidecar is removed.
+
+        Returns
+        -------
+        Path
+            *path*.
+        """
+        self.close()
+        target = Path(path)
+        with _csv_outputs(target, meta or {}) as tmp:
+            os.replace(self.work, tmp)
+        return target
+
+    def close(self) -> None:
+        """Close the work file (it stays, for a later resume)."""
+        if not self._fh.closed:
+            self._fh.close()

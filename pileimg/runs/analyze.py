@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time as _time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,11 +35,12 @@ from pileimg.errors import InputError
 from pileimg.extraction import ExtractOptions, extract_profiles, profile_table
 from pileimg.fit.budget import Systematics
 from pileimg.io.atomic import write_json_atomic
-from pileimg.io.frames import FrameReader
+from pileimg.io.frames import FrameReader, FrameSelection
 from pileimg.io.tables import write_profiles, write_table
 from pileimg.profiles import ProfileTable
+from pileimg.progress import Progress
 from pileimg.provenance import RunRecord
-from pileimg.runs.profiles import ProfilesRun, record_stages, run_profiles
+from pileimg.runs.profiles import ProfilesRun, record_stages, run_profiles, timed_progress
 from pileimg.scene import Scene
 
 __all__ = ["AnalyzeRun", "run_analyze", "with_edge_spread", "edge_frames"]
@@ -186,9 +186,11 @@ def run_analyze(
     options: ExtractOptions | None = None,
     model: str = "auto",
     bin_width: float | None = None,
-    progress: Callable[[int], None] | None = None,
+    progress: Progress | None = None,
     resume: bool = False,
     checkpoint_every: int | None = None,
+    frames: FrameSelection | None = None,
+    workers: int | None = None,
 ) -> AnalyzeRun:
     """:func:`~pileimg.runs.profiles.run_profiles` plus :func:`pileimg.analysis.analyze`, written to *out_dir*.
 
@@ -206,18 +208,24 @@ def run_analyze(
     out_dir : str or path
         The run directory.
     options : ExtractOptions, optional
-        Frame selection, sub-pixel method, h_min, apex method.
+        Sub-pixel method, h_min, apex method.
     model : {"auto", "dry", "wet"}
         Tail model (``"auto"``: chosen by :func:`pileimg.fit.select.select_model`).
     bin_width : float, optional
         Bin width of δ(h) (cm).
-
     progress : callable, optional
-        Called with 1 after each frame or field (for progress bars).
+        ``progress(stage, done, total)`` (:mod:`pileimg.progress`): the stages of
+        :func:`~pileimg.runs.profiles.run_profiles`, ``"edge-spread"`` (methods) and those of
+        :func:`pileimg.analysis.analyze` (``"fit"``, ...). Each stage's wall time goes into
+        ``run.json``'s ``timings_s``.
     resume : bool
         Continue an interrupted run from its checkpoint (same input, scene and options).
     checkpoint_every : int, optional
         Frames per checkpoint part; default: a part about every 30 s.
+    frames : FrameSelection, optional
+        The frames read (default: all).
+    workers : int, optional
+        Processes extracting chunks of frames (default: one per core for a long input).
 
     Returns
     -------
@@ -225,20 +233,22 @@ def run_analyze(
         The analysis and the profiles run.
     """
     record = RunRecord(command="analyze", parameters={"model": model, "bin_width": bin_width})
-    pr = run_profiles(source, scene, out_dir, options=options, command="analyze", keep_table=True,
+    pr = run_profiles(source, scene, out_dir, options=options, frames=frames, command="analyze", keep_table=True,
                       progress=progress, record=record, write_record=False, resume=resume,
-                      checkpoint_every=checkpoint_every)
+                      checkpoint_every=checkpoint_every, workers=workers)
     out = Path(out_dir)
     if pr.table is None:
         raise InputError(f"{source}: no profile points above h_min in any frame")
     with record.timer.stage("analyze"):
         apex = pr.frames[pr.frames["status"] == "ok"][["time", "apex_u_cm"]]
         systematics = analysis_systematics(scene, record.extra.get("base"))
-        systematics = with_edge_spread(source, scene, options or ExtractOptions(), pr, systematics, record)
+        with record.timer.stage("edge-spread"):
+            systematics = with_edge_spread(source, scene, options or ExtractOptions(), pr, systematics, record)
         record.extra.setdefault("budget", {})["systematics"] = systematics.to_dict()
         res = analyze(pr.table, model=model, bin_width=bin_width, grain_size=scene.material.grain_size_cm,
-                      apex=apex, systematics=systematics)
+                      apex=apex, systematics=systematics, progress=timed_progress(record, progress))
         record_stages(record, res.stages)
-    _write_analysis(res, out, model, record)
+    with record.timer.stage("write outputs"):
+        _write_analysis(res, out, model, record)
     record.write(out)
     return AnalyzeRun(res, pr)

@@ -22,11 +22,19 @@ side:right    ``sides`` lists it (default)
 resume        ``--resume`` and a checkpoint of the same input, scene and options in ``DIR/.partial``
 ============  =====================================================================
 
-Frames are read one at a time (:class:`pileimg.io.frames.FrameReader`) and the results
-streamed to checkpoint parts under ``DIR/.partial`` (a writer concern: the computation knows
-nothing of it), merged into the outputs at the end, so memory does not grow with the length
-of the input. A frame in which no heap is found is reported and skipped; a heap touching the
+Frames are read one at a time (:class:`pileimg.io.frames.FrameReader`) and extracted in
+worker processes over chunks of frames (:func:`~pileimg.extraction.extract_profiles` with
+``workers``: the same results, bit for bit, as in one process). The rows are appended to
+the tables under ``DIR/.partial`` as they come (a writer concern: the computation knows
+nothing of it), with a checkpoint of their lengths every ``checkpoint_seconds``, and moved
+into place at the end: they are written once, and memory does not grow with the length of
+the input. A frame in which no heap is found is reported and skipped; a heap touching the
 edge of the region of interest is flagged per frame.
+
+``run.json``'s ``timings_s`` holds each stage's wall time: ``calibrate``, ``decode+extract``
+(reading and extracting, the parent's waits for the workers included), ``write tables``
+(formatting and appending rows, checkpoints) and ``finish`` (``frames.csv``, moving the tables
+into place).
 """
 
 from __future__ import annotations
@@ -45,19 +53,21 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pileimg._parallel import resolve_workers, start_workers
 from pileimg.calibration import Calibration, Stage, calibrate, load_background
 from pileimg.errors import InputError
-from pileimg.extraction import ExtractOptions, FrameResult, extract_profiles
+from pileimg.extraction import WORKER_MODULES, ExtractOptions, FrameResult, extract_profiles
 from pileimg.geometry import BaseLine
 from pileimg.io.files import input_fingerprint
-from pileimg.io.frames import Frame, FrameReader, write_frames
+from pileimg.io.frames import Frame, FrameReader, FrameSelection, write_frames
 from pileimg.io.outdir import check_resumable
-from pileimg.io.tables import CsvTableWriter, read_table, write_table
-from pileimg.profiles import COLUMNS, ProfileTable
+from pileimg.io.tables import CsvAppendWriter, read_table, write_table
+from pileimg.profiles import COLUMNS, SIDES, ProfileTable, validate_profile_frame
+from pileimg.progress import Progress, report
 from pileimg.provenance import RunRecord
 from pileimg.scene import Scene
 
-__all__ = ["ProfilesRun", "run_profiles", "calibrate_input", "record_stages", "drop_summary",
+__all__ = ["ProfilesRun", "run_profiles", "calibrate_input", "record_stages", "drop_summary", "timed_progress",
            "SURFACE_COLUMNS", "FRAME_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -122,7 +132,37 @@ def record_stages(record: RunRecord, stages: Iterable[Stage]) -> None:
         (record.ran if s.ran else record.skipped)(s.name, s.why)
 
 
-def calibrate_input(source: str | Path, scene: Scene, options: ExtractOptions) -> Calibration:
+def timed_progress(record: RunRecord, progress: Progress | None) -> Progress:
+    """A progress callback that also times each stage it hears of into ``record.timer``.
+
+    A stage's time runs from its first report (``done = 0``) to its last; stages reported
+    inside another (the budget's terms inside the fit) are timed on their own as well.
+
+    Parameters
+    ----------
+    record : RunRecord
+        Gets ``timings_s[stage]`` for each reported stage.
+    progress : callable or None
+        The caller's callback, called on.
+
+    Returns
+    -------
+    callable
+        A :data:`pileimg.progress.Progress` callback.
+    """
+    first: dict[str, float] = {}
+
+    def on_progress(stage: str, done: int, total: int | None) -> None:
+        now = _time.perf_counter()
+        t0 = first.setdefault(stage, now)
+        record.timer.timings[stage] = now - t0
+        report(progress, stage, done, total)
+
+    return on_progress
+
+
+def calibrate_input(source: str | Path, scene: Scene, options: ExtractOptions, *,
+                    frames: FrameSelection | None = None) -> Calibration:
     """:func:`~pileimg.calibration.calibrate` on the selected whole frames of *source*, with its container's facts.
 
     Parameters
@@ -132,7 +172,9 @@ def calibrate_input(source: str | Path, scene: Scene, options: ExtractOptions) -
     scene : Scene
         Scale, brightness, region of interest, base and field settings.
     options : ExtractOptions
-        Its frame selection picks the frames read.
+        Sub-pixel method and tilt threshold.
+    frames : FrameSelection, optional
+        The frames read (default: all).
 
     Returns
     -------
@@ -142,7 +184,7 @@ def calibrate_input(source: str | Path, scene: Scene, options: ExtractOptions) -
     from pileimg.io.container import probe_container
 
     background = load_background(scene)
-    reader = FrameReader(source, start=options.start, stop=options.stop, step=options.step, fields=False, gray=True)
+    reader = (frames or FrameSelection()).reader(source, fields=False, gray=True)
     cinfo = None
     if reader.kind == "video":
         try:
@@ -151,16 +193,6 @@ def calibrate_input(source: str | Path, scene: Scene, options: ExtractOptions) -
             log.warning("%s: container not readable by PyAV (%s): field order, aspect and rate unknown", source, exc)
     cal = calibrate(reader, scene, options=options, container=cinfo, background=background, source=str(source))
     return dataclasses.replace(cal, info={"kind": reader.kind, **cal.info})
-
-
-def _surface_rows(res: FrameResult, interlaced: bool) -> pd.DataFrame:
-    s = res.surface
-    assert s is not None
-    sd = {"frame": np.full(s.columns.size, res.frame), "column": s.columns, "y_px": s.y,
-          "valid": s.valid.astype(np.int8)}
-    if interlaced:
-        sd["field"] = np.full(s.columns.size, res.field)
-    return pd.DataFrame(sd)
 
 
 def _base_state(base: BaseLine, why: str) -> dict[str, Any]:
@@ -176,40 +208,128 @@ def _base_of_state(b: dict[str, Any]) -> BaseLine:
     return BaseLine(**{**kw, "slope_ci": tuple(b["slope_ci"])})
 
 
-class _Checkpoint:
-    """Numbered part files under ``DIR/.partial`` with a state table after each part.
+_TABLES = ("surface", "profiles", "frames")
+_WRITE_EVERY = 64  # results buffered before their rows are appended (bounds the memory, not the checkpoints)
 
-    ``--resume`` continues after the last part (decoding sequentially up to it, no seeking).
+
+class _Rows:
+    """The rows of a few frame results, kept as arrays until they are appended to the tables."""
+
+    def __init__(self, sample: str, fields: bool) -> None:
+        self.sample, self.fields = sample, fields
+        self.clear()
+
+    def clear(self) -> None:
+        self.frame_rows: list[dict[str, Any]] = []
+        self.surf: list[tuple[int, int | None, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.prof: list[tuple[float, int, np.ndarray, np.ndarray]] = []
+
+    def __len__(self) -> int:
+        return len(self.frame_rows)
+
+    def add(self, res: FrameResult) -> None:
+        self.frame_rows.append(res.row())
+        if res.ok:
+            s = res.surface
+            assert s is not None
+            self.surf.append((res.frame, res.field, s.columns, s.y, s.valid))
+            for side, (h, x) in res.profiles.items():
+                if h.size:
+                    self.prof.append((res.time, SIDES.index(side), h, x))
+
+    def surface_frame(self) -> pd.DataFrame:
+        n = [c.size for _, _, c, _, _ in self.surf]
+        d: dict[str, Any] = {
+            "frame": np.repeat(np.array([f for f, *_ in self.surf], dtype=np.int64), n),
+            "column": _cat([c for _, _, c, _, _ in self.surf], np.int64),
+            "y_px": _cat([y for _, _, _, y, _ in self.surf], np.float64),
+            "valid": _cat([v for *_, v in self.surf], np.int8),
+        }
+        if self.fields:
+            d["field"] = np.repeat(np.array([-1 if f is None else f for _, f, *_ in self.surf], dtype=np.int64), n)
+        return pd.DataFrame(d, copy=False)
+
+    def profile_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """time, side code (index in SIDES), h, x of the buffered profile points."""
+        n = [h.size for _, _, h, _ in self.prof]
+        return (np.repeat(np.array([t for t, *_ in self.prof], dtype=np.float64), n),
+                np.repeat(np.array([k for _, k, _, _ in self.prof], dtype=np.int8), n),
+                _cat([h for *_, h, _ in self.prof], np.float64), _cat([x for *_, x in self.prof], np.float64))
+
+
+def _cat(parts: list[np.ndarray], dtype: Any) -> np.ndarray:
+    return np.concatenate([np.asarray(a, dtype=dtype) for a in parts]) if parts else np.empty(0, dtype=dtype)
+
+
+def _profile_frame(sample: str, time: np.ndarray, side: np.ndarray, h: np.ndarray, x: np.ndarray) -> pd.DataFrame:
+    """A profile table's rows in canonical form (categorical keys of the sides present, float64 values)."""
+    present = [k for k in range(len(SIDES)) if np.any(side == k)]
+    remap = np.zeros(len(SIDES), dtype=np.int8)
+    remap[present] = np.arange(len(present), dtype=np.int8)
+    return pd.DataFrame({
+        "sample": pd.Categorical.from_codes(np.zeros(time.size, dtype=np.int8), categories=pd.Index([sample], dtype=object)),
+        "time": time,
+        "side": pd.Categorical.from_codes(remap[side], categories=pd.Index([SIDES[k] for k in present], dtype=object)),
+        "h": h, "x": x,
+    }, copy=False)
+
+
+class _Checkpoint:
+    """The tables of an unfinished run under ``DIR/.partial``, appended to, with a state after each checkpoint.
+
+    The state (``state.csv``'s metadata) records how long each table was at the checkpoint;
+    ``--resume`` cuts them back to it and continues after the last frame it holds (decoding
+    sequentially up to it, no seeking).
     """
 
-    def __init__(self, out: Path, fingerprint: dict[str, Any], surf_cols: list[str]) -> None:
+    def __init__(self, out: Path, fingerprint: dict[str, Any], surf_cols: list[str], sample: str, fields: bool,
+                 keep: bool) -> None:
         self.parts = out / _PARTS_DIR
         self.fingerprint = json.loads(json.dumps(fingerprint, default=str))
-        self.surf_cols = surf_cols
+        self.columns = {"surface": surf_cols, "profiles": list(COLUMNS), "frames": list(FRAME_COLUMNS)}
+        self.sample, self.keep = sample, keep
         self.n_parts = 0
+        self.n_restored = 0  # frames (fields) the checkpoint held when resumed
+        self.n_written = 0  # frames (fields) appended to the tables, restored ones included
         self.done_key: tuple[int, int] | None = None
         self.first_image = False
-        self.s_buf: list[pd.DataFrame] = []
-        self.p_buf: list[pd.DataFrame] = []
-        self.f_buf: list[dict[str, Any]] = []
+        self.rows = _Rows(sample, fields)
+        self.since_checkpoint = 0
+        self.kept: list[tuple[np.ndarray, ...]] = []  # profile arrays of the run (keep_table)
+        self.writers: dict[str, CsvAppendWriter] = {}
+        self.write_s = 0.0  # seconds spent formatting and appending rows
 
     def open(self, resume: bool, source: str | Path, scene: Scene, cal: Calibration,
              options: ExtractOptions) -> tuple[Calibration, Stage | None]:
-        """Start afresh, or (``resume``) restore the state of the last part; the calibration restored too."""
+        """Start afresh, or (``resume``) restore the state of the last checkpoint; the calibration restored too."""
         parts = self.parts
         if not (resume and (parts / "state.csv").is_file()):
             if parts.exists():
                 shutil.rmtree(parts)
             parts.mkdir(parents=True, exist_ok=True)
+            self.writers = {t: CsvAppendWriter(parts / f"{t}.csv", columns=self.columns[t]) for t in _TABLES}
             return cal, None
         _, state = read_table(parts / "state.csv")
         check_resumable(state.get("fingerprint"), self.fingerprint, source, parts)
         if state.get("fingerprint") != self.fingerprint:
             raise InputError(f"{parts}: the checkpoint is for another input, scene or options "
                              "(run without --resume to start again)")
+        sizes = state.get("sizes")
+        if not isinstance(sizes, dict) or set(sizes) != set(_TABLES):
+            raise InputError(f"{parts}: a checkpoint of an older version of pileimg (its tables cannot be "
+                             "continued); run with --fresh to start again")
         self.n_parts = int(state["n_parts"])
         self.done_key = (int(state["done"][0]), int(state["done"][1])) if state["done"] is not None else None
         self.first_image = bool(state["first_image"])
+        self.writers = {t: CsvAppendWriter(parts / f"{t}.csv", columns=self.columns[t], resume_size=int(sizes[t]))
+                        for t in _TABLES}
+        self.n_restored = self.n_written = int(state["n_frames"])
+        if self.keep:
+            prev, _ = read_table(parts / "profiles.csv", dtypes={"time": np.float64, "h": np.float64,
+                                                                 "x": np.float64, "side": "category"})
+            side = np.array([SIDES.index(str(v)) for v in prev["side"].cat.categories], dtype=np.int8)
+            self.kept.append((prev["time"].to_numpy(), side[prev["side"].cat.codes.to_numpy()],
+                              prev["h"].to_numpy(), prev["x"].to_numpy()))
         if state["base"] is not None:
             b = state["base"]
             why = str(b["why"]).removesuffix(_RESTORED) + _RESTORED
@@ -221,58 +341,70 @@ class _Checkpoint:
                                           "checkpoint part(s)")
 
     def pending(self, frames: Iterable[Frame]) -> Iterator[Frame]:
-        """The frames not yet in a part."""
+        """The frames not yet in a checkpoint."""
         for frame in frames:
             if self.done_key is None or (frame.index, -1 if frame.field is None else frame.field) > self.done_key:
                 yield frame
 
-    def add(self, res: FrameResult, sample: str, interlaced: bool) -> None:
-        self.f_buf.append(res.row())
-        if res.ok:
-            self.s_buf.append(_surface_rows(res, interlaced))
-            self.p_buf.extend(res.profile_rows(sample))
+    def add(self, res: FrameResult) -> None:
+        self.rows.add(res)
+        self.since_checkpoint += 1
+        if len(self.rows) >= _WRITE_EVERY:
+            self._write_rows()
 
-    def flush(self, last_key: tuple[int, int], cal: Calibration) -> None:
-        """Write the buffered results as the next part, then the state."""
-        if not self.f_buf:
+    def _write_rows(self) -> None:
+        """Append the buffered rows to the tables (no checkpoint yet)."""
+        if not len(self.rows):
             return
-        tag = f"{self.n_parts:05d}"
-        parts = self.parts
-        write_table(pd.concat(self.s_buf, ignore_index=True) if self.s_buf else pd.DataFrame(columns=self.surf_cols),
-                    parts / f"surface_{tag}.csv")
-        write_table(pd.concat(self.p_buf, ignore_index=True) if self.p_buf else pd.DataFrame(columns=list(COLUMNS)),
-                    parts / f"profiles_{tag}.csv")
-        write_table(pd.DataFrame(self.f_buf, columns=list(FRAME_COLUMNS)), parts / f"frames_{tag}.csv")
+        t0 = _time.perf_counter()
+        rows = self.rows
+        self.n_written += len(rows)
+        self.writers["frames"].write(pd.DataFrame(rows.frame_rows, columns=list(FRAME_COLUMNS)))
+        if rows.surf:
+            self.writers["surface"].write(rows.surface_frame())
+        if rows.prof:
+            arrays = rows.profile_arrays()
+            self.writers["profiles"].write(_profile_frame(self.sample, *arrays))
+            if self.keep:
+                self.kept.append(arrays)
+        rows.clear()
+        self.write_s += _time.perf_counter() - t0
+
+    def checkpoint(self, last_key: tuple[int, int], cal: Calibration) -> None:
+        """Append the buffered rows, then record the tables' lengths as the next part."""
+        if not self.since_checkpoint:
+            return
+        self._write_rows()
+        t0 = _time.perf_counter()
         self.n_parts += 1
-        write_table(pd.DataFrame({"n_parts": [self.n_parts]}), parts / "state.csv", meta={
+        self.since_checkpoint = 0
+        write_table(pd.DataFrame({"n_parts": [self.n_parts]}), self.parts / "state.csv", meta={
             "fingerprint": self.fingerprint, "n_parts": self.n_parts, "done": list(last_key),
+            "n_frames": self.n_written, "sizes": {t: w.size() for t, w in self.writers.items()},
             "first_image": self.first_image, "pivot_column": cal.pivot_column,
             "base": _base_state(cal.base, cal.base_why),
         })
-        self.s_buf.clear()
-        self.p_buf.clear()
-        self.f_buf.clear()
+        self.write_s += _time.perf_counter() - t0
 
-    def merge(self, out: Path, meta: dict[str, dict[str, Any]], keep: bool) -> tuple[pd.DataFrame, list[pd.DataFrame]]:
-        """The parts merged into ``surface.csv`` and ``profiles.csv`` (one part in memory at a time);
-        the frames table and (``keep``) the profile parts."""
-        kept: list[pd.DataFrame] = []
-        frame_parts: list[pd.DataFrame] = []
-        with (
-            CsvTableWriter(out / "surface.csv", columns=self.surf_cols, meta=meta["surface"]) as sw,
-            CsvTableWriter(out / "profiles.csv", columns=list(COLUMNS), meta=meta["profiles"]) as pw,
-        ):
-            for k in range(self.n_parts):
-                tag = f"{k:05d}"
-                sw.write(read_table(self.parts / f"surface_{tag}.csv")[0])
-                pdf, _ = read_table(self.parts / f"profiles_{tag}.csv")
-                pw.write(pdf)
-                if keep and len(pdf):
-                    kept.append(pdf)
-                frame_parts.append(read_table(self.parts / f"frames_{tag}.csv")[0])
-        frames_df = (pd.concat(frame_parts, ignore_index=True) if frame_parts
-                     else pd.DataFrame(columns=list(FRAME_COLUMNS)))
-        return frames_df, kept
+    def table(self, meta: dict[str, Any]) -> ProfileTable | None:
+        """The run's profiles (``keep``), None when there are none."""
+        parts = [a for a in self.kept if a[0].size]
+        if not parts:
+            return None
+        arrays = [np.concatenate([p[k] for p in parts]) for k in range(4)]
+        self.kept.clear()
+        return ProfileTable(validate_profile_frame(_profile_frame(self.sample, *arrays)), meta)
+
+    def commit(self, out: Path, meta: dict[str, dict[str, Any]]) -> pd.DataFrame:
+        """The tables moved into place (``surface.csv``, ``profiles.csv``); the frames table read back."""
+        self.writers["surface"].commit(out / "surface.csv", meta=meta["surface"])
+        self.writers["profiles"].commit(out / "profiles.csv", meta=meta["profiles"])
+        self.writers["frames"].close()
+        return read_table(self.parts / "frames.csv")[0]
+
+    def close(self) -> None:
+        for w in self.writers.values():
+            w.close()
 
 
 class _FirstImage:
@@ -282,17 +414,18 @@ class _FirstImage:
         self.out, self.written = out, written
         self.pending_field0: np.ndarray | None = None
 
-    def offer(self, res: FrameResult) -> None:
-        if self.written or not res.ok or res.image is None:
+    def offer(self, res: FrameResult, image: np.ndarray | None) -> None:
+        """Write *image*, the pixels of *res*'s frame (field), if it is the first analysed one."""
+        if self.written or not res.ok or image is None:
             return
-        img: np.ndarray | None = res.image
+        img: np.ndarray | None = image
         if res.field == 0:
-            self.pending_field0, img = res.image, None
+            self.pending_field0, img = image, None
         elif res.field == 1:
             f0 = self.pending_field0
-            if f0 is not None and f0.shape[1] == res.image.shape[1]:
-                full = np.empty((f0.shape[0] + res.image.shape[0], res.image.shape[1]), np.uint8)
-                full[0::2], full[1::2] = f0, res.image
+            if f0 is not None and f0.shape[1] == image.shape[1]:
+                full = np.empty((f0.shape[0] + image.shape[0], image.shape[1]), np.uint8)
+                full[0::2], full[1::2] = f0, image
                 img = full
         if img is not None:
             write_frames([np.ascontiguousarray(img)], self.out, "frame.png")
@@ -357,8 +490,7 @@ def _table_meta(source: str | Path, sample: str, scene: Scene, cal: Calibration)
             "surface": {"units": {"y_px": "px (frame rows)"}, **units_meta}}
 
 
-def _frames_record(frames_df: pd.DataFrame, reader: FrameReader, drops: dict[str, Any], n_new: int,
-                   elapsed: float, n_parts: int) -> dict[str, Any]:
+def _frames_record(frames_df: pd.DataFrame, reader: FrameReader, drops: dict[str, Any], work: "_Work") -> dict[str, Any]:
     """``run.json``'s ``frames`` block."""
     rows = frames_df.to_dict("records")
     n_ok = int((frames_df["status"] == "ok").sum())
@@ -367,38 +499,83 @@ def _frames_record(frames_df: pd.DataFrame, reader: FrameReader, drops: dict[str
         "touching_roi_edge": int(frames_df["touches_edge"].astype(bool).sum()),
         "kind": reader.kind, "expected_count": reader.expected_count,
         "last_good_index": reader.last_good_index, "truncated": bool(reader.truncated),
+        "decoder": reader.decoded_by, "workers": work.workers,
         "skipped_list": [{"frame": r["frame"], "field": r["field"], "reason": r["reason"]}
                          for r in rows if r["status"] != "ok"][:1000],
-        "frames_per_s": (n_new / elapsed) if elapsed > 0 else None,
-        "checkpoint_parts": n_parts,
+        "frames_per_s": (work.n_new / work.elapsed_s) if work.elapsed_s > 0 else None,
+        "checkpoint_parts": work.n_parts,
         "dropped": drops,
     }
 
 
-def _extract_into(ck: _Checkpoint, reader: FrameReader, scene: Scene, cal: Calibration, opts: ExtractOptions,
-                  out: Path, sample: str, *, every: int | None, seconds: float,
-                  progress: Callable[[int], None] | None) -> int:
-    """Stream the reader's frames through the extraction into checkpoint parts; the number of new results."""
-    first = _FirstImage(out, ck.first_image)
+@dataclass(frozen=True)
+class _Setup:
+    """What a profiles run works on: the input, its scene and calibration, options and where it writes."""
+
+    source: str | Path
+    sample: str
+    scene: Scene
+    calibration: Calibration
+    options: ExtractOptions
+    out: Path
+    record: RunRecord
+    reader: FrameReader
+
+
+@dataclass(frozen=True)
+class _Work:
+    """What the extraction did: frames new in this run, its wall time, workers and checkpoints."""
+
+    n_new: int
+    elapsed_s: float
+    workers: int
+    n_parts: int
+    first_image: bool
+
+
+def _extract_into(ck: _Checkpoint, setup: _Setup, *, workers: int, every: int | None, seconds: float,
+                  progress: Progress | None) -> int:
+    """Stream the reader's frames through the extraction into the checkpointed tables; the number of new results."""
+    cal, reader = setup.calibration, setup.reader
+    first = _FirstImage(setup.out, ck.first_image)
+    per_frame = 2 if cal.fields else 1
+    selected = FrameSelection(reader.start, reader.stop, reader.step).count(reader.expected_count)
+    total = None if selected is None else selected * per_frame
+    done = ck.n_restored
+    report(progress, "extract", done, total)
     n_new, key, last_flush = 0, (-1, -1), _time.perf_counter()
-    for res in extract_profiles(ck.pending(reader), scene, cal, options=opts):
+    pixels: dict[tuple[int, int | None], np.ndarray] = {}  # of the frames in flight until frame.png is written
+
+    def keep_pixels(frames: Iterable[Frame]) -> Iterator[Frame]:
+        for f in frames:
+            if not first.written:
+                pixels[(f.index, f.field)] = f.image
+            yield f
+
+    results = extract_profiles(keep_pixels(ck.pending(reader)), setup.scene, cal, options=setup.options,
+                               workers=workers, keep_images=False)
+    for res in results:
         key = (res.frame, -1 if res.field is None else res.field)
-        ck.add(res, sample, cal.fields)
+        ck.add(res)
         n_new += 1
         if not res.ok:
             log.warning("frame %d%s skipped: %s", res.frame, "" if res.field is None else f" field {res.field}",
                         res.reason)
         elif res.surface is not None and res.surface.touches_edge:
             log.info("frame %d: the heap touches the edge of the region of interest", res.frame)
-        first.offer(res)  # the report overlays the first analysed frame's surface on frame.png
+        first.offer(res, pixels.pop((res.frame, res.field), None))  # the report draws on frame.png
+        if first.written:
+            pixels.clear()
         ck.first_image = first.written
-        due = len(ck.f_buf) >= every if every is not None else _time.perf_counter() - last_flush >= seconds
+        due = ck.since_checkpoint >= every if every is not None else _time.perf_counter() - last_flush >= seconds
         if due and (res.field is None or res.field == 1):
-            ck.flush(key, cal)
+            ck.checkpoint(key, cal)
             last_flush = _time.perf_counter()
-        if progress is not None:
-            progress(1)
-    ck.flush(key, cal)
+        done += 1
+        report(progress, "extract", done, total if total is None or done <= total else done)
+    ck.checkpoint(key, cal)
+    if total is not None and done != total:  # a truncated video, or an unknown count: the stage ends here
+        report(progress, "extract", done, done)
     return n_new
 
 
@@ -408,14 +585,16 @@ def run_profiles(
     out_dir: str | Path,
     *,
     options: ExtractOptions | None = None,
+    frames: FrameSelection | None = None,
     command: str = "profiles",
     keep_table: bool = False,
-    progress: Callable[[int], None] | None = None,
+    progress: Progress | None = None,
     record: RunRecord | None = None,
     write_record: bool = True,
     checkpoint_every: int | None = None,
     checkpoint_seconds: float = 30.0,
     resume: bool = False,
+    workers: int | None = None,
 ) -> ProfilesRun:
     """Extract surface and profiles of every selected frame of *source* into *out_dir*.
 
@@ -428,24 +607,31 @@ def run_profiles(
     out_dir : str or path
         The run directory (``surface.csv``, ``profiles.csv``, ``frames.csv``, ``frame.png``, ``run.json``).
     options : ExtractOptions, optional
-        Frame selection, sub-pixel method, h_min, apex method; default :class:`~pileimg.extraction.ExtractOptions`.
+        Sub-pixel method, h_min, apex method; default :class:`~pileimg.extraction.ExtractOptions`.
+    frames : FrameSelection, optional
+        The frames read (default: all).
     command : str
         Name recorded in ``run.json``.
     keep_table : bool
-        Also return the profiles as a :class:`ProfileTable` (memory grows with the points).
+        Also return the profiles as a :class:`ProfileTable` (memory grows with the points: about
+        25 bytes each).
     progress : callable, optional
-        Called with 1 after each frame or field (for progress bars).
+        ``progress(stage, done, total)`` (:mod:`pileimg.progress`): stages ``"calibrate"`` and
+        ``"extract"`` (frames or fields; total None when the input does not announce its count).
     record : RunRecord, optional
         Record to fill (a new one by default).
     write_record : bool
         Write ``run.json`` at the end.
     checkpoint_every : int, optional
-        Frames per checkpoint part (``DIR/.partial``); an interrupted run continues with ``resume``.
-        Default: a part every ``checkpoint_seconds``.
+        Frames per checkpoint (``DIR/.partial``); an interrupted run continues with ``resume``.
+        Default: a checkpoint every ``checkpoint_seconds``.
     checkpoint_seconds : float
         Wall-clock seconds between checkpoints when ``checkpoint_every`` is not given.
     resume : bool
         Continue an interrupted run from its checkpoint (same input, scene and options).
+    workers : int, optional
+        Processes extracting chunks of frames (:func:`pileimg.extraction.extract_profiles`);
+        default: one per core for inputs of more than a few dozen frames, else 1 (this process).
 
     Returns
     -------
@@ -458,6 +644,7 @@ def run_profiles(
         Unreadable input, bad scene for these frames, no heap in any frame.
     """
     opts = options or ExtractOptions()
+    sel = frames or FrameSelection()
     if checkpoint_every is not None and not checkpoint_every >= 1:
         raise InputError(f"checkpoint_every (--checkpoint-every) must be >= 1 frame, got {checkpoint_every}")
     out = Path(out_dir)
@@ -465,47 +652,61 @@ def run_profiles(
     sample = _sample_name(source)
     record = record if record is not None else RunRecord(command=command, parameters={})
     record.parameters = {**record.parameters, "input": str(source), "sample": sample, "scene": scene.to_dict(),
-                         "options": asdict(opts), "notes": scene.scene.notes}
-    cal = calibrate_input(source, scene, opts)
-    reader = FrameReader(source, start=opts.start, stop=opts.stop, step=opts.step, fields=cal.fields, gray=True)
+                         "options": asdict(opts), "frames": asdict(sel), "notes": scene.scene.notes}
+    if workers is None or workers > 1:  # their start overlaps the calibration
+        n_guess = sel.count(FrameReader(source).expected_count)
+        start_workers(resolve_workers(workers, n_guess), WORKER_MODULES)
+    with record.timer.stage("calibrate"):
+        report(progress, "calibrate", 0, 1)
+        cal = calibrate_input(source, scene, opts, frames=sel)
+        report(progress, "calibrate", 1, 1)
+    reader = sel.reader(source, fields=cal.fields, gray=True)
     meta = _table_meta(source, sample, scene, cal)
-    ck = _Checkpoint(out, {"input": str(Path(source).resolve()), "options": asdict(opts), "scene": scene.to_dict(),
-                           "input_file": input_fingerprint(source)},
-                     list(SURFACE_COLUMNS) + (["field"] if cal.fields else []))
-    cal, resumed = ck.open(resume, source, scene, cal, opts)
-    record_stages(record, cal.stages + ((resumed,) if resumed else ()))
-    t0 = _time.perf_counter()
-    with record.timer.stage("extract"):
-        n_new = _extract_into(ck, reader, scene, cal, opts, out, sample, every=checkpoint_every,
-                              seconds=checkpoint_seconds, progress=progress)
-    frames_df, kept = ck.merge(out, meta, keep_table)
-    table = None
-    if keep_table:
-        data = pd.concat(kept, ignore_index=True) if kept else pd.DataFrame(columns=list(COLUMNS))
-        table = ProfileTable(data, meta["profiles"]) if len(data) else None
-    return _finish(source, scene, cal, opts, out, sample, record, reader, ck, frames_df, table, n_new,
-                   _time.perf_counter() - t0, write_record)
+    ck = _Checkpoint(out, {"input": str(Path(source).resolve()), "options": asdict(opts), "frames": asdict(sel),
+                           "scene": scene.to_dict(), "input_file": input_fingerprint(source)},
+                     list(SURFACE_COLUMNS) + (["field"] if cal.fields else []), sample, cal.fields, keep_table)
+    try:
+        cal, resumed = ck.open(resume, source, scene, cal, opts)
+        record_stages(record, cal.stages + ((resumed,) if resumed else ()))
+        n_sel = sel.count(reader.expected_count)
+        n_workers = resolve_workers(workers, None if n_sel is None else n_sel * (2 if cal.fields else 1))
+        if n_workers > 1:
+            reader.threads = 1  # the workers take every core: decoder threads would only wait for them
+        setup = _Setup(source, sample, scene, cal, opts, out, record, reader)
+        t0 = _time.perf_counter()
+        n_new = _extract_into(ck, setup, workers=n_workers, every=checkpoint_every, seconds=checkpoint_seconds,
+                              progress=progress)
+        elapsed = _time.perf_counter() - t0
+        record.timer.add("decode+extract", elapsed - ck.write_s)
+        record.timer.add("write tables", ck.write_s)
+        with record.timer.stage("finish"):
+            frames_df = ck.commit(out, meta)
+            table = ck.table(meta["profiles"]) if keep_table else None
+            work = _Work(n_new, elapsed, n_workers, ck.n_parts, ck.first_image)
+            run = _finish(setup, frames_df, table, work)
+    finally:
+        ck.close()
+    if write_record:
+        record.write(out)
+    return run
 
 
-def _finish(source: str | Path, scene: Scene, cal: Calibration, opts: ExtractOptions, out: Path, sample: str,
-            record: RunRecord, reader: FrameReader, ck: _Checkpoint, frames_df: pd.DataFrame,
-            table: ProfileTable | None, n_new: int, elapsed: float, write_record: bool) -> ProfilesRun:
-    """Frame statistics, ``frames.csv`` and ``run.json``; the checkpoint removed."""
-    fr = _frames_record(frames_df, reader, drop_summary(frames_df, reader), n_new, elapsed, ck.n_parts)
+def _finish(setup: _Setup, frames_df: pd.DataFrame, table: ProfileTable | None, work: _Work) -> ProfilesRun:
+    """Frame statistics, ``frames.csv`` and the record's blocks; the checkpoint removed."""
+    reader, record, cal, out, sample = setup.reader, setup.record, setup.calibration, setup.out, setup.sample
+    fr = _frames_record(frames_df, reader, drop_summary(frames_df, reader), work)
     if fr["touching_roi_edge"]:
         log.warning("%s: the heap touches the edge of the region of interest in %d frame(s) (flagged in "
                     "frames.csv; their profiles may be cut)", sample, fr["touching_roi_edge"])
-    _check_enough(source, frames_df, opts.min_ok_fraction, fr["dropped"], cal.fields, sample)
+    _check_enough(setup.source, frames_df, setup.options.min_ok_fraction, fr["dropped"], cal.fields, sample)
     write_table(frames_df, out / "frames.csv", meta={"units": {"apex_u_cm": "cm", "h_apex_cm": "cm", "time": "frame"}})
-    shutil.rmtree(ck.parts, ignore_errors=True)
+    shutil.rmtree(out / _PARTS_DIR, ignore_errors=True)
     record.extra.update({
-        "frames": fr, "video": dict(cal.info), "base": cal.base_record(scene),
+        "frames": fr, "video": dict(cal.info), "base": cal.base_record(setup.scene),
         "outputs": sorted({*record.extra.get("outputs", []), "surface.csv", "profiles.csv", "frames.csv",
-                           *(["frame.png"] if ck.first_image else [])}),
+                           *(["frame.png"] if work.first_image else [])}),
     })
     # (a truncated video is reported by the reader itself; here it goes into run.json)
-    if write_record:
-        record.write(out)
     log.info("%s: %d frame(s) analysed, %d skipped, %d touching the ROI edge", sample, fr["ok"], fr["skipped"],
              fr["touching_roi_edge"])
     return ProfilesRun(out, sample, fr["selected"], fr["ok"], fr["skipped"], fr["touching_roi_edge"], table,

@@ -138,3 +138,61 @@ def test_bad_options():
         ExtractOptions(apex_method="mean")
     with pytest.raises(InputError, match="min_ok_fraction"):
         ExtractOptions(min_ok_fraction=1.5)
+
+
+# --- worker processes -----------------------------------------------------------------------------------------------
+
+def _same(a: FrameResult, b: FrameResult) -> None:
+    """Bit for bit: keys, status, surface arrays, profile arrays, apex."""
+    assert (a.frame, a.field, a.time, a.status, a.reason) == (b.frame, b.field, b.time, b.status, b.reason)
+    assert (a.surface is None) == (b.surface is None)
+    if a.surface is not None and b.surface is not None:
+        for name in ("y", "valid", "columns", "contrast"):
+            x, y = getattr(a.surface, name), getattr(b.surface, name)
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), name
+        assert (a.surface.method, a.surface.touches_top, a.surface.touches_left, a.surface.touches_right) == \
+               (b.surface.method, b.surface.touches_top, b.surface.touches_left, b.surface.touches_right)
+        assert np.array_equal(a.surface.noise, b.surface.noise, equal_nan=True)
+    assert list(a.profiles) == list(b.profiles)
+    for side in a.profiles:
+        for x, y in zip(a.profiles[side], b.profiles[side]):
+            assert x.tobytes() == y.tobytes()
+    assert np.array_equal([a.apex_u_cm, a.h_apex_cm], [b.apex_u_cm, b.h_apex_cm], equal_nan=True)
+
+
+@pytest.fixture(scope="module")
+def clip() -> tuple[list[np.ndarray], object, object]:
+    hs = heap(width=320, height=200, h_m_cm=3.0, base_y_px=180.0, noise_sigma=2.0)
+    imgs, _ = frames(hs, np.linspace(0.0, 6.0, 11))
+    imgs.insert(4, np.full_like(imgs[0], 50))  # a frame without a heap: skipped, in its place
+    sc = scene(scene={"sides": ["left", "right"]})
+    return imgs, sc, calibrate(imgs, sc)
+
+
+@pytest.mark.parametrize("workers,chunk", [(2, 1), (2, 3), (3, 5), (2, 64)])
+def test_workers_give_the_same_results_bit_for_bit(clip, workers: int, chunk: int) -> None:
+    imgs, sc, cal = clip
+    ref = list(extract_profiles(imgs, sc, cal))
+    par = list(extract_profiles(imgs, sc, cal, workers=workers, chunk=chunk))
+    assert len(par) == len(ref) == 12 and ref[4].status == "skipped"
+    for a, b in zip(ref, par):
+        _same(a, b)
+        assert a.image is not None and b.image is not None and a.image.tobytes() == b.image.tobytes()
+
+
+def test_workers_split_fields_like_one_process(clip) -> None:
+    imgs, sc, cal = clip
+    cal_f = dataclasses.replace(cal, fields=True)
+    ref = list(extract_profiles(imgs, sc, cal_f))
+    par = list(extract_profiles(imgs, sc, cal_f, workers=2, chunk=3, keep_images=False))
+    assert [(r.frame, r.field) for r in par] == [(k, f) for k in range(12) for f in (0, 1)]
+    for a, b in zip(ref, par):
+        _same(a, b)
+        assert b.image is None
+
+
+def test_a_worker_error_reaches_the_caller(clip) -> None:
+    imgs, sc, cal = clip
+    bad = dataclasses.replace(cal, background=np.zeros((10, 10), np.uint8))
+    with pytest.raises(InputError, match="background image is 10x10 px"):
+        list(extract_profiles(imgs, sc, bad, workers=2))

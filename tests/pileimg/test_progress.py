@@ -49,3 +49,38 @@ def test_analyze_reports_the_fit_stage() -> None:
     analyze(table, model="auto", grain_size=0.05, progress=lambda s, d, t: seen.append((s, d, t)))
     fit_calls = [c for c in seen if c[0] == "fit"]
     assert fit_calls[0] == ("fit", 0, 2) and fit_calls[-1] == ("fit", 2, 2)
+
+
+def test_stage_bars_one_bar_per_stage(monkeypatch: pytest.MonkeyPatch) -> None:
+    import io
+
+    from pileimg.cli._progress import StageBars
+
+    err = io.StringIO()
+    monkeypatch.setattr("sys.stderr", err)
+    bars = StageBars(delay=0.0, prefix="heap.avi: ")
+    bars("extract", 0, 4)
+    bars("extract", 2, 4)
+    bars("fit", 0, 2)  # a stage inside another gets its own bar; the first stays
+    assert set(bars._bars) == {"extract", "fit"}
+    bars("extract", 4, 4)
+    assert set(bars._bars) == {"fit"}
+    bars("budget:dry", 3, 3)  # ended before it was seen running: no bar
+    assert "budget:dry" not in bars._bars
+    bars("calibrate", 0, None)
+    bars.close()
+    assert bars._bars == {}
+    text = err.getvalue()
+    assert "heap.avi: extract" in text and "frame" in text and "heap.avi: fit" in text
+
+
+def test_stage_bars_only_on_a_terminal(monkeypatch: pytest.MonkeyPatch) -> None:
+    import argparse
+
+    from pileimg.cli._progress import stage_bars
+
+    with stage_bars(argparse.Namespace(quiet=False)) as bars:  # pytest's stderr is no terminal
+        assert bars is None
+    monkeypatch.setattr("sys.stderr.isatty", lambda: True, raising=False)
+    with stage_bars(argparse.Namespace(quiet=True)) as bars:
+        assert bars is None

@@ -47,12 +47,13 @@ def videos(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 # --- videos ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("decoder", ["pyav", "opencv"])
 @pytest.mark.parametrize("ext", [".avi", ".mkv", ".mp4", ".mpg", ".dv"])
-def test_video_kinds_round_trip(videos: dict[str, Path], ext: str) -> None:
-    reader = FrameReader(videos[ext])
+def test_video_kinds_round_trip(videos: dict[str, Path], ext: str, decoder: str) -> None:
+    reader = FrameReader(videos[ext], decoder=decoder)
     frames = list(reader)
     n = 4 if ext == ".dv" else 12
-    assert reader.kind == "video"
+    assert reader.kind == "video" and reader.decoded_by == decoder
     assert [f.index for f in frames] == list(range(n))
     assert all(f.field is None and f.image.dtype == np.uint8 and f.image.ndim == 2 for f in frames)
     assert [identify(f.image) for f in frames] == list(range(n))  # decoded in order, none skipped
@@ -62,8 +63,37 @@ def test_video_kinds_round_trip(videos: dict[str, Path], ext: str) -> None:
 
 def test_lossless_mkv_is_exact(videos: dict[str, Path]) -> None:
     assert VIDEO_CODECS[".mkv"] == "FFV1"
-    for f in FrameReader(videos[".mkv"]):
-        np.testing.assert_array_equal(f.image, make_frame(f.index))
+    for decoder in ("pyav", "opencv"):
+        for f in FrameReader(videos[".mkv"], decoder=decoder):
+            np.testing.assert_array_equal(f.image, make_frame(f.index))
+
+
+@pytest.mark.parametrize("ext", [".avi", ".mp4", ".mpg", ".dv"])
+def test_pyav_luma_is_opencv_grey_to_a_level_or_two(tmp_path: Path, ext: str) -> None:
+    """PyAV's grey is the luma plane (range-expanded for MPEG range); OpenCV's goes through BGR and loses a level."""
+    rng = np.random.default_rng(4)
+    shape = (576, 720) if ext == ".dv" else (120, 160)
+    smooth = cv2.GaussianBlur(rng.integers(0, 256, shape).astype(np.uint8), (0, 0), 3)
+    src = [np.clip(smooth.astype(int) * 3 - 200 + 10 * k, 0, 255).astype(np.uint8) for k in range(5)]
+    path = write_video(src, tmp_path / f"v{ext}")
+    a = [f.image for f in FrameReader(path, decoder="pyav")]
+    b = [f.image for f in FrameReader(path, decoder="opencv")]
+    assert len(a) == len(b) == 5
+    for x, y, s in zip(a, b, src):
+        assert np.abs(x.astype(int) - y).max() <= 3
+        inner = (s > 20) & (s < 235)  # away from clipping
+        err_av, err_cv = (np.abs(v.astype(int) - s)[inner].mean() for v in (x, y))
+        assert err_av <= err_cv + 0.1  # the luma is as close to the source as OpenCV's grey, or closer
+
+
+def test_unknown_decoder_and_threads(videos: dict[str, Path]) -> None:
+    with pytest.raises(InputError, match="decoder must be one of"):
+        FrameReader(videos[".avi"], decoder="gstreamer")
+    with pytest.raises(InputError, match="threads must be"):
+        FrameReader(videos[".avi"], threads=-1)
+    with_threads = [f.image for f in FrameReader(videos[".avi"], threads=0)]
+    without = [f.image for f in FrameReader(videos[".avi"], threads=1)]
+    assert all(np.array_equal(x, y) for x, y in zip(with_threads, without))
 
 
 def test_colour_video_is_rgb(tmp_path: Path) -> None:
@@ -123,19 +153,21 @@ def test_fields_split(videos: dict[str, Path]) -> None:
 
 
 # --- damaged video ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("decoder", ["pyav", "opencv"])
 @pytest.mark.parametrize("ext", [".avi", ".mkv", ".dv"])
-def test_truncated_video_read_to_last_good_frame(tmp_path: Path, ext: str, caplog: pytest.LogCaptureFixture) -> None:
+def test_truncated_video_read_to_last_good_frame(tmp_path: Path, ext: str, decoder: str,
+                                                 caplog: pytest.LogCaptureFixture) -> None:
     rng = np.random.default_rng(1)
     shape = (576, 720) if ext == ".dv" else (120, 160)
     n = 6 if ext == ".dv" else 20
     # noisy frames, so that every frame takes many bytes and a cut lands inside the stream
     src = [np.clip(rng.normal(level(k), 20, shape), 0, 255).astype(np.uint8) for k in range(n)]
     full = write_video(src, tmp_path / f"full{ext}")
-    whole = [f.image for f in FrameReader(full)]
+    whole = [f.image for f in FrameReader(full, decoder=decoder)]
     data = full.read_bytes()
     cut = tmp_path / f"cut{ext}"
     cut.write_bytes(data[: int(len(data) * 0.6)])
-    reader = FrameReader(cut)
+    reader = FrameReader(cut, decoder=decoder)
     with caplog.at_level(logging.WARNING, logger="pileimg.io.frames"):
         frames = list(reader)
     assert reader.truncated
@@ -148,7 +180,8 @@ def test_truncated_video_read_to_last_good_frame(tmp_path: Path, ext: str, caplo
     assert any("last good frame" in r.getMessage() and r.levelno == logging.WARNING for r in caplog.records)
 
 
-def test_damaged_middle_stops_before_the_gap(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+@pytest.mark.parametrize("decoder", ["pyav", "opencv"])
+def test_damaged_middle_stops_before_the_gap(tmp_path: Path, decoder: str, caplog: pytest.LogCaptureFixture) -> None:
     rng = np.random.default_rng(2)
     src = [np.clip(rng.normal(level(k), 20, (120, 160)), 0, 255).astype(np.uint8) for k in range(20)]
     full = write_video(src, tmp_path / "full.mkv")
@@ -157,14 +190,14 @@ def test_damaged_middle_stops_before_the_gap(tmp_path: Path, caplog: pytest.LogC
     data[n // 2: n // 2 + n // 50] = bytes(n // 50)  # zero 2% in the middle: the decoder loses frames there
     bad = tmp_path / "bad.mkv"
     bad.write_bytes(bytes(data))
-    reader = FrameReader(bad)
+    reader = FrameReader(bad, decoder=decoder)
     with caplog.at_level(logging.WARNING, logger="pileimg.io.frames"):
         frames = list(reader)
     assert reader.truncated and 0 < len(frames) < 12
     assert [f.index for f in frames] == list(range(len(frames)))
     for f in frames:  # no frame with a wrong number or damaged pixels
         np.testing.assert_array_equal(f.image, src[f.index])
-    assert any("missing" in r.getMessage() or "stopped" in r.getMessage() for r in caplog.records)
+    assert any(w in r.getMessage() for r in caplog.records for w in ("missing", "stopped", "decoder failed"))
 
 
 def test_unopenable_video(tmp_path: Path) -> None:

@@ -209,3 +209,64 @@ def test_chunked_writer_writes_plain_csv_and_sidecar_atomically(tmp_path):
             raise RuntimeError("crash")
     assert read_table(tmp_path / "a.csv")[1] == {"units": {"y": "px"}}  # neither file replaced
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "a.meta.json"]  # no temporaries
+
+
+# --- the fast CSV formatter and the resumable writer ---------------------------------------------------------------
+
+def test_csv_rows_write_what_pandas_writes():
+    from pileimg.io.tables import csv_rows
+
+    rng = np.random.default_rng(0)
+    n = 500
+    df = pd.DataFrame({
+        "frame": np.repeat(np.arange(5), 100), "y": np.where(rng.random(n) < 0.2, np.nan, rng.normal(300, 50, n)),
+        "whole": np.repeat(np.arange(5.0), 100), "neg": -np.repeat(np.arange(5.0), 100), "ok": rng.random(n) < 0.5,
+        "side": pd.Categorical(rng.choice(["left", "right"], n)), "status": rng.choice(["ok", "skipped"], n),
+        "valid": rng.integers(0, 2, n).astype(np.int8),
+    })
+    assert csv_rows(df).decode() == df.to_csv(index=False, header=False, lineterminator="\n")
+    # strings that need quotes, NaN in text columns: pandas writes those
+    odd = pd.DataFrame({"reason": ["no heap (a, b)", 'say "x"', np.nan], "v": [1.5, 2.0, 3.25]})
+    assert csv_rows(odd).decode() == odd.to_csv(index=False, header=False, lineterminator="\n")
+    assert csv_rows(df.iloc[:0]) == b""
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=False, width=64),
+                          st.integers(-10**6, 10**6).map(float)), min_size=1, max_size=40))
+def test_csv_rows_read_back_to_the_same_floats(values):
+    import io
+
+    from pileimg.io.tables import csv_rows
+
+    x = np.array(values, dtype=np.float64)
+    df = pd.DataFrame({"k": np.arange(x.size), "x": x})
+    back = pd.read_csv(io.BytesIO(b"k,x\n" + csv_rows(df)))
+    assert back["x"].dtype == np.float64  # whole numbers keep their ".0": no integer column
+    np.testing.assert_array_equal(back["x"].to_numpy(), x)
+
+
+def test_append_writer_resumes_at_the_recorded_size_and_commits(tmp_path):
+    from pileimg.io.tables import CsvAppendWriter, meta_path
+
+    work = tmp_path / ".partial" / "t.csv"
+    work.parent.mkdir()
+    w = CsvAppendWriter(work, columns=["frame", "y"])
+    w.write(pd.DataFrame({"frame": [0, 1], "y": [0.5, 1.5]}))
+    size = w.size()
+    w.write(pd.DataFrame({"frame": [2], "y": [2.5]}))  # after the checkpoint: to be dropped
+    w.close()
+    w = CsvAppendWriter(work, columns=["frame", "y"], resume_size=size)
+    w.write(pd.DataFrame({"frame": [2], "y": [9.5]}))
+    path = w.commit(tmp_path / "t.csv", meta={"units": {"y": "px"}})
+    df, meta = read_table(path)
+    assert df["frame"].tolist() == [0, 1, 2] and df["y"].tolist() == [0.5, 1.5, 9.5]
+    assert meta == {"units": {"y": "px"}} and meta_path(path).is_file() and not work.exists()
+    with pytest.raises(InputError, match="missing"):
+        CsvAppendWriter(work, columns=["frame", "y"], resume_size=5)
+    other = tmp_path / "o.csv"
+    other.write_text("a,b\n1,2\n")
+    with pytest.raises(InputError, match="damaged"):
+        CsvAppendWriter(other, columns=["frame", "y"], resume_size=8)
+    with pytest.raises(InputError, match="damaged"):
+        CsvAppendWriter(other, columns=["a", "b"], resume_size=100)  # shorter than the checkpoint says

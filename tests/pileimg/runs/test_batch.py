@@ -40,8 +40,8 @@ def test_backends_agree_and_a_bad_input_does_not_stop_the_batch(images, tmp_path
     with dask_cluster(n_workers=2) as client:
         dsk = run_batch(inputs, d / "scene.toml", tmp_path / "dask", jobs=2, backend="dask", client=client)
     for results in (seq, loky, dsk):
-        assert [r["ok"] for r in results] == [True, True, True, False]
-        assert "broken.png" in results[-1]["error"]
+        assert [r.ok for r in results] == [True, True, True, False]
+        assert "broken.png" in str(results[-1].error)
     outs = {k: unique_out_dirs(paths, tmp_path / k) for k in ("seq", "loky", "dask")}
     for a, b, c in zip(*(_surfaces(v) for v in outs.values())):
         pd.testing.assert_frame_equal(a, b)

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from pileimg.errors import InputError
-from pileimg.io.frames import write_frames
+from pileimg.io.frames import FrameSelection, write_frames
 from pileimg.io.tables import read_profiles, read_table
 from pileimg.extraction import ExtractOptions
 from pileimg.runs.analyze import run_analyze
@@ -116,8 +116,8 @@ def _blank_dir(tmp_path: Path) -> Path:
 
 def test_frames_table_is_complete(tmp_path):
     src, _ = _write_sequence(tmp_path, _heap(), [0.0, 1.0, 2.0, 3.0])
-    opts = ExtractOptions(start=1, step=2)
-    pr = run_profiles(src, _scene(tmp_path, scene={"base_y_px": 360.0}), tmp_path / "out", options=opts)
+    pr = run_profiles(src, _scene(tmp_path, scene={"base_y_px": 360.0}), tmp_path / "out",
+                      frames=FrameSelection(start=1, step=2))
     assert pr.frames["frame"].tolist() == [1, 3]
     assert isinstance(pr.frames, pd.DataFrame)
 
@@ -128,8 +128,10 @@ def test_interrupted_run_resumes_to_the_same_result(tmp_path):
     run_profiles(src, scene, tmp_path / "full", checkpoint_every=2)
     calls = []
 
-    def stop_after_three(n: int) -> None:
-        calls.append(n)
+    def stop_after_three(stage: str, done: int, total: int | None) -> None:
+        if stage != "extract" or done == 0:
+            return
+        calls.append(done)
         if len(calls) == 3:
             raise KeyboardInterrupt
 
@@ -209,3 +211,73 @@ def test_empty_cell_frames_before_the_heap_are_skipped_and_the_base_found_later(
     assert "no heap" in pr.frames["reason"].iloc[0]
     rec = json.loads((tmp_path / "out" / "run.json").read_text())
     assert rec["base"]["intercept_px"] == pytest.approx(360.0, abs=0.2)
+
+
+def test_worker_processes_write_the_same_files_byte_for_byte(tmp_path):
+    src, _ = _write_sequence(tmp_path, _heap(noise_sigma=2.0), np.linspace(0.0, 6.0, 9))
+    scene = _scene(tmp_path)
+    one = run_profiles(src, scene, tmp_path / "one", workers=1)
+    two = run_profiles(src, scene, tmp_path / "two", workers=2, checkpoint_every=4)
+    assert one.record.extra["frames"]["workers"] == 1 and two.record.extra["frames"]["workers"] == 2
+    for name in ("surface.csv", "profiles.csv", "frames.csv", "frame.png", "profiles.meta.json"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
+    # and the kept table is the one read back from profiles.csv
+    kept = run_profiles(src, scene, tmp_path / "kept", workers=2, keep_table=True).table
+    assert kept is not None
+    pd.testing.assert_frame_equal(kept.data, read_profiles(tmp_path / "one" / "profiles.csv").data)
+
+
+def test_timings_and_progress_of_each_stage(tmp_path):
+    src, _ = _write_sequence(tmp_path, _heap(), [0.0, 1.0, 2.0])
+    seen: list[tuple[str, int, int | None]] = []
+    pr = run_profiles(src, _scene(tmp_path), tmp_path / "out", progress=lambda *a: seen.append(a))
+    timings = json.loads((tmp_path / "out" / "run.json").read_text())["timings_s"]
+    assert {"calibrate", "decode+extract", "write tables", "finish"} <= set(timings)
+    assert all(v >= 0 for v in timings.values()) and pr.record.timer.timings == timings
+    extract = [c for c in seen if c[0] == "extract"]
+    assert extract[0] == ("extract", 0, 3) and extract[-1] == ("extract", 3, 3)
+    assert [d for _, d, _ in extract] == [0, 1, 2, 3]
+    assert ("calibrate", 0, 1) in seen and ("calibrate", 1, 1) in seen
+
+
+def test_resume_cuts_the_tables_back_to_the_checkpoint(tmp_path):
+    """Rows appended after the last checkpoint (the process was killed before the next) are not kept twice."""
+    src, _ = _write_sequence(tmp_path, _heap(), [0.0, 1.0, 2.0, 3.0, 4.0])
+    scene = _scene(tmp_path)
+    run_profiles(src, scene, tmp_path / "full")
+    calls = []
+
+    def stop(stage: str, done: int, total: int | None) -> None:
+        if stage == "extract" and done == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_profiles(src, scene, tmp_path / "cut", checkpoint_every=2, progress=stop)
+    parts = tmp_path / "cut" / ".partial"
+    state = read_table(parts / "state.csv")[1]
+    assert state["n_frames"] == 2 and state["n_parts"] == 1
+    with (parts / "surface.csv").open("ab") as fh:  # rows written after the checkpoint, then a kill
+        fh.write(b"2,0,1.5,1\n2,1,1.5,1\n")
+    pr = run_profiles(src, scene, tmp_path / "cut", checkpoint_every=2, resume=True)
+    assert pr.n_frames == 5 and calls == []
+    for name in ("surface.csv", "profiles.csv", "frames.csv"):
+        assert (tmp_path / "full" / name).read_bytes() == (tmp_path / "cut" / name).read_bytes(), name
+
+
+def test_a_checkpoint_of_an_older_version_is_refused(tmp_path):
+    src, _ = _write_sequence(tmp_path, _heap(), [0.0, 1.0, 2.0])
+    scene = _scene(tmp_path)
+
+    def stop(stage: str, done: int, total: int | None) -> None:
+        if stage == "extract" and done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_profiles(src, scene, tmp_path / "cut", checkpoint_every=1, progress=stop)
+    df, meta = read_table(tmp_path / "cut" / ".partial" / "state.csv")
+    del meta["sizes"]  # as the numbered parts of before wrote it
+    from pileimg.io.tables import write_table
+
+    write_table(df, tmp_path / "cut" / ".partial" / "state.csv", meta=meta)
+    with pytest.raises(InputError, match="older version of pileimg"):
+        run_profiles(src, scene, tmp_path / "cut", resume=True)
