@@ -6,7 +6,8 @@ Frames are 1200 x 1000 px, 8-bit grey, rendered by :mod:`pileimg.synthetic` (a h
 this process per frame (``time.process_time``), so the rates are per core: the median over
 :data:`BATCHES` batches that cycle through all frames (so each frame arrives from memory, not from
 the cache, as from a decoder), which a busy shared machine disturbs less than one long run.
-Decoding is timed on an MJPG AVI of the same frames, written with :func:`pileimg.io.write_video`.
+Decoding is timed on an MJPG AVI of the same frames, written with :func:`pileimg.io.write_video`,
+by PyAV (the luma plane) and by OpenCV (BGR, converted back to grey), one thread each.
 
 Run ``python benchmarks/image_bench.py`` (or ``--quick``); ``pileimg bench`` calls :func:`run` with
 ``quick=True``. Tables returned:
@@ -117,12 +118,14 @@ def run(quick: bool = False, formats: bool | None = None) -> dict[str, pd.DataFr
     with tempfile.TemporaryDirectory() as tmp:
         video = Path(tmp) / "bench.avi"
         write_video((im for im in imgs * (2 if quick else 5)), video, fps=25.0)
-        n_dec = 0
-        t0 = time.process_time()
-        for _ in FrameReader(video, gray=True):
-            n_dec += 1
-        t_dec = (time.process_time() - t0) / max(n_dec, 1)
-    rows.append({"method": "decode (MJPG avi, grey)", "time_s": t_dec, "surface_error_rms_px": float("nan")})
+        for decoder in ("pyav", "opencv"):  # the luma plane, or OpenCV's BGR converted back to grey
+            n_dec = 0
+            t0 = time.process_time()
+            for _ in FrameReader(video, gray=True, decoder=decoder, threads=1):
+                n_dec += 1
+            t_dec = (time.process_time() - t0) / max(n_dec, 1)
+            rows.append({"method": f"decode (MJPG avi, grey, {decoder})", "time_s": t_dec,
+                         "surface_error_rms_px": float("nan")})
 
     g = [as_heap_bright(im, heap_brighter=True) for im in imgs]
     k = [0]

@@ -342,10 +342,14 @@ def _executor(workers: int, preload: Sequence[str] = ()) -> Any:
 
 def _init_worker(preload: tuple[str, ...]) -> None:
     import importlib
+    import sys
 
     die_with_parent()
     for name in preload:
         importlib.import_module(name)
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:  # the workers take the cores: OpenCV's own thread pool would only compete
+        cv2.setNumThreads(1)
 
 
 def _ready() -> int:
@@ -365,10 +369,21 @@ def start_workers(workers: int, preload: Sequence[str] = ()) -> None:
     preload : sequence of str
         Modules the workers import as they start (those of the function they will run).
     """
-    if workers > 1:
+    if workers >= 1:
         pool = _executor(workers, preload)
         for _ in range(workers):
             pool.submit(_ready)
+
+
+@dataclass
+class _Chunk:
+    """A chunk in flight: its future, slots (or, computed here, its own arrays) and metas."""
+
+    future: Any
+    ids: list[int]
+    slots: list[_Slot]
+    metas: list[Any]
+    arrays: list[np.ndarray] | None = None
 
 
 def map_arrays_ordered(
@@ -381,6 +396,7 @@ def map_arrays_ordered(
     in_flight: int | None = None,
     preload: Sequence[str] = (),
     copy_back: bool = True,
+    local: bool = False,
 ) -> Iterator[tuple[Any, np.ndarray | None, Any]]:
     """``fn`` over chunks of arrays in worker processes, through shared memory; results in input order.
 
@@ -404,19 +420,24 @@ def map_arrays_ordered(
     preload : sequence of str
         Modules the workers import as they start (:func:`start_workers`).
     copy_back : bool
-        Yield a copy of each item's array (else None: saves a copy per item).
+        Yield each item's array (else None: saves a copy per item).
+    local : bool
+        This process computes a chunk itself whenever it would otherwise wait for the workers
+        (every worker has chunks queued): with ``workers = cores - 1`` no core idles.
 
     Yields
     ------
     (meta, array, result)
-        In the order of *items*; *array* is a copy of the item's array out of the shared block
-        (None without *copy_back*).
+        In the order of *items*; *array* is a copy of the item's array out of the shared block,
+        or the item's own array where this process computed it (None without *copy_back*).
 
     Notes
     -----
     The memory held is ``in_flight * chunk`` slots of the first array's size, whatever the
     number of items. An exception in *fn* is raised here, from the chunk's turn in the order.
     """
+    from concurrent.futures import Future
+
     if chunk < 1 or workers < 1:
         raise InputError(f"map_arrays_ordered: need chunk >= 1 and workers >= 1, got {chunk}, {workers}")
     window = in_flight if in_flight is not None else 2 * workers + 1
@@ -430,15 +451,19 @@ def map_arrays_ordered(
     head = -(-len(blob) // 64) * 64  # slots aligned to 64 bytes
     shm = shared_memory.SharedMemory(create=True, size=head + n_slots * slot_bytes)
     executor = _executor(workers, preload)
-    pending: deque[tuple[Any, list[int], list[_Slot], list[Any]]] = deque()
+    pending: deque[_Chunk] = deque()
     free = list(range(n_slots - 1, -1, -1))
     try:
         shm.buf[: len(blob)] = blob
 
         def collect() -> Iterator[tuple[Any, np.ndarray | None, Any]]:
-            future, ids, slots, metas = pending.popleft()
-            results = future.result()
-            for s, meta, res in zip(slots, metas, results):
+            c = pending.popleft()
+            results = c.future.result()
+            if c.arrays is not None:  # computed here
+                for a, meta, res in zip(c.arrays, c.metas, results):
+                    yield meta, (a if copy_back else None), res
+                return
+            for s, meta, res in zip(c.slots, c.metas, results):
                 if not copy_back:
                     yield meta, None, res
                     continue
@@ -446,27 +471,42 @@ def map_arrays_ordered(
                 pixels = view.copy()
                 del view
                 yield meta, pixels, res
-            free.extend(ids)
+            free.extend(c.ids)
+
+        def run_here(batch: list[tuple[np.ndarray, Any]]) -> None:
+            arrays = [np.ascontiguousarray(a) for a, _ in batch]
+            metas = [m for _, m in batch]
+            done: Future[list[Any]] = Future()
+            try:
+                done.set_result(fn(arrays, list(metas), *args))
+            except Exception as exc:  # raised in its turn, as a worker's would be
+                done.set_exception(exc)
+            pending.append(_Chunk(done, [], [], metas, arrays))
 
         def submit(batch: list[tuple[np.ndarray, Any]]) -> Iterator[tuple[Any, np.ndarray | None, Any]]:
-            while len(free) < len(batch) or len(pending) >= window:
-                yield from collect()
-            ids, slots, metas = [], [], []
-            for arr, meta in batch:
-                a = np.ascontiguousarray(arr)
-                if a.nbytes > slot_bytes:
-                    raise InputError(f"map_arrays_ordered: array of {a.nbytes} bytes is larger than the first "
-                                     f"({slot_bytes} bytes)")
-                k = free.pop()
-                off = head + k * slot_bytes
-                view = np.ndarray(a.shape, dtype=a.dtype, buffer=shm.buf, offset=off)
-                view[...] = a
-                del view
-                ids.append(k)
-                slots.append(_Slot(off, a.shape, a.dtype.str))
-                metas.append(meta)
-            pending.append((executor.submit(_run_chunk, fn, shm.name, len(blob), slots, metas), ids, slots, metas))
-            while pending and pending[0][0].done():  # stream what is ready
+            full = len(free) < len(batch) or len(pending) >= window
+            if local and full and not pending[0].future.done():
+                run_here(batch)  # rather than wait
+            else:
+                while len(free) < len(batch) or len(pending) >= window:
+                    yield from collect()
+                ids, slots, metas = [], [], []
+                for arr, meta in batch:
+                    a = np.ascontiguousarray(arr)
+                    if a.nbytes > slot_bytes:
+                        raise InputError(f"map_arrays_ordered: array of {a.nbytes} bytes is larger than the "
+                                         f"first ({slot_bytes} bytes)")
+                    k = free.pop()
+                    off = head + k * slot_bytes
+                    view = np.ndarray(a.shape, dtype=a.dtype, buffer=shm.buf, offset=off)
+                    view[...] = a
+                    del view
+                    ids.append(k)
+                    slots.append(_Slot(off, a.shape, a.dtype.str))
+                    metas.append(meta)
+                future = executor.submit(_run_chunk, fn, shm.name, len(blob), slots, metas)
+                pending.append(_Chunk(future, ids, slots, metas))
+            while pending and pending[0].future.done():  # stream what is ready
                 yield from collect()
 
         batch: list[tuple[np.ndarray, Any]] = []
@@ -480,11 +520,11 @@ def map_arrays_ordered(
         while pending:
             yield from collect()
     finally:
-        for future, *_ in pending:
-            future.cancel()
-        for future, *_ in pending:  # let running chunks finish reading before the block goes
+        for c in pending:
+            c.future.cancel()
+        for c in pending:  # let running chunks finish reading before the block goes
             with contextlib.suppress(Exception):
-                future.result()
+                c.future.result()
         pending.clear()
         shm.close()
         with contextlib.suppress(FileNotFoundError):

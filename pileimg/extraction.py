@@ -333,9 +333,10 @@ def extract_profiles(frames: Iterable[Frame | np.ndarray], scene: Scene, calibra
     options : ExtractOptions, optional
         Sub-pixel method, h_min, apex method.
     workers : int
-        Worker processes extracting chunks of frames while this process reads the next ones
-        (through shared memory: ``pileimg._parallel.map_arrays_ordered``); 1: all in this process. The results are
-        the same, bit for bit, and come in the same order.
+        Processes extracting chunks of frames: ``workers - 1`` worker processes (through shared
+        memory: ``pileimg._parallel.map_arrays_ordered``), and this one, which reads the frames and
+        extracts a chunk itself whenever the workers are all busy; 1: all in this process. The
+        results are the same, bit for bit, and come in the same order.
     chunk : int
         Frames (fields) per task of a worker.
     keep_images : bool
@@ -378,9 +379,10 @@ def extract_profiles(frames: Iterable[Frame | np.ndarray], scene: Scene, calibra
     from pileimg._parallel import map_arrays_ordered
 
     items = ((f.image, (f.index, f.field, f.source)) for f in frames_in)
-    for _, image, res in map_arrays_ordered(_extract_chunk, items, workers=workers, chunk=chunk,
+    # workers - 1 processes, and this one between reading frames when they are all busy
+    for _, image, res in map_arrays_ordered(_extract_chunk, items, workers=workers - 1, chunk=chunk,
                                             args=(scene, calibration, opts), preload=WORKER_MODULES,
-                                            copy_back=keep_images):
+                                            copy_back=keep_images, local=True):
         yield dataclasses.replace(res, image=image) if keep_images else res
 
 
@@ -391,21 +393,12 @@ WORKER_MODULES = ("pileimg.extraction",)
 def _extract_chunk(images: list[np.ndarray], metas: list[tuple[int, int | None, str]], scene: Scene,
                    calibration: Calibration, options: ExtractOptions) -> list[FrameResult]:
     """A worker's share of :func:`extract_profiles`: the frames' results without their pixels."""
-    _one_thread()
     out = []
     for img, (index, field_, source) in zip(images, metas):
         res = extract_frame(Frame(index=index, image=img, field=field_, source=source), scene, calibration,
                             options=options)
         out.append(dataclasses.replace(res, image=None))  # the pixels are the caller's already
     return out
-
-
-def _one_thread() -> None:
-    """One OpenCV thread in a worker: the workers already take every core."""
-    import cv2
-
-    if cv2.getNumThreads() != 1:
-        cv2.setNumThreads(1)
 
 
 def profile_table(results: Iterable[FrameResult], *, sample: str = "0",

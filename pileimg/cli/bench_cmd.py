@@ -11,6 +11,7 @@ __all__ = ["register"]
 
 _EXAMPLES = """examples:
   pileimg bench --out bench_out      # error-against-run-time tables (CSV) and plots (PNG)
+  pileimg bench --out b --only intervals   # covariance / bootstrap / budget: cost against coverage
 """
 
 
@@ -24,9 +25,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """
     p = sub.add_parser("bench", help="error-against-run-time tables of every method", epilog=_EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                       description="Run the fit, image and simulator benchmarks at a size that takes a few minutes; write CSV tables and PNG plots.")
+                       description="Run the fit, image, interval and simulator benchmarks at a size that takes a few "
+                                   "minutes; write CSV tables and PNG plots.")
     p.add_argument("--out", type=out_path, required=True, help="output directory")
-    p.add_argument("--only", choices=("fit", "image", "sim"), action="append", help="run only these benchmarks (repeatable)")
+    p.add_argument("--only", choices=("fit", "image", "intervals", "sim"), action="append",
+                   help="run only these benchmarks (repeatable); intervals: cost of each interval method "
+                        "against its coverage")
     add_output_policy(p)
     add_common(p)
     p.set_defaults(func=_bench)

@@ -2,7 +2,11 @@
 
 The scripts live in the source tree's ``benchmarks/`` folder; each defines
 ``run(quick: bool = False) -> dict[str, pandas.DataFrame]``. Here each is run
-with ``quick=True`` and its tables are written as CSV and PNG plots.
+with ``quick=True`` and its tables are written as CSV and PNG plots (error against
+run time; a table names its error column in ``DataFrame.attrs["error_column"]``, else
+the plot takes the first ``*err*`` column). ``intervals`` is the cost of each interval
+method (covariance, bootstrap, total budget) against its coverage, on the first scenes
+of the calibration study.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ log = logging.getLogger(__name__)
 BENCHMARKS: dict[str, str] = {
     "fit": "fit_work_precision.py",
     "image": "image_bench.py",
+    "intervals": "interval_cost.py",
     "sim": "sim_bench.py",
 }
 
@@ -131,7 +136,7 @@ def run_benchmarks(
             written.append(write_table(table, out / f"{stem}.csv"))
             if {"method", "time_s"} <= set(table.columns):
                 try:
-                    ax = plots.plot_work_precision(table)
+                    ax = plots.plot_work_precision(table, error_column=table.attrs.get("error_column"))
                     written.append(write_bytes_atomic(out / f"{stem}.png", plots.figure_png(ax)))
                 except ValueError as exc:
                     log.info("no plot for %s: %s", stem, exc)

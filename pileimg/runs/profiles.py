@@ -655,7 +655,7 @@ def run_profiles(
                          "options": asdict(opts), "frames": asdict(sel), "notes": scene.scene.notes}
     if workers is None or workers > 1:  # their start overlaps the calibration
         n_guess = sel.count(FrameReader(source).expected_count)
-        start_workers(resolve_workers(workers, n_guess), WORKER_MODULES)
+        start_workers(resolve_workers(workers, n_guess) - 1, WORKER_MODULES)  # this process is the last
     with record.timer.stage("calibrate"):
         report(progress, "calibrate", 0, 1)
         cal = calibrate_input(source, scene, opts, frames=sel)

@@ -82,3 +82,38 @@ def test_resolve_workers() -> None:
     assert resolve_workers(None, 10_000) >= 1 and resolve_workers(None, None) >= 1
     assert resolve_workers(8, 3) == 3  # no more workers than frames
     assert resolve_workers(3, None) == 3
+
+
+def _slow_sums(arrays: list[np.ndarray], metas: list[int], scale: float) -> list[tuple[int, float, int]]:
+    import time
+
+    time.sleep(0.02)  # slow enough that the caller finds the worker busy
+    return _sums(arrays, metas, scale)
+
+
+def test_the_caller_works_on_chunks_while_the_workers_are_busy() -> None:
+    arrays = [np.full((4, 4), k, dtype=np.uint8) for k in range(40)]
+    got = list(map_arrays_ordered(_slow_sums, ((a, k) for k, a in enumerate(arrays)), workers=1, chunk=2,
+                                  args=(1.0,), local=True))
+    assert [m for m, _, _ in got] == list(range(40))
+    assert all(r[1] == 16.0 * k for k, (_, _, r) in enumerate(got))
+    pids = {r[2] for _, _, r in got}
+    assert os.getpid() in pids and len(pids) == 2  # this process and the worker both took chunks
+    for (m, img, _), a in zip(got, arrays):
+        np.testing.assert_array_equal(img, a)
+
+
+def _slow_fails_on(arrays: list[np.ndarray], metas: list[int], bad: int) -> list[int]:
+    import time
+
+    time.sleep(0.02)
+    return _fails_on(arrays, metas, bad)
+
+
+def test_an_error_in_this_process_comes_in_its_turn_too() -> None:
+    seen = []
+    with pytest.raises(InputError, match="item 13 is bad"):
+        for _, _, res in map_arrays_ordered(_slow_fails_on, ((np.zeros(2), k) for k in range(30)), workers=1, chunk=1,
+                                            args=(13,), local=True):
+            seen.append(res)
+    assert seen == list(range(13))
