@@ -18,12 +18,14 @@ busy machine:
               fits with their error budgets, outputs).
 
 Columns: ``time_s`` (wall), ``cpu_s`` (user + system of the command and its worker processes),
-``peak_rss_mb`` (the largest sum of RSS over the command's process tree, sampled every 50 ms; the
-shared frame block is counted in each process that maps it), ``ratio`` (``time_s`` over the bare
-loop's on the same file, in the same run), ``exponent`` (growth exponent: slope of log time against
-log frames from the previous size). ``analyze`` rows also split its time by stage from its
+``peak_rss_mb`` (peak RSS of the command's own process, ``VmHWM``), ``tree_pss_mb`` (peak of the
+PSS summed over its process tree, workers included, sampled every 0.1 s: shared pages, libraries
+and the shared frame block, count once), ``ratio`` (``time_s`` over the bare loop's on the same
+file, in the same run), ``exponent`` (growth exponent: slope of log time against log frames from
+the previous size). ``analyze`` rows also split its time by stage from its
 ``run.json`` (``timings_s``): ``extract_s`` (calibrate, decode+extract, write tables, finish),
-``fit_s`` (the fit with its budget: the ``analyze`` stage less ``edge-spread``), ``edge_s``.
+``fit_s`` (the fit with its budget: the ``analyze`` stage less ``edge-spread``; its growth
+exponent ``fit_exponent``), ``edge_s``.
 
 Usage::
 
@@ -149,26 +151,38 @@ def render_dv(work: Path, n: int) -> Path:
     return path
 
 
-def _tree_rss(pid: int) -> int:
+def _memory(pid: int) -> tuple[int, int]:
+    """(peak RSS of the command's own process so far: VmHWM, PSS summed over its process tree now), bytes."""
     import psutil
 
+    hwm = 0
     try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    hwm = int(line.split()[1]) * 1024
         p = psutil.Process(pid)
         procs = [p, *p.children(recursive=True)]
-    except psutil.Error:
-        return 0
-    total = 0
+    except (OSError, psutil.Error):
+        return hwm, 0
+    pss = 0
     for q in procs:
         try:
-            total += q.memory_info().rss
-        except psutil.Error:
+            pss += q.memory_full_info().pss
+        except (psutil.Error, AttributeError):
             pass
-    return total
+    return hwm, pss
 
 
 def measure(cmd: list[str], *, timeout: float) -> dict[str, float]:
-    """Wall time, CPU time (with the waited-for children) and peak RSS of the process tree of *cmd*."""
-    peak = [0]
+    """Wall time, CPU time (with the waited-for children) and peak memory of *cmd*.
+
+    Memory: the peak RSS of the command's process (``VmHWM``) and the peak of the PSS summed over
+    its process tree (worker processes included; PSS shares each shared page out among the
+    processes that map it, so that libraries and the shared frame block count once), sampled
+    every 0.1 s.
+    """
+    peak = [0, 0]
     errfile = tempfile.TemporaryFile(mode="w+")
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=errfile, text=True)
@@ -176,8 +190,9 @@ def measure(cmd: list[str], *, timeout: float) -> dict[str, float]:
 
     def sample() -> None:
         while not done.is_set():
-            peak[0] = max(peak[0], _tree_rss(proc.pid))
-            done.wait(0.05)
+            hwm, pss = _memory(proc.pid)
+            peak[0], peak[1] = max(peak[0], hwm), max(peak[1], pss)
+            done.wait(0.1)
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
@@ -193,7 +208,8 @@ def measure(cmd: list[str], *, timeout: float) -> dict[str, float]:
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd[:4])}... failed ({proc.returncode}): {err.strip()[-500:]}")
-    return {"time_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_mb": peak[0] / 2**20}
+    return {"time_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_mb": peak[0] / 2**20,
+            "tree_pss_mb": peak[1] / 2**20}
 
 
 def _wait4(proc: subprocess.Popen[str], timeout: float) -> tuple[int, int, os.struct_rusage]:
@@ -238,8 +254,8 @@ def run_case(name: str, video: Path, frames: int, work: Path, *, analyze: bool, 
         if stage in ("profiles", "analyze"):
             row.update(_stage_times(work / f"out_{name}_{stage[0]}" / "run.json"))
         rows.append(row)
-        print(f"  {name:>8s} {stage:9s} {m['time_s']:8.1f} s  cpu {m['cpu_s']:8.1f} s  {m['peak_rss_mb']:7.0f} MB",
-              flush=True)
+        print(f"  {name:>9s} {stage:9s} {m['time_s']:8.1f} s  cpu {m['cpu_s']:8.1f} s  rss {m['peak_rss_mb']:6.0f} MB  "
+              f"tree pss {m['tree_pss_mb']:6.0f} MB", flush=True)
     bare = rows[0]["time_s"]
     for r in rows:
         r["ratio"] = r["time_s"] / bare
@@ -247,16 +263,21 @@ def run_case(name: str, video: Path, frames: int, work: Path, *, analyze: bool, 
 
 
 def exponents(df: pd.DataFrame) -> pd.DataFrame:
-    """Growth exponent of each stage's time from one size to the next (MJPG cases)."""
+    """Growth exponents from one size to the next (MJPG cases): of each stage's time (``exponent``) and,
+    for ``analyze``, of its fit with the budget (``fit_exponent``)."""
     df = df.copy()
     df["exponent"] = np.nan
+    df["fit_exponent"] = np.nan
     mjpg = df[df["case"].str.startswith("mjpg")]
-    for stage, g in mjpg.groupby("stage"):
+    for _, g in mjpg.groupby("stage"):
         g = g.sort_values("frames")
         prev = None
         for idx, r in g.iterrows():
             if prev is not None:
-                df.loc[idx, "exponent"] = math.log(r["time_s"] / prev["time_s"]) / math.log(r["frames"] / prev["frames"])
+                grow = math.log(r["frames"] / prev["frames"])
+                df.loc[idx, "exponent"] = math.log(r["time_s"] / prev["time_s"]) / grow
+                if r.get("fit_s", 0) and prev.get("fit_s", 0) and r["fit_s"] > 0 and prev["fit_s"] > 0:
+                    df.loc[idx, "fit_exponent"] = math.log(r["fit_s"] / prev["fit_s"]) / grow
             prev = r
     return df
 
@@ -293,8 +314,8 @@ def main() -> None:
             rows += run_case(f"dv_{args.dv}", dv, args.dv, work, timeout=args.timeout,
                              analyze=args.analyze_max is None or args.dv <= args.analyze_max)
         df = exponents(pd.DataFrame(rows))
-        cols = ["case", "frames", "stage", "time_s", "cpu_s", "peak_rss_mb", "ratio", "exponent", "extract_s",
-                "fit_s", "edge_s"]
+        cols = ["case", "frames", "stage", "time_s", "cpu_s", "peak_rss_mb", "tree_pss_mb", "ratio", "exponent",
+                "extract_s", "fit_s", "edge_s", "fit_exponent"]
         with pd.option_context("display.width", 200, "display.max_columns", 20, "display.float_format", "{:.3g}".format):
             print(df[[c for c in cols if c in df.columns]].to_string(index=False))
         if args.csv is not None:

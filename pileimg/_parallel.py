@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import logging
 import os
 import pickle
 from collections import deque
@@ -28,8 +29,11 @@ import numpy as np
 
 from pileimg.errors import InputError
 
+log = logging.getLogger(__name__)
+
 __all__ = ["BACKENDS", "available_cores", "available_memory", "check_memory", "parse_bytes", "cap_jobs", "die_with_parent",
-           "loky_backend", "dask_cluster", "map_arrays_ordered", "resolve_workers", "start_workers"]
+           "loky_backend", "dask_cluster", "map_arrays_ordered", "resolve_workers", "start_workers",
+           "shared_memory_available"]
 
 #: Parallel back-ends of batches and ensembles.
 BACKENDS = ("sequential", "loky", "dask")
@@ -260,6 +264,29 @@ def dask_cluster(address: str | None = None, *, n_workers: int = -1) -> Iterator
         cluster.close()
 
 
+_SHM_OK: list[bool] = []
+
+
+def shared_memory_available() -> bool:
+    """Whether this system lets a process create shared memory (``/dev/shm``); checked once.
+
+    Returns
+    -------
+    bool
+        False where creating a block fails (a container without ``/dev/shm``, say).
+    """
+    if not _SHM_OK:
+        try:
+            block = shared_memory.SharedMemory(create=True, size=64)
+        except OSError:
+            _SHM_OK.append(False)
+        else:
+            block.close()
+            block.unlink()
+            _SHM_OK.append(True)
+    return _SHM_OK[0]
+
+
 def resolve_workers(workers: int | None, n_items: int | None, *, min_items: int = 48) -> int:
     """Worker processes for one input's frames: all cores for a long input, none for a short one.
 
@@ -278,10 +305,15 @@ def resolve_workers(workers: int | None, n_items: int | None, *, min_items: int 
         At least 1 (1: run in this process).
     """
     if workers is not None and workers >= 1:
-        return int(min(workers, max(1, n_items))) if n_items is not None else int(workers)
-    if n_items is not None and n_items < min_items:
+        n = int(min(workers, max(1, n_items))) if n_items is not None else int(workers)
+    elif n_items is not None and n_items < min_items:
         return 1
-    return available_cores()
+    else:
+        n = available_cores()
+    if n > 1 and not shared_memory_available():
+        log.warning("no shared memory on this system (/dev/shm): frames are extracted in one process")
+        return 1
+    return n
 
 
 @dataclass(frozen=True)
@@ -326,18 +358,31 @@ def _run_chunk(fn: Callable[..., list[Any]], name: str, args_size: int, slots: S
         del arrays  # the block may be closed only when no view of it remains
 
 
+# the pool of map_arrays_ordered, kept for the next call (its own: joblib's Parallel owns loky's
+# reusable executor and expects its own settings on it)
+_POOL: dict[str, Any] = {}
+
+
 def _executor(workers: int, preload: Sequence[str] = ()) -> Any:
-    """joblib's reusable loky executor of *workers* processes, each having imported *preload*.
+    """A loky process pool of *workers* processes, each having imported *preload* (reused between calls).
 
     loky, not ``multiprocessing``: its workers do not run the caller's ``__main__`` again (a
     script without an ``if __name__ == "__main__"`` guard works), and they exit with this
-    process (:func:`die_with_parent`).
+    process (:func:`die_with_parent`). Idle workers stay 5 minutes.
     """
-    from joblib.externals.loky import get_reusable_executor
+    from joblib.externals.loky import ProcessPoolExecutor
 
-    # idle workers stay 5 minutes (loky's default, 10 s, would let them go while this process calibrates)
-    return get_reusable_executor(max_workers=workers, timeout=300, initializer=_init_worker,
-                                 initargs=(tuple(preload),))
+    key = (int(workers), tuple(preload))
+    pool = _POOL.get("pool")
+    if pool is not None and _POOL.get("key") == key and getattr(getattr(pool, "_flags", None), "broken", None) is None \
+            and not getattr(getattr(pool, "_flags", None), "shutdown", False):
+        return pool
+    if pool is not None:
+        pool.shutdown(wait=False)
+    pool = ProcessPoolExecutor(max_workers=workers, timeout=300, initializer=_init_worker,
+                               initargs=(tuple(preload),))
+    _POOL.update(pool=pool, key=key)
+    return pool
 
 
 def _init_worker(preload: tuple[str, ...]) -> None:
