@@ -9,11 +9,14 @@ bottom field first, encoded by FFmpeg), analysed as two fields a frame. The scen
 
 Each measurement runs as its own command in a subprocess, side by side with a bare decode loop of
 the same file (OpenCV ``read`` + grey conversion, the issue's floor), so that the ratios hold on a
-busy machine:
+busy machine. At the start and the end the script prints how much faster as many busy processes
+as cores get through their work than one alone (the parallelism the machine offers then; other
+jobs take the rest):
 
 ``bare``      the OpenCV loop;
 ``decode``    PyAV's decode of the luma plane (:class:`pileimg.io.frames.FrameReader`), no analysis;
 ``profiles``  ``pileimg profiles`` (calibration, decoding, extraction in worker processes, tables);
+              with ``--sequential`` also ``profiles_w1``: the same with ``--workers 1`` (one process);
 ``analyze``   ``pileimg analyze`` (default ``--model auto``: the above, the edge-method spread, both
               fits with their error budgets, outputs).
 
@@ -225,6 +228,35 @@ def _wait4(proc: subprocess.Popen[str], timeout: float) -> tuple[int, int, os.st
         time.sleep(0.05)
 
 
+_SPIN = """
+import sys, time
+from concurrent.futures import ProcessPoolExecutor
+def spin(n):
+    s = 0
+    for i in range(n):
+        s += i
+    return s
+if __name__ == "__main__":
+    n = 20_000_000
+    t = time.perf_counter(); spin(n); one = time.perf_counter() - t
+    k = int(sys.argv[1])
+    with ProcessPoolExecutor(k) as ex:
+        list(ex.map(spin, [1000] * k))
+        t = time.perf_counter(); list(ex.map(spin, [n] * k)); many = time.perf_counter() - t
+    print(k * one / many)
+"""
+
+
+def available_speedup(cores: int) -> float:
+    """How many times faster *cores* busy processes get through their work than one alone, now.
+
+    On a machine shared with other work this is what parallel extraction can gain at best (it
+    is *cores* on an idle machine).
+    """
+    out = subprocess.run([sys.executable, "-c", _SPIN, str(cores)], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip())
+
+
 def _pileimg(command: str, video: Path, out: Path) -> list[str]:
     exe = Path(sys.executable).with_name("pileimg")
     head = [str(exe)] if exe.is_file() else [sys.executable, "-c", "import sys; from pileimg.cli import run; run()"]
@@ -240,19 +272,23 @@ def _stage_times(run_json: Path) -> dict[str, float]:
             **{f"t[{k}]": float(v) for k, v in t.items()}}
 
 
-def run_case(name: str, video: Path, frames: int, work: Path, *, analyze: bool, timeout: float) -> list[dict]:
-    """The bare loop, PyAV's decode, ``profiles`` and (``analyze``) ``analyze`` on one file."""
+def run_case(name: str, video: Path, frames: int, work: Path, *, analyze: bool, timeout: float,
+             sequential: bool = False) -> list[dict]:
+    """The bare loop, PyAV's decode, ``profiles`` (and ``--workers 1``) and (``analyze``) ``analyze`` on one file."""
     py = sys.executable
     cases = [("bare", [py, "-c", _BARE, str(video)]), ("decode", [py, "-c", _DECODE, str(video)]),
              ("profiles", _pileimg("profiles", video, work / f"out_{name}_p"))]
+    if sequential:
+        cases.append(("profiles_w1", [*_pileimg("profiles", video, work / f"out_{name}_s"), "--workers", "1"]))
     if analyze:
         cases.append(("analyze", _pileimg("analyze", video, work / f"out_{name}_a")))
     rows = []
     for stage, cmd in cases:
         m = measure(cmd, timeout=timeout)
         row = {"case": name, "frames": frames, "stage": stage, **m}
-        if stage in ("profiles", "analyze"):
-            row.update(_stage_times(work / f"out_{name}_{stage[0]}" / "run.json"))
+        out = {"profiles": "p", "profiles_w1": "s", "analyze": "a"}.get(stage)
+        if out is not None:
+            row.update(_stage_times(work / f"out_{name}_{out}" / "run.json"))
         rows.append(row)
         print(f"  {name:>9s} {stage:9s} {m['time_s']:8.1f} s  cpu {m['cpu_s']:8.1f} s  rss {m['peak_rss_mb']:6.0f} MB  "
               f"tree pss {m['tree_pss_mb']:6.0f} MB", flush=True)
@@ -291,6 +327,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None, help="folder for the videos and outputs (kept; default: temporary)")
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per command")
     ap.add_argument("--csv", type=Path, default=None, help="also write the table here")
+    ap.add_argument("--sequential", action="store_true", help="also run 'pileimg profiles --workers 1'")
     args = ap.parse_args()
     tmp = None
     if args.work is None:
@@ -302,17 +339,22 @@ def main() -> None:
     try:
         sizes = sorted(set(args.sizes))
         longest = render(work, sizes[-1])
+        cores = os.cpu_count() or 1
+        speedup = [available_speedup(cores)]
+        print(f"{cores} cores; {cores} busy processes run {speedup[0]:.2f} times as fast as one, now", flush=True)
         rows: list[dict] = []
         for n in sizes:
             video = longest if n == sizes[-1] else prefix(longest, n, work)
             print(f"MJPG 1200 x 1000, {n} frames", flush=True)
-            rows += run_case(f"mjpg_{n}", video, n, work, timeout=args.timeout,
+            rows += run_case(f"mjpg_{n}", video, n, work, timeout=args.timeout, sequential=args.sequential,
                              analyze=args.analyze_max is None or n <= args.analyze_max)
         if args.dv:
             dv = render_dv(work, args.dv)
             print(f"DV 720 x 576 interlaced, {args.dv} frames ({2 * args.dv} fields)", flush=True)
             rows += run_case(f"dv_{args.dv}", dv, args.dv, work, timeout=args.timeout,
                              analyze=args.analyze_max is None or args.dv <= args.analyze_max)
+        speedup.append(available_speedup(cores))
+        print(f"at the end: {speedup[1]:.2f} times as fast (on an idle machine: {cores})", flush=True)
         df = exponents(pd.DataFrame(rows))
         cols = ["case", "frames", "stage", "time_s", "cpu_s", "peak_rss_mb", "tree_pss_mb", "ratio", "exponent",
                 "extract_s", "fit_s", "edge_s", "fit_exponent"]

@@ -461,14 +461,16 @@ def map_arrays_ordered(
     args : tuple
         Further arguments of *fn*, pickled once into the shared block (not once per task).
     in_flight : int, optional
-        Chunks submitted and not yet collected (default ``2 * workers + 1``): bounds the memory.
+        Chunks at the workers and not yet collected (default ``2 * workers + 1``): bounds the
+        shared block; with *local*, chunks computed here wait for their turn too (as many again
+        at most).
     preload : sequence of str
         Modules the workers import as they start (:func:`start_workers`).
     copy_back : bool
         Yield each item's array (else None: saves a copy per item).
     local : bool
-        This process computes a chunk itself whenever it would otherwise wait for the workers
-        (every worker has chunks queued): with ``workers = cores - 1`` no core idles.
+        This process computes a chunk itself whenever the workers have ``in_flight`` chunks
+        queued (rather than wait for them): with ``workers = cores - 1`` no core idles.
 
     Yields
     ------
@@ -528,12 +530,15 @@ def map_arrays_ordered(
                 done.set_exception(exc)
             pending.append(_Chunk(done, [], [], metas, arrays))
 
+        def at_workers() -> int:  # chunks sent to the workers and not yet done
+            return sum(1 for c in pending if c.arrays is None and not c.future.done())
+
         def submit(batch: list[tuple[np.ndarray, Any]]) -> Iterator[tuple[Any, np.ndarray | None, Any]]:
-            full = len(free) < len(batch) or len(pending) >= window
-            if local and full and not pending[0].future.done():
-                run_here(batch)  # rather than wait
+            busy = len(free) < len(batch) or at_workers() >= window
+            if local and busy and len(pending) < 2 * window:
+                run_here(batch)  # rather than wait; the workers still have chunks queued
             else:
-                while len(free) < len(batch) or len(pending) >= window:
+                while len(free) < len(batch) or at_workers() >= window or len(pending) >= 2 * window:
                     yield from collect()
                 ids, slots, metas = [], [], []
                 for arr, meta in batch:
