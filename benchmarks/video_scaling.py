@@ -237,13 +237,15 @@ def spin(n):
         s += i
     return s
 if __name__ == "__main__":
-    n = 20_000_000
-    t = time.perf_counter(); spin(n); one = time.perf_counter() - t
-    k = int(sys.argv[1])
+    n, k = 10_000_000, int(sys.argv[1])
+    ratios = []
     with ProcessPoolExecutor(k) as ex:
         list(ex.map(spin, [1000] * k))
-        t = time.perf_counter(); list(ex.map(spin, [n] * k)); many = time.perf_counter() - t
-    print(k * one / many)
+        for _ in range(3):  # the median of three: other jobs come and go
+            t = time.perf_counter(); spin(n); one = time.perf_counter() - t
+            t = time.perf_counter(); list(ex.map(spin, [n] * k)); many = time.perf_counter() - t
+            ratios.append(k * one / many)
+    print(sorted(ratios)[1])
 """
 
 

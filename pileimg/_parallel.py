@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["BACKENDS", "available_cores", "available_memory", "check_memory", "parse_bytes", "cap_jobs", "die_with_parent",
            "loky_backend", "dask_cluster", "map_arrays_ordered", "resolve_workers", "start_workers",
-           "shared_memory_available"]
+           "shared_memory_available", "WORKER_BYTES"]
 
 #: Parallel back-ends of batches and ensembles.
 BACKENDS = ("sequential", "loky", "dask")
@@ -287,8 +287,13 @@ def shared_memory_available() -> bool:
     return _SHM_OK[0]
 
 
-def resolve_workers(workers: int | None, n_items: int | None, *, min_items: int = 48) -> int:
-    """Worker processes for one input's frames: all cores for a long input, none for a short one.
+#: Memory a worker process of the extraction takes (its libraries and its frames; PSS measured
+#: 190 MB by ``benchmarks/video_scaling.py``): no more workers than the available memory holds.
+WORKER_BYTES = 400 * 2**20
+
+
+def resolve_workers(workers: int | None, n_items: int | None, *, min_items: int = 150) -> int:
+    """Processes for one input's frames: one per core for a long input, one for a short one.
 
     Parameters
     ----------
@@ -297,12 +302,14 @@ def resolve_workers(workers: int | None, n_items: int | None, *, min_items: int 
     n_items : int or None
         Frames (fields) to process; None when unknown (then a long input is assumed).
     min_items : int
-        Below this many frames the choice is sequential: starting workers costs more than it saves.
+        Below this many frames the choice is sequential: starting workers (a second or two of
+        imports each) costs about what they save.
 
     Returns
     -------
     int
-        At least 1 (1: run in this process).
+        At least 1 (1: run in this process). A choice is capped by the available memory
+        (:data:`WORKER_BYTES` a process).
     """
     if workers is not None and workers >= 1:
         n = int(min(workers, max(1, n_items))) if n_items is not None else int(workers)
@@ -310,6 +317,9 @@ def resolve_workers(workers: int | None, n_items: int | None, *, min_items: int 
         return 1
     else:
         n = available_cores()
+        avail = available_memory()
+        if avail is not None:
+            n = max(1, min(n, avail // WORKER_BYTES))
     if n > 1 and not shared_memory_available():
         log.warning("no shared memory on this system (/dev/shm): frames are extracted in one process")
         return 1

@@ -2,9 +2,9 @@
 
 from pileimg.io.atomic import atomic_path, write_bytes_atomic, write_json_atomic, write_text_atomic
 from pileimg.io.tables import read_profiles, read_table, write_profiles, write_table
-from pileimg.io.tables import CsvTableWriter
+from pileimg.io.tables import CsvAppendWriter, CsvTableWriter
 from pileimg.io.files import load_npz, read_text, read_toml, save_npz
-from pileimg.io.frames import Frame, FrameReader, field_row_to_frame_row, read_frames, write_frames, write_video
+from pileimg.io.frames import Frame, FrameReader, FrameSelection, field_row_to_frame_row, read_frames, write_frames, write_video
 
 __all__ = [
     "atomic_path",
@@ -16,12 +16,14 @@ __all__ = [
     "write_profiles",
     "write_table",
     "CsvTableWriter",
+    "CsvAppendWriter",
     "load_npz",
     "read_text",
     "read_toml",
     "save_npz",
     "Frame",
     "FrameReader",
+    "FrameSelection",
     "field_row_to_frame_row",
     "read_frames",
     "write_frames",

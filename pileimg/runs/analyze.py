@@ -215,9 +215,9 @@ def run_analyze(
         Bin width of δ(h) (cm).
     progress : callable, optional
         ``progress(stage, done, total)`` (:mod:`pileimg.progress`): the stages of
-        :func:`~pileimg.runs.profiles.run_profiles`, ``"edge-spread"`` (methods) and those of
-        :func:`pileimg.analysis.analyze` (``"fit"``, ...). Each stage's wall time goes into
-        ``run.json``'s ``timings_s``.
+        :func:`~pileimg.runs.profiles.run_profiles` and of :func:`pileimg.analysis.analyze`
+        (``"fit"``, ...). The wall time of each reported stage goes into ``run.json``'s
+        ``timings_s``, with ``edge-spread``, ``analyze`` (edge spread and fit) and ``write outputs``.
     resume : bool
         Continue an interrupted run from its checkpoint (same input, scene and options).
     checkpoint_every : int, optional

@@ -78,7 +78,7 @@ def test_nothing_to_do_and_bad_arguments() -> None:
 
 def test_resolve_workers() -> None:
     assert resolve_workers(1, 10_000) == 1
-    assert resolve_workers(None, 10) == 1  # too short to be worth starting processes
+    assert resolve_workers(None, 100) == 1  # too short to be worth starting processes
     assert resolve_workers(None, 10_000) >= 1 and resolve_workers(None, None) >= 1
     assert resolve_workers(8, 3) == 3  # no more workers than frames
     assert resolve_workers(3, None) == 3
