@@ -13,8 +13,9 @@ same whatever the number drawn: ``quick`` runs the first 10 scenes of the study'
 the full run all 120 (the study of ``docs/calibration.md``). Columns of ``intervals``: ``method``,
 ``parameter``, ``n`` (intervals), ``coverage`` (fraction holding the truth) with its Wilson 95 %
 interval ``coverage_lo``/``coverage_hi`` (10 scenes say little: compare with the 120-scene study),
-``miss_rate`` (1 - coverage, the plotted error), ``median_half_width_rel``, ``time_s`` (median fit
-time per scene: the interval's cost, extraction excluded), ``cost_vs_covariance``.
+``miss_rate`` (1 - coverage), ``median_half_width_rel`` (plotted against ``time_s`` by ``pileimg
+bench``), ``time_s`` (median fit time per scene: the interval's cost, extraction excluded),
+``cost_vs_covariance``.
 
 Run:  .venv/bin/python benchmarks/interval_cost.py [--n 120]
 """
@@ -69,7 +70,9 @@ def run(quick: bool = False, *, n: int | None = None, seed: int = SEED) -> dict[
     cols = ["method", "parameter", "n", "coverage", "coverage_lo", "coverage_hi", "miss_rate",
             "median_half_width_rel", "median_error_rel", "time_s", "cost_vs_covariance"]
     table = cov[cols].reset_index(drop=True)
-    table.attrs["error_column"] = "miss_rate"  # what pileimg bench plots against time_s
+    # pileimg bench plots width against cost (log axes: a miss rate of 0 would not show); read it
+    # with the coverage: a narrow interval that misses the truth is no gain
+    table.attrs["error_column"] = "median_half_width_rel"
     return {"intervals": table, "verdict": res["verdict"]}
 
 

@@ -352,7 +352,9 @@ def _attach(name: str, args_size: int) -> tuple[shared_memory.SharedMemory, tupl
         # Python < 3.13 registers the block again, with the resource tracker the workers share with
         # their parent: a second registration of the parent's, which its unlink ends.
         shm = shared_memory.SharedMemory(name=name)
-    args = pickle.loads(shm.buf[:args_size])
+    buf = shm.buf
+    assert buf is not None
+    args = pickle.loads(buf[:args_size])
     _ATTACHED.update(name=name, shm=shm, args=args)
     return shm, args
 
@@ -511,7 +513,9 @@ def map_arrays_ordered(
     pending: deque[_Chunk] = deque()
     free = list(range(n_slots - 1, -1, -1))
     try:
-        shm.buf[: len(blob)] = blob
+        buf = shm.buf
+        assert buf is not None
+        buf[: len(blob)] = blob
 
         def collect() -> Iterator[tuple[Any, np.ndarray | None, Any]]:
             c = pending.popleft()

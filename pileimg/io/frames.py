@@ -488,8 +488,8 @@ class FrameReader:
     def _checked(self, source: "_Decoded") -> Iterator[tuple[int, np.ndarray, str]]:
         """The frames of *source*, counted, stopped at damage (the frame next to it held back)."""
         complete = self._complete
-        fps = source.fps
-        check_time = fps is not None and 0.0 < fps < 1000.0  # OpenCV reports nonsense for raw DV
+        fps = source.fps if source.fps is not None else 0.0
+        check_time = 0.0 < fps < 1000.0  # OpenCV reports nonsense for raw DV
         t0: float | None = None
         warned = [False]
         i = -1  # index of the last frame decoded

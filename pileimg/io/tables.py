@@ -22,7 +22,7 @@ import os
 import re
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import pandas as pd
@@ -592,6 +592,7 @@ class CsvAppendWriter:
             raise InputError(f"{self.work}: CsvAppendWriter writes .csv files only")
         self.columns = list(columns)
         header = _csv_header(self.columns)
+        self._fh: BinaryIO
         if resume_size is None:
             self._fh = self.work.open("wb")
             self._fh.write(header)
