@@ -34,3 +34,14 @@ def test_unknown_benchmark_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["bench", "--out", str(tmp_path), "--only", "gpu"])
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_interval_benchmark_gives_cost_and_coverage_of_each_method():
+    res = load_benchmark("intervals").run(n=1)  # one scene of the calibration study's draw
+    table = res["intervals"]
+    assert list(dict.fromkeys(table["method"])) == ["covariance", "bootstrap", "budget"]
+    assert {"coverage", "coverage_lo", "coverage_hi", "time_s", "cost_vs_covariance"} <= set(table.columns)
+    assert ((table["coverage_lo"] <= table["coverage"]) & (table["coverage"] <= table["coverage_hi"])).all()
+    assert (table["time_s"] > 0).all()
+    assert (table.loc[table["method"] == "covariance", "cost_vs_covariance"] == 1.0).all()
+    assert table.attrs["error_column"] in table.columns
