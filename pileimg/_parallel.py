@@ -3,18 +3,37 @@
 Both the simulator's ensembles and batches of videos go through joblib; with
 ``backend="dask"`` they run on a ``dask.distributed`` cluster through joblib's
 Dask backend. :func:`dask_cluster` opens (and closes) the client a command needs.
+
+The frames of one video go through :func:`map_arrays_ordered`: the parent process reads
+them one at a time and copies each into a slot of one shared-memory block, and worker
+processes compute on chunks of slots in place; the results come back in input order.
+Pickling the frames instead would cost about as much as decoding them. The workers are
+loky's (they exit with this process and do not re-run ``__main__``), started ahead of the
+work (:func:`start_workers`), since each spends seconds importing OpenCV and SciPy.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
+import logging
 import os
-from collections.abc import Iterator
+import pickle
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from multiprocessing import shared_memory
 from typing import Any
+
+import numpy as np
 
 from pileimg.errors import InputError
 
-__all__ = ["BACKENDS", "available_cores", "available_memory", "check_memory", "parse_bytes", "cap_jobs", "die_with_parent", "loky_backend", "dask_cluster"]
+log = logging.getLogger(__name__)
+
+__all__ = ["BACKENDS", "available_cores", "available_memory", "check_memory", "parse_bytes", "cap_jobs", "die_with_parent",
+           "loky_backend", "dask_cluster", "map_arrays_ordered", "resolve_workers", "start_workers",
+           "shared_memory_available", "WORKER_BYTES"]
 
 #: Parallel back-ends of batches and ensembles.
 BACKENDS = ("sequential", "loky", "dask")
@@ -243,3 +262,334 @@ def dask_cluster(address: str | None = None, *, n_workers: int = -1) -> Iterator
     finally:
         client.close()
         cluster.close()
+
+
+_SHM_OK: list[bool] = []
+
+
+def shared_memory_available() -> bool:
+    """Whether this system lets a process create shared memory (``/dev/shm``); checked once.
+
+    Returns
+    -------
+    bool
+        False where creating a block fails (a container without ``/dev/shm``, say).
+    """
+    if not _SHM_OK:
+        try:
+            block = shared_memory.SharedMemory(create=True, size=64)
+        except OSError:
+            _SHM_OK.append(False)
+        else:
+            block.close()
+            block.unlink()
+            _SHM_OK.append(True)
+    return _SHM_OK[0]
+
+
+#: Memory a worker process of the extraction takes (its libraries and its frames; PSS measured
+#: 190 MB by ``benchmarks/video_scaling.py``): no more workers than the available memory holds.
+WORKER_BYTES = 400 * 2**20
+
+
+def resolve_workers(workers: int | None, n_items: int | None, *, min_items: int = 150) -> int:
+    """Processes for one input's frames: one per core for a long input, one for a short one.
+
+    Parameters
+    ----------
+    workers : int or None
+        Asked for: ``None`` (or ``-1``) chooses, ``1`` is sequential (in this process).
+    n_items : int or None
+        Frames (fields) to process; None when unknown (then a long input is assumed).
+    min_items : int
+        Below this many frames the choice is sequential: starting workers (a second or two of
+        imports each) costs about what they save.
+
+    Returns
+    -------
+    int
+        At least 1 (1: run in this process). A choice is capped by the available memory
+        (:data:`WORKER_BYTES` a process).
+    """
+    if workers is not None and workers >= 1:
+        n = int(min(workers, max(1, n_items))) if n_items is not None else int(workers)
+    elif n_items is not None and n_items < min_items:
+        return 1
+    else:
+        n = available_cores()
+        avail = available_memory()
+        if avail is not None:
+            n = max(1, min(n, avail // WORKER_BYTES))
+    if n > 1 and not shared_memory_available():
+        log.warning("no shared memory on this system (/dev/shm): frames are extracted in one process")
+        return 1
+    return n
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """Where one array lies in the shared block: byte offset, shape and dtype."""
+
+    offset: int
+    shape: tuple[int, ...]
+    dtype: str
+
+
+# the worker's view of the latest shared block: (name, SharedMemory, the arguments stored in it)
+_ATTACHED: dict[str, Any] = {}
+
+
+def _attach(name: str, args_size: int) -> tuple[shared_memory.SharedMemory, tuple[Any, ...]]:
+    """The shared block *name* in a worker (the previous one closed) and the arguments stored at its start."""
+    if _ATTACHED.get("name") == name:
+        return _ATTACHED["shm"], _ATTACHED["args"]
+    old = _ATTACHED.pop("shm", None)
+    if old is not None:
+        old.close()
+    try:
+        shm = shared_memory.SharedMemory(name=name, track=False)  # type: ignore[call-arg]  # Python >= 3.13
+    except TypeError:
+        # Python < 3.13 registers the block again, with the resource tracker the workers share with
+        # their parent: a second registration of the parent's, which its unlink ends.
+        shm = shared_memory.SharedMemory(name=name)
+    buf = shm.buf
+    assert buf is not None
+    args = pickle.loads(buf[:args_size])
+    _ATTACHED.update(name=name, shm=shm, args=args)
+    return shm, args
+
+
+def _run_chunk(fn: Callable[..., list[Any]], name: str, args_size: int, slots: Sequence[_Slot],
+               metas: Sequence[Any]) -> list[Any]:
+    """In a worker: ``fn(arrays, metas, *args)`` on views of the chunk's slots (no copies)."""
+    shm, args = _attach(name, args_size)
+    arrays = [np.ndarray(s.shape, dtype=np.dtype(s.dtype), buffer=shm.buf, offset=s.offset) for s in slots]
+    try:
+        return fn(arrays, list(metas), *args)
+    finally:
+        del arrays  # the block may be closed only when no view of it remains
+
+
+# the pool of map_arrays_ordered, kept for the next call (its own: joblib's Parallel owns loky's
+# reusable executor and expects its own settings on it)
+_POOL: dict[str, Any] = {}
+
+
+def _executor(workers: int, preload: Sequence[str] = ()) -> Any:
+    """A loky process pool of *workers* processes, each having imported *preload* (reused between calls).
+
+    loky, not ``multiprocessing``: its workers do not run the caller's ``__main__`` again (a
+    script without an ``if __name__ == "__main__"`` guard works), and they exit with this
+    process (:func:`die_with_parent`). Idle workers stay 5 minutes.
+    """
+    from joblib.externals.loky import ProcessPoolExecutor
+
+    key = (int(workers), tuple(preload))
+    pool = _POOL.get("pool")
+    if pool is not None and _POOL.get("key") == key and getattr(getattr(pool, "_flags", None), "broken", None) is None \
+            and not getattr(getattr(pool, "_flags", None), "shutdown", False):
+        return pool
+    if pool is not None:
+        pool.shutdown(wait=False)
+    pool = ProcessPoolExecutor(max_workers=workers, timeout=300, initializer=_init_worker,
+                               initargs=(tuple(preload),))
+    _POOL.update(pool=pool, key=key)
+    return pool
+
+
+def _init_worker(preload: tuple[str, ...]) -> None:
+    import importlib
+    import sys
+
+    die_with_parent()
+    for name in preload:
+        importlib.import_module(name)
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:  # the workers take the cores: OpenCV's own thread pool would only compete
+        cv2.setNumThreads(1)
+
+
+def _ready() -> int:
+    return os.getpid()
+
+
+def start_workers(workers: int, preload: Sequence[str] = ()) -> None:
+    """Start the worker processes of :func:`map_arrays_ordered` ahead of the work (returns at once).
+
+    Their start (each importing *preload*: seconds for OpenCV and SciPy) then overlaps what this
+    process does meanwhile.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+    preload : sequence of str
+        Modules the workers import as they start (those of the function they will run).
+    """
+    if workers >= 1:
+        pool = _executor(workers, preload)
+        for _ in range(workers):
+            pool.submit(_ready)
+
+
+@dataclass
+class _Chunk:
+    """A chunk in flight: its future, slots (or, computed here, its own arrays) and metas."""
+
+    future: Any
+    ids: list[int]
+    slots: list[_Slot]
+    metas: list[Any]
+    arrays: list[np.ndarray] | None = None
+
+
+def map_arrays_ordered(
+    fn: Callable[..., list[Any]],
+    items: Iterable[tuple[np.ndarray, Any]],
+    *,
+    workers: int,
+    chunk: int = 4,
+    args: tuple[Any, ...] = (),
+    in_flight: int | None = None,
+    preload: Sequence[str] = (),
+    copy_back: bool = True,
+    local: bool = False,
+) -> Iterator[tuple[Any, np.ndarray | None, Any]]:
+    """``fn`` over chunks of arrays in worker processes, through shared memory; results in input order.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(arrays, metas, *args) -> list`` with one result per array; a module-level function
+        (workers import it by name). It gets read-only views of the shared block: it must not
+        keep them beyond its return nor put them into its results.
+    items : iterable of (ndarray, meta)
+        The arrays (any shape and dtype; none larger than the first) and what goes with each
+        (picklable). Consumed lazily: at most ``in_flight`` chunks are held.
+    workers : int
+        Worker processes (joblib's loky executor, reused between calls; they exit with this process).
+    chunk : int
+        Arrays per task.
+    args : tuple
+        Further arguments of *fn*, pickled once into the shared block (not once per task).
+    in_flight : int, optional
+        Chunks at the workers and not yet collected (default ``2 * workers + 1``): bounds the
+        shared block; with *local*, chunks computed here wait for their turn too (as many again
+        at most).
+    preload : sequence of str
+        Modules the workers import as they start (:func:`start_workers`).
+    copy_back : bool
+        Yield each item's array (else None: saves a copy per item).
+    local : bool
+        This process computes a chunk itself whenever the workers have ``in_flight`` chunks
+        queued (rather than wait for them): with ``workers = cores - 1`` no core idles.
+
+    Yields
+    ------
+    (meta, array, result)
+        In the order of *items*; *array* is a copy of the item's array out of the shared block,
+        or the item's own array where this process computed it (None without *copy_back*).
+
+    Notes
+    -----
+    The memory held is ``in_flight * chunk`` slots of the first array's size, whatever the
+    number of items. An exception in *fn* is raised here, from the chunk's turn in the order.
+    """
+    from concurrent.futures import Future
+
+    if chunk < 1 or workers < 1:
+        raise InputError(f"map_arrays_ordered: need chunk >= 1 and workers >= 1, got {chunk}, {workers}")
+    window = in_flight if in_flight is not None else 2 * workers + 1
+    it = iter(items)
+    first = next(it, None)
+    if first is None:
+        return
+    slot_bytes = max(1, first[0].nbytes)
+    n_slots = window * chunk
+    blob = pickle.dumps(args, protocol=pickle.HIGHEST_PROTOCOL)
+    head = -(-len(blob) // 64) * 64  # slots aligned to 64 bytes
+    shm = shared_memory.SharedMemory(create=True, size=head + n_slots * slot_bytes)
+    executor = _executor(workers, preload)
+    pending: deque[_Chunk] = deque()
+    free = list(range(n_slots - 1, -1, -1))
+    try:
+        buf = shm.buf
+        assert buf is not None
+        buf[: len(blob)] = blob
+
+        def collect() -> Iterator[tuple[Any, np.ndarray | None, Any]]:
+            c = pending.popleft()
+            results = c.future.result()
+            if c.arrays is not None:  # computed here
+                for a, meta, res in zip(c.arrays, c.metas, results):
+                    yield meta, (a if copy_back else None), res
+                return
+            for s, meta, res in zip(c.slots, c.metas, results):
+                if not copy_back:
+                    yield meta, None, res
+                    continue
+                view = np.ndarray(s.shape, dtype=np.dtype(s.dtype), buffer=shm.buf, offset=s.offset)
+                pixels = view.copy()
+                del view
+                yield meta, pixels, res
+            free.extend(c.ids)
+
+        def run_here(batch: list[tuple[np.ndarray, Any]]) -> None:
+            arrays = [np.ascontiguousarray(a) for a, _ in batch]
+            metas = [m for _, m in batch]
+            done: Future[list[Any]] = Future()
+            try:
+                done.set_result(fn(arrays, list(metas), *args))
+            except Exception as exc:  # raised in its turn, as a worker's would be
+                done.set_exception(exc)
+            pending.append(_Chunk(done, [], [], metas, arrays))
+
+        def at_workers() -> int:  # chunks sent to the workers and not yet done
+            return sum(1 for c in pending if c.arrays is None and not c.future.done())
+
+        def submit(batch: list[tuple[np.ndarray, Any]]) -> Iterator[tuple[Any, np.ndarray | None, Any]]:
+            busy = len(free) < len(batch) or at_workers() >= window
+            if local and busy and len(pending) < 2 * window:
+                run_here(batch)  # rather than wait; the workers still have chunks queued
+            else:
+                while len(free) < len(batch) or at_workers() >= window or len(pending) >= 2 * window:
+                    yield from collect()
+                ids, slots, metas = [], [], []
+                for arr, meta in batch:
+                    a = np.ascontiguousarray(arr)
+                    if a.nbytes > slot_bytes:
+                        raise InputError(f"map_arrays_ordered: array of {a.nbytes} bytes is larger than the "
+                                         f"first ({slot_bytes} bytes)")
+                    k = free.pop()
+                    off = head + k * slot_bytes
+                    view = np.ndarray(a.shape, dtype=a.dtype, buffer=shm.buf, offset=off)
+                    view[...] = a
+                    del view
+                    ids.append(k)
+                    slots.append(_Slot(off, a.shape, a.dtype.str))
+                    metas.append(meta)
+                future = executor.submit(_run_chunk, fn, shm.name, len(blob), slots, metas)
+                pending.append(_Chunk(future, ids, slots, metas))
+            while pending and pending[0].future.done():  # stream what is ready
+                yield from collect()
+
+        batch: list[tuple[np.ndarray, Any]] = []
+        for item in itertools.chain([first], it):
+            batch.append(item)
+            if len(batch) == chunk:
+                yield from submit(batch)
+                batch = []
+        if batch:
+            yield from submit(batch)
+        while pending:
+            yield from collect()
+    finally:
+        for c in pending:
+            c.future.cancel()
+        for c in pending:  # let running chunks finish reading before the block goes
+            with contextlib.suppress(Exception):
+                c.future.result()
+        pending.clear()
+        shm.close()
+        with contextlib.suppress(FileNotFoundError):
+            shm.unlink()
