@@ -28,3 +28,16 @@ def shared_dir() -> Path:
     if found is None:
         pytest.skip("../shared is absent (set PILEIMG_SHARED to its path): real photos not available")
     return found
+
+
+@pytest.fixture(autouse=True)
+def _library_logging_restored():
+    """Undo what an in-process ``pileimg.cli.main`` does to the library's loggers (its own handler, no
+    propagation), so that a later test's ``caplog`` sees the library's records whatever ran before."""
+    import logging
+
+    saved = {n: (lg.handlers[:], lg.level, lg.propagate) for n in ("pileimg", "sim") for lg in [logging.getLogger(n)]}
+    yield
+    for n, (handlers, level, propagate) in saved.items():
+        lg = logging.getLogger(n)
+        lg.handlers[:], lg.level, lg.propagate = handlers, level, propagate

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json_atomic", "is_stale_temp", "jsonable"]
+__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json_atomic", "is_stale_temp", "jsonable", "move_file"]
 
 # ".<target name>.<writer pid>.<random>.tmp[<suffix>]": the pid tells a later run whether the writer is gone
 _TMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[^.]+\.tmp(\.[^.]+)?$")
@@ -66,6 +66,31 @@ def atomic_path(path: str | os.PathLike[str], *, keep_suffix: bool = False) -> I
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def move_file(source: str | os.PathLike[str], path: str | os.PathLike[str]) -> Path:
+    """Move a finished file onto *path* (same file system): flushed to disk first, then renamed.
+
+    For a file written elsewhere in one go or by appending (a checkpointed table); a power cut
+    leaves either the old *path* or the whole new file.
+
+    Parameters
+    ----------
+    source : str or os.PathLike
+        The finished file.
+    path : str or os.PathLike
+        Where it goes (replaced if it exists).
+
+    Returns
+    -------
+    pathlib.Path
+        *path*.
+    """
+    src, target = Path(source), Path(path)
+    _fsync(src)
+    os.replace(src, target)
+    _fsync_dir(target.parent)
+    return target
 
 
 def _fsync(path: Path) -> None:

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from pileimg.errors import InputError
-from pileimg.io.atomic import atomic_path
+from pileimg.io.atomic import atomic_path, move_file
 from pileimg.profiles import COLUMNS, ProfileTable, validate_profile_frame
 
 __all__ = ["read_profiles", "write_profiles", "read_table", "write_table", "CsvTableWriter", "CsvAppendWriter",
@@ -651,7 +651,7 @@ class CsvAppendWriter:
         self.close()
         target = Path(path)
         with _csv_outputs(target, meta or {}) as tmp:
-            os.replace(self.work, tmp)
+            move_file(self.work, tmp)
         return target
 
     def close(self) -> None:

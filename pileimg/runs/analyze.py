@@ -36,7 +36,7 @@ from pileimg.extraction import ExtractOptions, extract_profiles, profile_table
 from pileimg.fit.uncertainty import Systematics
 from pileimg.fit.terms import edge_method_spread
 from pileimg.io.atomic import write_json_atomic
-from pileimg.io.frames import FrameReader, FrameSelection
+from pileimg.io.frames import Frame, FrameReader, FrameSelection
 from pileimg.io.tables import write_profiles, write_table
 from pileimg.profiles import ProfileTable
 from pileimg.progress import Progress
@@ -44,9 +44,13 @@ from pileimg.provenance import RunRecord
 from pileimg.runs.profiles import ProfilesRun, record_stages, run_profiles, timed_progress
 from pileimg.scene import Scene
 
-__all__ = ["AnalyzeRun", "run_analyze", "with_edge_spread", "edge_frames"]
+__all__ = ["AnalyzeRun", "run_analyze", "with_edge_spread", "edge_frames", "EDGE_CANDIDATES"]
 
 log = logging.getLogger(__name__)
+
+#: Frames the profiles run keeps while decoding, for the edge spread (more than it uses: some may
+#: show no heap); the video is not decoded again.
+EDGE_CANDIDATES = 7
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,14 +107,30 @@ def edge_frames(frames: pd.DataFrame, n: int = EDGE_FRAMES) -> list[int]:
     return sorted({ok[int(round(i))] for i in np.linspace(0, len(ok) - 1, min(n, len(ok)))})
 
 
+def _edge_frames_of(source: str | Path, pr: ProfilesRun) -> tuple[list[int], list[Frame]]:
+    """The frames of the edge spread: analysed frames the run kept, else read again in one pass."""
+    ok = {int(f) for f in pr.frames[pr.frames["status"] == "ok"]["frame"]}
+    kept = [k for k in sorted(pr.kept_frames) if k in ok]
+    if kept:
+        pick = sorted({kept[int(round(i))] for i in np.linspace(0, len(kept) - 1, min(EDGE_FRAMES, len(kept)))})
+        return pick, [f for k in pick for f in pr.kept_frames[k]]
+    pick = edge_frames(pr.frames)
+    cal = pr.calibration
+    assert cal is not None
+    reader = FrameReader(source, start=pick[0], stop=pick[-1] + 1, fields=cal.fields, gray=True)
+    wanted = set(pick)
+    return pick, [f for f in reader if f.index in wanted]
+
+
 def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, pr: ProfilesRun,
                      systematics: Systematics, record: RunRecord) -> Systematics:
     """Add the spread between sub-pixel edge methods to the systematics.
 
-    A few frames (:func:`edge_frames`) are read once and extracted with each of
-    :data:`pileimg.analysis.EDGE_METHODS` with the run's own calibration (``pr.calibration``:
-    the same base, tilt and fields for all methods), then fitted with each
-    (:func:`pileimg.fit.terms.edge_method_spread`). Each picked frame is read on its own.
+    Up to :data:`pileimg.analysis.EDGE_FRAMES` analysed frames spread over the run (those the
+    profiles run kept while decoding, ``pr.kept_frames``; else :func:`edge_frames`, read again in
+    one pass) are extracted with each of :data:`pileimg.analysis.EDGE_METHODS` with the run's own
+    calibration (``pr.calibration``: the same base, tilt and fields for all methods), then fitted
+    with each (:func:`pileimg.fit.terms.edge_method_spread`).
 
     Parameters
     ----------
@@ -132,14 +152,12 @@ def with_edge_spread(source: str | Path, scene: Scene, options: ExtractOptions, 
     Systematics
         With ``edge_method`` and ``edge_note`` set (unchanged when fewer than two methods gave profiles).
     """
-    pick = edge_frames(pr.frames)
-    if not pick or pr.table is None or pr.calibration is None:
+    if pr.table is None or pr.calibration is None or not edge_frames(pr.frames):
         record.skipped("edge-spread", "no analysed frame")
         return systematics
     t0 = _time.perf_counter()
     cal = pr.calibration
-    # one reader per picked frame: no decoding of the frames between them
-    frames = [f for k in pick for f in FrameReader(source, start=k, stop=k + 1, fields=cal.fields, gray=True)]
+    pick, frames = _edge_frames_of(source, pr)
     tables: dict[str, ProfileTable] = {}
     for method in EDGE_METHODS:
         opts = dataclasses.replace(options, method=method)
@@ -235,7 +253,7 @@ def run_analyze(
     record = RunRecord(command="analyze", parameters={"model": model, "bin_width": bin_width})
     pr = run_profiles(source, scene, out_dir, options=options, frames=frames, command="analyze", keep_table=True,
                       progress=progress, record=record, write_record=False, resume=resume,
-                      checkpoint_every=checkpoint_every, workers=workers)
+                      checkpoint_every=checkpoint_every, workers=workers, keep_frames=EDGE_CANDIDATES)
     out = Path(out_dir)
     if pr.table is None:
         raise InputError(f"{source}: no profile points above h_min in any frame")

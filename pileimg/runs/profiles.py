@@ -46,7 +46,7 @@ import math
 import shutil
 import time as _time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +68,7 @@ from pileimg.progress import Progress, report
 from pileimg.provenance import RunRecord
 from pileimg.scene import Scene
 
-__all__ = ["ProfilesRun", "run_profiles", "calibrate_input", "record_stages", "drop_summary", "timed_progress",
+__all__ = ["ProfilesRun", "run_profiles", "planned_frames", "calibrate_input", "record_stages", "drop_summary", "timed_progress",
            "SURFACE_COLUMNS", "FRAME_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -103,6 +103,9 @@ class ProfilesRun:
         The last decoded frame of a truncated video.
     calibration : Calibration
         The run's base, tilt, pivot and fields.
+    kept_frames : dict
+        Frame index -> its decoded frames (both fields of an interlaced one), for the indices
+        ``keep_frames`` planned that this run decoded (not those restored from a checkpoint).
     """
 
     out_dir: Path
@@ -117,6 +120,31 @@ class ProfilesRun:
     truncated: bool = False
     last_good_index: int | None = None
     calibration: Calibration | None = None
+    kept_frames: dict[int, tuple[Frame, ...]] = field(default_factory=dict)
+
+
+def planned_frames(sel: FrameSelection, n_frames: int | None, n: int) -> tuple[int, ...]:
+    """*n* frame indices spread evenly over the selection (first and last included); none when its length is unknown.
+
+    Parameters
+    ----------
+    sel : FrameSelection
+        The frames read.
+    n_frames : int or None
+        Frames in the input (``FrameReader.expected_count``).
+    n : int
+        Indices wanted.
+
+    Returns
+    -------
+    tuple of int
+        Ascending frame indices.
+    """
+    count = sel.count(n_frames)
+    if not count or n <= 0 or n_frames is None:
+        return ()
+    chosen = range(n_frames)[sel.start:sel.stop:sel.step]
+    return tuple(sorted({chosen[int(round(i))] for i in np.linspace(0, count - 1, min(n, count))}))
 
 
 def record_stages(record: RunRecord, stages: Iterable[StageDecision]) -> None:
@@ -521,6 +549,7 @@ class _Setup:
     out: Path
     record: RunRecord
     reader: FrameReader
+    keep: frozenset[int] = frozenset()
 
 
 @dataclass(frozen=True)
@@ -532,10 +561,11 @@ class _Work:
     workers: int
     n_parts: int
     first_image: bool
+    kept: dict[int, tuple[Frame, ...]] = field(default_factory=dict)
 
 
 def _extract_into(ck: _Checkpoint, setup: _Setup, *, workers: int, every: int | None, seconds: float,
-                  progress: Progress | None) -> int:
+                  progress: Progress | None, kept: dict[int, tuple[Frame, ...]]) -> int:
     """Stream the reader's frames through the extraction into the checkpointed tables; the number of new results."""
     cal, reader = setup.calibration, setup.reader
     first = _FirstImage(setup.out, ck.first_image)
@@ -551,6 +581,8 @@ def _extract_into(ck: _Checkpoint, setup: _Setup, *, workers: int, every: int | 
         for f in frames:
             if not first.written:
                 pixels[(f.index, f.field)] = f.image
+            if f.index in setup.keep:  # a copy: the frame's own buffer is handed on
+                kept[f.index] = (*kept.get(f.index, ()), dataclasses.replace(f, image=np.array(f.image)))
             yield f
 
     results = extract_profiles(keep_pixels(ck.pending(reader)), setup.scene, cal, options=setup.options,
@@ -596,6 +628,7 @@ def run_profiles(
     checkpoint_seconds: float = 30.0,
     resume: bool = False,
     workers: int | None = None,
+    keep_frames: int = 0,
 ) -> ProfilesRun:
     """Extract surface and profiles of every selected frame of *source* into *out_dir*.
 
@@ -633,6 +666,10 @@ def run_profiles(
     workers : int, optional
         Processes extracting chunks of frames (:func:`pileimg.extraction.extract_profiles`);
         default: one per core for inputs of more than a few dozen frames, else 1 (this process).
+    keep_frames : int
+        Keep the decoded pixels of this many frames spread over the selection
+        (:func:`planned_frames`; ``ProfilesRun.kept_frames``), so that a later stage does not
+        decode the video again.
 
     Returns
     -------
@@ -673,17 +710,19 @@ def run_profiles(
         n_workers = resolve_workers(workers, None if n_sel is None else n_sel * (2 if cal.fields else 1))
         if n_workers > 1:
             reader.threads = 1  # the workers take every core: decoder threads would only wait for them
-        setup = _Setup(source, sample, scene, cal, opts, out, record, reader)
+        keep = frozenset(planned_frames(sel, reader.expected_count, keep_frames))
+        setup = _Setup(source, sample, scene, cal, opts, out, record, reader, keep)
         t0 = _time.perf_counter()
+        kept: dict[int, tuple[Frame, ...]] = {}
         n_new = _extract_into(ck, setup, workers=n_workers, every=checkpoint_every, seconds=checkpoint_seconds,
-                              progress=progress)
+                              progress=progress, kept=kept)
         elapsed = _time.perf_counter() - t0
         record.timer.add("decode+extract", elapsed - ck.write_s)
         record.timer.add("write tables", ck.write_s)
         with record.timer.stage("finish"):
             frames_df = ck.commit(out, meta)
             table = ck.table(meta["profiles"]) if keep_table else None
-            work = _Work(n_new, elapsed, n_workers, ck.n_parts, ck.first_image)
+            work = _Work(n_new, elapsed, n_workers, ck.n_parts, ck.first_image, kept)
             run = _finish(setup, frames_df, table, work)
     finally:
         ck.close()
@@ -711,4 +750,4 @@ def _finish(setup: _Setup, frames_df: pd.DataFrame, table: ProfileTable | None, 
     log.info("%s: %d frame(s) analysed, %d skipped, %d touching the ROI edge", sample, fr["ok"], fr["skipped"],
              fr["touching_roi_edge"])
     return ProfilesRun(out, sample, fr["selected"], fr["ok"], fr["skipped"], fr["touching_roi_edge"], table,
-                       frames_df, record, bool(reader.truncated), reader.last_good_index, cal)
+                       frames_df, record, bool(reader.truncated), reader.last_good_index, cal, work.kept)

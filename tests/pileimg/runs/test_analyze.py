@@ -73,3 +73,26 @@ def test_lead_sphere_sample_gamma_and_l_e(tmp_path):
     fitj = json.loads((tmp_path / "lead" / "fit.json").read_text())
     assert fitj["model"] == "dry" and fitj["units"]["l_e"] == "cm"
     assert np.isfinite(fitj["params"]["l_e"]["stderr"])
+
+
+def test_the_edge_spread_takes_its_frames_from_the_decoding_pass(tmp_path, monkeypatch):
+    # the frames of the edge spread are kept while the run decodes: the input is not read again
+    import pileimg.runs.analyze as runs_analyze
+    from pileimg.io.frames import FrameSelection
+    from pileimg.runs.profiles import planned_frames
+
+    assert planned_frames(FrameSelection(), 100, 7) == (0, 16, 33, 50, 66, 82, 99)
+    assert planned_frames(FrameSelection(10, 20, 2), 100, 3) == (10, 14, 18)
+    assert planned_frames(FrameSelection(), None, 7) == ()
+    src, _ = write_sequence(tmp_path, heap(), [0.0, 0.7, 1.4, 2.1, 2.8])
+
+    def no_second_read(*a, **k):
+        raise AssertionError("the edge spread read the input again")
+
+    monkeypatch.setattr(runs_analyze, "FrameReader", no_second_read)
+    res = run_analyze(src, scene(tmp_path, scene={"base_y_px": 360.0}, material={"grain_size_cm": 0.05}),
+                      tmp_path / "out")
+    assert set(res.profiles_run.kept_frames) == {0, 1, 2, 3, 4}
+    rec = json.loads((tmp_path / "out" / "run.json").read_text())
+    spread = next(s for s in rec["stages_run"] if s["stage"] == "edge-spread")
+    assert "on frame(s) 0, 2, 4" in spread["why"]
