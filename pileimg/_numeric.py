@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy import stats
+from scipy import special
 
 __all__ = ["iclip", "median1d", "median_rows", "first_true_rows", "first_crossing", "running_mean", "robust_std",
            "step_edge"]
@@ -154,8 +154,16 @@ def running_mean(v: np.ndarray, use: np.ndarray, half: int) -> np.ndarray:
     return np.where(have, mean, np.interp(cols, cols[have], mean[have]))
 
 
+#: ``Phi^-1(3/4)``: the MAD of a normal distribution in standard deviations (scipy's ``scale="normal"``).
+_NORMAL_MAD = float(special.ndtri(0.75))
+
+
 def robust_std(x: np.ndarray, *, about: float | None = None) -> float:
-    """Normal-consistent median absolute deviation (:func:`scipy.stats.median_abs_deviation`).
+    """Normal-consistent median absolute deviation: :func:`scipy.stats.median_abs_deviation` with ``scale="normal"``.
+
+    The same value as that call (the same median, divided by the same ``Phi^-1(3/4)``), without
+    its argument handling, which costs about 0.7 ms a call: a fifth of a frame's extraction,
+    where this runs twice a frame.
 
     Parameters
     ----------
@@ -169,10 +177,9 @@ def robust_std(x: np.ndarray, *, about: float | None = None) -> float:
     float
         ``median(|x - centre|) / Phi^-1(3/4)``: the standard deviation for normal data.
     """
-    if about is None:
-        return float(stats.median_abs_deviation(x, axis=None, scale="normal"))
-    centre = float(about)
-    return float(stats.median_abs_deviation(x, axis=None, center=lambda a, axis: centre, scale="normal"))
+    a = np.asarray(x, dtype=float).ravel()
+    centre = float(np.median(a)) if about is None else float(about)
+    return float(np.median(np.abs(a - centre)) / _NORMAL_MAD)
 
 
 def step_edge(total: np.ndarray, start: np.ndarray, stop: np.ndarray, before: np.ndarray, after: np.ndarray, *,

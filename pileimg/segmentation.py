@@ -226,14 +226,15 @@ def segment_heap(
         small = cv2.resize(src, (ws, hs), interpolation=cv2.INTER_AREA)
     else:
         small = img
-    small = small.astype(np.float32, copy=False)
     bottom = hs - 1 if base_row is None else int(min(max(math.floor(base_row / f), 0), hs - 1))
     rows = small[: bottom + 1]
     # the light changes slowly along x: thresholds on every `cstep`-th column are enough (speed)
     cstep = max(1, ws // 64)
     xs = np.arange(0, ws, cstep)
     rstep = max(1, rows.shape[0] // 64)
-    thr, sep, sd0, w_heap = _column_threshold(rows[::rstep, xs])
+    # only the sample is made float: the whole image is compared as it is (uint8 grey levels
+    # are exact in float32, so the comparison is the same)
+    thr, sep, sd0, w_heap = _column_threshold(rows[::rstep, xs].astype(np.float32, copy=False))
     # sd floor 0.5 grey level: uint8 rounding of the shrunk image quantises flat backgrounds
     bimodal = sep > min_separation * np.maximum(sd0, 0.5)
     if bimodal.any():
@@ -261,7 +262,13 @@ def segment_heap(
     thr_f = np.interp(np.arange(ws), xs, np.where(own, thr, thr_s)).astype(np.float32)
     raw = small > thr_f[None, :]
     raw[bottom + 1 :] = False
-    m = raw.view(np.uint8)
+    # rows above the first heap-bright one take no part: the morphology and the labelling run
+    # below it (3 rows of margin keep the 3 x 3 closing exact; the labels are the same components)
+    bright = np.flatnonzero(raw.any(axis=1))
+    if bright.size == 0:
+        return np.zeros((hs, ws), dtype=bool), f
+    top = max(int(bright[0]) - 3, 0)
+    m = raw[top:].view(np.uint8)
     # opening with a horizontal 3-px line: removes specks and thin vertical lines (glass-edge
     # reflections) but keeps the thin foot of the heap; closing fills gaps between grains
     # cv2's stubs type every image as MatLike; morphology keeps the uint8 dtype
@@ -274,7 +281,7 @@ def segment_heap(
         return np.zeros((hs, ws), dtype=bool), f
     tol = max(2, hs // 50)
     # a component reaches the base when its lowest row is at or below `bottom - tol`
-    cand = np.flatnonzero(np.bincount(labels[max(0, bottom - tol) :].ravel(), minlength=n)[1:]) + 1
+    cand = np.flatnonzero(np.bincount(labels[max(0, bottom - tol - top) :].ravel(), minlength=n)[1:]) + 1
     if cand.size == 0:
         cand = np.arange(1, n)
     if cand.size == 1:
@@ -282,7 +289,9 @@ def segment_heap(
     else:
         area = np.bincount(labels.ravel(), minlength=n)
         best = int(cand[np.argmax(area[cand])])  # the first of equal areas, as before
-    return labels == best, f
+    mask = np.zeros((hs, ws), dtype=bool)
+    mask[top:] = labels == best
+    return mask, f
 
 
 def coarse_surface(mask: np.ndarray, scale: int, width: int) -> tuple[np.ndarray, np.ndarray]:

@@ -66,7 +66,9 @@ class WithinDesign:
     @property
     def weights(self) -> NDArray[np.float64]:
         """``W`` (n, k): the change of the shared coefficients is ``W' e`` for a change ``e`` of ``x``."""
-        return self.Zs @ self.bread / self.scale
+        W = self.Zs @ self.bread
+        W /= self.scale
+        return W
 
 
 def within_design(s: NDArray[np.float64], g: NDArray[np.intp], G: int, names: list[str]) -> WithinDesign:
@@ -87,14 +89,14 @@ def within_design(s: NDArray[np.float64], g: NDArray[np.intp], G: int, names: li
     -------
     WithinDesign
     """
-    X = basis(s, names)
+    Z = basis(s, names)
     cnt = np.bincount(g, minlength=G).astype(float)
     safe = np.maximum(cnt, 1.0)
-    mX = np.column_stack([np.bincount(g, weights=X[:, j], minlength=G) for j in range(X.shape[1])]) / safe[:, None]
-    Z = X - mX[g]
-    scale = np.sqrt((Z * Z).sum(axis=0))
-    Zs = Z / scale
-    return WithinDesign(Zs, scale, np.linalg.inv(Zs.T @ Zs), safe)
+    for j in range(Z.shape[1]):  # column by column, in place: no second (n, k) array
+        Z[:, j] -= (np.bincount(g, weights=Z[:, j], minlength=G) / safe)[g]
+    scale = np.sqrt(np.einsum("ij,ij->j", Z, Z))
+    Z /= scale
+    return WithinDesign(Z, scale, np.linalg.inv(Z.T @ Z), safe)
 
 
 def _segment_sums(index: NDArray[np.intp], values: NDArray[np.float64], size: int) -> NDArray[np.float64]:
@@ -265,6 +267,10 @@ def profile_ranks(s: NDArray[np.float64], g: NDArray[np.intp], G: int) -> Ranks:
     return order, cnt, start, rank
 
 
+#: Points transformed at once by :func:`shifted_change_cov` (bounds its memory: about 100 bytes a point).
+_FFT_BATCH = 1 << 18
+
+
 def _valid_shifts(g: NDArray[np.intp], rank: NDArray[np.intp], cnt: NDArray[np.intp],
                   dropped: NDArray[np.bool_]) -> NDArray[np.intp]:
     """Shifts ``0 < m < max(cnt)`` under which no profile's dropped points are partly wrapped past its top.
@@ -329,11 +335,14 @@ def shifted_change_cov(W: NDArray[np.float64], eta: NDArray[np.float64], f: NDAr
     A = W * f[:, None]
     d = np.zeros((shifts.size, k))
     for L in np.unique(cnt[cnt > 0]):
-        profs = np.flatnonzero(cnt == L)
-        pts = order[start[profs][:, None] + np.arange(L)[None, :]]  # (profiles, L), bottom up
-        spec_eta = _fft.rfft(eta[pts], axis=1)
-        spec_A = _fft.rfft(A[pts], axis=1)
-        corr = _fft.irfft(np.conj(spec_A) * spec_eta[:, :, None], n=int(L), axis=1).sum(axis=0)  # (L, k)
+        same = np.flatnonzero(cnt == L)
+        corr = np.zeros((int(L), k))
+        # batches of about _FFT_BATCH points bound the temporaries, whatever the number of profiles
+        for profs in np.array_split(same, max(1, -(-same.size * int(L) // _FFT_BATCH))):
+            pts = order[start[profs][:, None] + np.arange(L)[None, :]]  # (profiles, L), bottom up
+            spec_eta = _fft.rfft(eta[pts], axis=1)
+            spec_A = _fft.rfft(A[pts], axis=1)
+            corr += _fft.irfft(np.conj(spec_A) * spec_eta[:, :, None], n=int(L), axis=1).sum(axis=0)  # (L, k)
         d += corr[shifts % L]
     return d.T @ d / shifts.size
 

@@ -304,6 +304,9 @@ def _arrow_column(col: pd.Series) -> Any:
             return None  # NaN, numbers, ...: pandas' own formatting
         codes, uniques = pd.factorize(v)
         return _string_column(list(uniques), codes.astype(np.int32))
+    if isinstance(dtype, pd.StringDtype):  # pandas' string dtype (the default for text from pandas 3)
+        codes, uniques = pd.factorize(col)  # a missing value: code -1, written empty as pandas does
+        return _string_column(list(uniques), codes.astype(np.int32))
     return None
 
 

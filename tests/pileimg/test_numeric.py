@@ -51,3 +51,13 @@ def test_robust_std_is_the_normal_mad_about_the_centre_given():
     assert _numeric.robust_std(x) == pytest.approx(2.0, rel=0.01)
     assert _numeric.robust_std(x, about=3.0) == pytest.approx(2.0, rel=0.01)
     assert _numeric.robust_std(x, about=0.0) > 2.5  # deviations from another centre are larger
+
+
+@pytest.mark.parametrize("about", [None, 0.0, 1.7])
+def test_robust_std_equals_scipys_normal_mad(about):
+    from scipy import stats
+
+    x = np.random.default_rng(4).standard_t(3, size=(37, 5)) * 2.0 + 1.0
+    centre = (lambda a, axis: about) if about is not None else np.median
+    want = float(stats.median_abs_deviation(x, axis=None, center=centre, scale="normal"))
+    assert _numeric.robust_std(x, about=about) == want
