@@ -96,8 +96,8 @@ def main(argv: list[str]) -> int:
         ok_c = all(abs(c - 0.39) <= 0.25 * 0.39 for c in cs)
         ok_pair = len(cs) == 2 and abs(cs[0] - cs[1]) <= 0.15 * max(abs(cs[0]), abs(cs[1]))
         ok_r = all(abs(r - 0.35) <= 0.1 for r in rs)
-        print(f"hidden check ({how}): c' within 0.39 ± 25 %: {ok_c} {['%.3f' % c for c in cs]}; "
-              f"within 15 % of each other: {ok_pair}; r within 0.35 ± 0.1: {ok_r} {['%.3f' % r for r in rs]}")
+        print(f"hidden check ({how}): c' within 0.39 ± 25 %: {ok_c} {[f'{c:.3f}' for c in cs]}; "
+              f"within 15 % of each other: {ok_pair}; r within 0.35 ± 0.1: {ok_r} {[f'{r:.3f}' for r in rs]}")
     return 0
 
 

@@ -112,7 +112,7 @@ def run(quick: bool = False, n_jobs: int = 2, trials: int = 600) -> dict[str, pd
               f"(independent: {(1 - r) ** 2:.3f})", flush=True)
     L = 256 if quick else 512
     rows = []
-    for k, (name, kw, m, fit_kw) in enumerate(heap_configs(quick)):
+    for k, (name, kw, m, _fit_kw) in enumerate(heap_configs(quick)):
         params = SimParams(L=L, **kw)
         ens = run_ensemble(params, n_samples=m, seed=3000 + k, backend="loky" if n_jobs != 1 else "sequential",
                            n_jobs=n_jobs, snapshot_at=(params.particles // 4, params.particles // 2, 3 * params.particles // 4))

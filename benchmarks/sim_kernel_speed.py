@@ -79,10 +79,10 @@ def main() -> None:
         return
     print("scaling of the fast kernel (CPU s), one sample each:")
     for n_part in (10_000, 20_000, 40_000, 80_000):
-        c, _, r = _cpu(lambda: simulate(SimParams(L=512, particles=n_part, inject_every=8), seed=1))
+        c, _, r = _cpu(lambda n_part=n_part: simulate(SimParams(L=512, particles=n_part, inject_every=8), seed=1))
         print(f"  L=512 N={n_part:6d}: {c:6.2f} s  ({r.state.step} steps)")
     for L in (128, 256, 512, 1024):
-        c, _, r = _cpu(lambda: simulate(SimParams(L=L, particles=5_000, inject_every=8), seed=1))
+        c, _, r = _cpu(lambda L=L: simulate(SimParams(L=L, particles=5_000, inject_every=8), seed=1))
         print(f"  N=5000 L={L:5d}: {c:6.2f} s  ({r.state.step} steps)")
 
 

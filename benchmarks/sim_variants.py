@@ -150,7 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     pd.set_option("display.max_columns", 60)
     t0 = time.perf_counter()
     tables = run(quick=args.quick, n_jobs=args.jobs)
-    fmt = lambda v: f"{v:.4g}"
+
+    def fmt(v: float) -> str:
+        return f"{v:.4g}"
+
     print("== kink ==")
     print(tables["kink"].to_string(index=False, float_format=fmt))
     h = tables["heaps"]

@@ -31,13 +31,12 @@ profile) and :func:`pileimg.average.deviation_profile`.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import warnings
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 import pandas as pd

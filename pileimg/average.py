@@ -249,16 +249,19 @@ def deviation_from_fit(
     ok = np.isfinite(h_m)
     gamma = float(fit.params["gamma"].value)
     h, x, hm = df["h"].to_numpy(float) / scale, df["x"].to_numpy(float) / scale, h_m / scale
-    binning = {"bin_width": bin_width, "edges": edges, "keep_empty": keep_empty}
+    def binned(rows: np.ndarray) -> pd.DataFrame:
+        return deviation_profile(h[rows], x[rows], gamma=gamma, h_m=hm[rows], bin_width=bin_width, edges=edges,
+                                 keep_empty=keep_empty)
+
     if by is None:
-        return deviation_profile(h[ok], x[ok], gamma=gamma, h_m=hm[ok], **binning)
+        return binned(ok)
     parts = []
     for value, rows in df.groupby(by, sort=True, observed=True).indices.items():
         m = np.zeros(len(df), dtype=bool)
         m[rows] = True
         m &= ok
         if m.any():
-            parts.append(deviation_profile(h[m], x[m], gamma=gamma, h_m=hm[m], **binning))
+            parts.append(binned(m))
             parts[-1].insert(0, by, value)
     return pd.concat(parts, ignore_index=True)
 

@@ -44,7 +44,7 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -457,7 +457,7 @@ def _find_corners(gray: np.ndarray, pattern: tuple[int, int], source: str) -> ND
             f"a light margin, must be in the image, evenly lit and in focus)")
     corners = np.asarray(corners, dtype=np.float32).reshape(-1, 1, 2)
     sharp = cv2.estimateChessboardSharpness(gray, (cols, rows), corners)
-    edge_width = float(sharp[0][0])
+    edge_width = float(cast(Any, sharp)[0][0])  # ((edge width, ...), ...)
     if not math.isfinite(edge_width) or edge_width > SHARPNESS_LIMIT_PX:
         raise InputError(f"{source}: the chessboard is too blurred: its edges are {edge_width:.1f} px wide "
                          f"(at most {SHARPNESS_LIMIT_PX:g} px are accepted); focus on the board and take it again")
@@ -493,9 +493,9 @@ def _fit_lens(obj: NDArray[np.float64], corners: NDArray[np.float64], size: tupl
     for _ in range(3):
         sx, sy, _, _ = fit.scales()
         K = np.array([[f, 0.0, cx], [0.0, f * sy / sx, cy], [0.0, 0.0, 1.0]])
-        reproj, K, D, _, tvecs, _, std_ext, _ = cv2.calibrateCameraExtended(
+        reproj, K_fit, D_fit, _, tvecs, _, std_ext, _ = cv2.calibrateCameraExtended(
             [obj3], [img2], (w, h), K, np.zeros(5), flags=flags, criteria=_ITER)
-        D = np.asarray(D, dtype=float).ravel()[:5]
+        K, D = np.asarray(K_fit, dtype=float), np.asarray(D_fit, dtype=float).ravel()[:5]
         # with f fixed, the scale is f / distance: the distance's marginal uncertainty holds that of k1, k2
         tz, sd_tz = float(np.ravel(tvecs[0])[2]), float(np.ravel(std_ext)[5])
         rel_scale = sd_tz / tz if tz > 0 and math.isfinite(sd_tz) else math.nan
@@ -569,8 +569,9 @@ def calibrate_chessboard(image: np.ndarray, pattern: tuple[int, int], square_cm:
     rel = math.hypot(square_cm_uncertainty / square_cm, rel_scale if math.isfinite(rel_scale) else 0.0)
     ex, ey = math.hypot(ex, sx * rel), math.hypot(ey, sy * rel)
     cam = CameraModel(
-        image_size=(w, h), camera_matrix=tuple(tuple(float(v) for v in row) for row in K),  # type: ignore[arg-type]
-        dist_coeffs=tuple(float(v) for v in D),  # type: ignore[arg-type]
+        image_size=(w, h),
+        camera_matrix=cast("tuple[tuple[float, float, float], ...]", tuple(tuple(float(v) for v in row) for row in K)),
+        dist_coeffs=cast("tuple[float, float, float, float, float]", tuple(float(v) for v in D)),
         px_per_cm_x=sx, px_per_cm_y=sy, px_per_cm_x_stderr=ex, px_per_cm_y_stderr=ey, tilt_deg=fit.tilt_deg(),
         residual_rms_px=fit.rms, max_distortion_px=0.0, method="chessboard", n_points=len(obj), fitted=fitted,
         source=source, pattern=(cols, rows), square_cm=float(square_cm), coverage=_coverage(corners, (w, h)),

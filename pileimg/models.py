@@ -137,20 +137,22 @@ def c_from_c_prime(c_prime: float, *, gamma: float, eta: float, grain_size: floa
 # --- the linear-coefficient form, shared with the fitter --------------------------------------
 
 
-def x_of_h_coef(h: ArrayLike, A: float, B: float, C: float, D: float) -> NDArray[np.float64]:
+def x_of_h_coef(h: ArrayLike, A: float | NDArray[np.float64], B: float, C: float, D: float) -> NDArray[np.float64]:
     """``x = A + B h + C h**2 + D ln h`` for ``h > 0``.
 
     Parameters
     ----------
     h : array_like
         Heights above the base, ``> 0`` (length unit), any shape.
-    A, B, C, D : float
+    A : float or ndarray
+        Offset; an array broadcasts against ``h`` (one offset per point or per profile).
+    B, C, D : float
         Coefficients of the linear form (``B = -1/gamma``, ``C = c/gamma``, ``D = -l_e``).
 
     Returns
     -------
     ndarray
-        ``x(h)``, shape of ``h``, same length unit.
+        ``x(h)``, the broadcast shape of ``h`` and ``A``, same length unit.
     """
     h = np.asarray(h, dtype=float)
     return A + h * (B + C * h) + D * np.log(h)

@@ -206,7 +206,7 @@ def plot_profiles(
     ax = ax or new_axes()
     groups = list(data.groupby(["sample", "time", "side"], sort=True))
     cmap = _colormap(len(groups))
-    for i, ((sample, time, side), g) in enumerate(groups):
+    for i, ((_, _, side), g) in enumerate(groups):
         g = g.sort_values("h")
         ax.plot(g["x"], g["h"], lw=0.8, color=cmap[i], ls="-" if side == "right" else "--")
     ax.set_xlabel(f"x from apex axis ({unit})")

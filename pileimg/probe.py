@@ -81,7 +81,7 @@ class BrightnessGuess:
 def _smooth(image: np.ndarray, sigma: float) -> np.ndarray:
     a = np.asarray(image, dtype=np.float32)
     if a.ndim == 3:
-        a = cv2.cvtColor(np.ascontiguousarray(a[..., :3]), cv2.COLOR_RGB2GRAY)
+        a = np.asarray(cv2.cvtColor(np.ascontiguousarray(a[..., :3]), cv2.COLOR_RGB2GRAY), dtype=np.float32)
     return np.asarray(cv2.GaussianBlur(a, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE), dtype=np.float32)
 
 
@@ -265,7 +265,7 @@ def _check_roi(images: Sequence[tuple[int, np.ndarray]], scene: Scene, base: Bas
     x0, y0, x1, y1 = roi[0], roi[1], min(roi[2], w), min(roi[3], h)
     if base is not None and float(np.max(base.y_at(np.array([x0, x1 - 1])))) > y1:
         raise InputError(f"{source}: the roi [{', '.join(map(str, roi))}] ends at row {y1}, above the plate (row "
-                         f"{float(base.y_at(np.array([(x0 + x1) / 2]))[0]):.1f}): the heap's foot is cut; extend the "
+                         f"{float(np.ravel(base.y_at((x0 + x1) / 2))[0]):.1f}): the heap's foot is cut; extend the "
                          f"roi down to the plate")
     rows = None if base is None else np.asarray(base.y_at(np.arange(w)), dtype=float)
     try:

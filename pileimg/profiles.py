@@ -88,7 +88,7 @@ class ProfileTable:
         """Number of distinct ``(sample, time, side)`` profiles."""
         return int(len(profile_groups(self.data).categories))  # not a 3-key groupby: 8 bytes a row, not 30
 
-    def select(self, **criteria: Any) -> "ProfileTable":
+    def select(self, **criteria: Any) -> ProfileTable:
         """Rows whose columns equal the given values, e.g. ``select(side="right")``.
 
         Parameters

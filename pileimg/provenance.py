@@ -182,7 +182,7 @@ class RunRecord:
     stages_skipped: list[dict[str, str]] = field(default_factory=list)
     timer: Timer = field(default_factory=Timer)
     extra: dict[str, Any] = field(default_factory=dict)
-    started: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+    started: str = field(default_factory=lambda: _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
 
     def ran(self, stage: str, why: str) -> None:
         """Record that *stage* ran, and why the scene or options called for it.
@@ -225,7 +225,7 @@ class RunRecord:
             "versions": library_versions(),
             "platform": platform.platform(),
             "started": self.started,
-            "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "finished": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "parameters": dict(self.parameters),
             "seed": self.seed,
             "stages_run": list(self.stages_run),

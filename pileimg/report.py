@@ -110,7 +110,8 @@ def params_table(fit: Mapping[str, Any], *, per_profile: bool = True) -> pd.Data
         if v is not None:
             shown = format_measurement(float(v), float(se) if se is not None else math.nan,
                                        str(units.get(name.split("[")[0], "")))
-            if _budget_of(p) is not None and _budget_of(p).at_bound:
+            budget = _budget_of(p)
+            if budget is not None and budget.at_bound:
                 shown += " (at the bound)"
         rows.append({"parameter": name, "value ± total": shown, "value": v, "stderr": se,
                      "ci95 low": ci[0], "ci95 high": ci[1]})

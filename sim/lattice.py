@@ -48,6 +48,9 @@ __all__ = [
     "BLOCKED",
     "BOTTOM",
     "COUNTERS",
+    # the counters' indices into SimState.counters (in the order of COUNTERS)
+    "C_INJECTED", "C_REMOVED", "C_WAITS", "C_HOPS", "C_HEAPCOLL", "C_FREESTOP", "C_PLATESTOP", "C_BLOCKED",
+    "C_GRAVITY",
     "SimState",
     "Snapshot",
     "source_site",

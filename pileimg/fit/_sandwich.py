@@ -96,7 +96,7 @@ def within_design(s: NDArray[np.float64], g: NDArray[np.intp], G: int, names: li
         Z[:, j] -= (np.bincount(g, weights=Z[:, j], minlength=G) / safe)[g]
     scale = np.sqrt(np.einsum("ij,ij->j", Z, Z))
     Z /= scale
-    return WithinDesign(Z, scale, np.linalg.inv(Z.T @ Z), safe)
+    return WithinDesign(Z, np.asarray(scale, dtype=float), np.asarray(np.linalg.inv(Z.T @ Z), dtype=float), safe)
 
 
 def _segment_sums(index: NDArray[np.intp], values: NDArray[np.float64], size: int) -> NDArray[np.float64]:

@@ -19,7 +19,7 @@ from pileimg.fit._coef import CoefOpts, fit_coef
 from pileimg.fit._linear import CoefFit
 from pileimg.fit.result import FitResult, FitWarning, UncertaintyWarning
 from pileimg.models import turning_points_coef
-from pileimg.profiles import ProfileTable, profile_groups, profile_labels, time_label
+from pileimg.profiles import ProfileTable, profile_groups, time_label
 
 __all__ = ["fit_tail", "fit_profiles", "METHODS", "MODELS"]
 

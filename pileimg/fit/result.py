@@ -99,7 +99,7 @@ class Param:
         return d
 
     @classmethod
-    def from_dict(cls, name: str, d: dict[str, Any]) -> "Param":
+    def from_dict(cls, name: str, d: dict[str, Any]) -> Param:
         """Inverse of :meth:`to_dict`.
 
         Parameters
@@ -368,7 +368,7 @@ class FitResult:
         return json.dumps(doc, allow_nan=False)
 
     @classmethod
-    def from_json(cls, text: str) -> "FitResult":
+    def from_json(cls, text: str) -> FitResult:
         """Inverse of :meth:`to_json`.
 
         Parameters
@@ -440,7 +440,7 @@ class FitResult:
         return write_text_atomic(path, self.to_json() + "\n")
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "FitResult":
+    def load(cls, path: str | os.PathLike[str]) -> FitResult:
         """Read a result written by :meth:`save`.
 
         Parameters

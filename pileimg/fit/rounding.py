@@ -66,7 +66,7 @@ def format_measurement(value: float, error: float, unit: str = "", *, digits: in
     return f"{v} +/- {e}{u}"
 
 
-def closing_line(fit: "FitResult") -> str:
+def closing_line(fit: FitResult) -> str:
     """One line for the CLI: verdict and the main parameters rounded to their total uncertainty.
 
     E.g. ``"dry; gamma = 0.9802 +/- 0.0011, l_e = 0.1509 +/- 0.0012 cm"``.

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pileimg.errors import FitError, InputError
+from pileimg.errors import InputError
 from pileimg.fit._derived import derive_params
 from pileimg.fit._linear import CoefFit
 from pileimg.fit._sandwich import Ranks, WithinDesign, corr_length, cr2_residuals, profile_ranks, shifted_change_cov, within_design

@@ -34,7 +34,7 @@ class NativeStderr:
         self._tmp: IO[bytes] | None = None
         self._saved: int | None = None
 
-    def __enter__(self) -> "NativeStderr":
+    def __enter__(self) -> NativeStderr:
         try:
             sys.stderr.flush()
         except (AttributeError, ValueError, OSError):

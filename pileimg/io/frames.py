@@ -181,7 +181,7 @@ class FrameSelection:
             return None
         return len(range(n_frames)[self.start:self.stop:self.step])
 
-    def reader(self, source: str | os.PathLike[str], **options: Any) -> "FrameReader":
+    def reader(self, source: str | os.PathLike[str], **options: Any) -> FrameReader:
         """A :class:`FrameReader` of *source* with this selection.
 
         Parameters
@@ -484,7 +484,7 @@ class FrameReader:
                 source.close()
             native.close()
 
-    def _checked(self, source: "_Decoded") -> Iterator[tuple[int, np.ndarray, str]]:
+    def _checked(self, source: _Decoded) -> Iterator[tuple[int, np.ndarray, str]]:
         """The frames of *source*, counted, stopped at damage (the frame next to it held back)."""
         complete = self._complete
         fps = source.fps if source.fps is not None else 0.0
@@ -617,7 +617,7 @@ class _PyAVSource(_Decoded):
         self._frames = self._decode(stream)
 
     @classmethod
-    def open(cls, path: Path, *, threads: int, required: bool) -> "_PyAVSource | None":
+    def open(cls, path: Path, *, threads: int, required: bool) -> _PyAVSource | None:
         """The decoder of *path*, or None where PyAV cannot open it (and *required* is False)."""
         try:
             import av

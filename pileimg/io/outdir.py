@@ -266,7 +266,7 @@ class DirLock:
         self.directory = Path(directory)
         self._fh: IO[str] | None = None
 
-    def acquire(self) -> "DirLock":
+    def acquire(self) -> DirLock:
         """Take the lock.
 
         Returns
@@ -311,7 +311,7 @@ class DirLock:
             self._fh.close()
             self._fh = None
 
-    def __enter__(self) -> "DirLock":
+    def __enter__(self) -> DirLock:
         return self.acquire()
 
     def __exit__(self, *exc: object) -> None:

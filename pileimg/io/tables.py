@@ -298,7 +298,7 @@ def _arrow_column(col: pd.Series) -> Any:
         return pa.array(col.to_numpy())
     if dtype == np.bool_:
         return _string_column(["False", "True"], col.to_numpy().astype(np.int8))
-    if dtype == object:
+    if isinstance(dtype, np.dtype) and dtype.kind == "O":
         v = col.to_numpy()
         if not all(isinstance(x, str) for x in v):
             return None  # NaN, numbers, ...: pandas' own formatting
@@ -554,7 +554,7 @@ class CsvTableWriter:
         except RuntimeError:
             pass
 
-    def __enter__(self) -> "CsvTableWriter":
+    def __enter__(self) -> CsvTableWriter:
         return self
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:

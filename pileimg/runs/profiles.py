@@ -45,7 +45,7 @@ import logging
 import math
 import shutil
 import time as _time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -519,7 +519,7 @@ def _table_meta(source: str | Path, sample: str, scene: Scene, cal: Calibration)
             "surface": {"units": {"y_px": "px (frame rows)"}, **units_meta}}
 
 
-def _frames_record(frames_df: pd.DataFrame, reader: FrameReader, drops: dict[str, Any], work: "_Work") -> dict[str, Any]:
+def _frames_record(frames_df: pd.DataFrame, reader: FrameReader, drops: dict[str, Any], work: _Work) -> dict[str, Any]:
     """``run.json``'s ``frames`` block."""
     rows = frames_df.to_dict("records")
     n_ok = int((frames_df["status"] == "ok").sum())

@@ -16,7 +16,6 @@ from pileimg.analysis import Analysis, analysis_systematics, analyze, edge_metho
 from pileimg.calibration import calibrate
 from pileimg.errors import InputError
 from pileimg.extraction import extract_profiles
-from pileimg.fit.uncertainty import Systematics
 from pileimg.models import DryTail
 from pileimg.profiles import ProfileTable, make_profile_table
 

@@ -106,7 +106,7 @@ def test_frames_may_be_frame_objects_and_are_read_only_as_far_as_needed():
             read.append(k)
             yield Frame(index=k, image=img, field=None, source="mem")
 
-    cal = calibrate(stream(), scene(scene={"base_y_px": 360.0}, **{}))
+    cal = calibrate(stream(), scene(scene={"base_y_px": 360.0}))
     assert cal.base.source == "scene" and len(read) < 60  # at most ~50 frames for the field comparison
     assert calibrate(stream(), scene(scene={"base_y_px": 360.0, "interlaced": False})).fields is False
 

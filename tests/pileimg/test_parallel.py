@@ -49,7 +49,7 @@ def test_an_error_in_a_worker_is_raised_in_order_and_the_block_released() -> Non
     before = _shm_blocks()
     seen = []
     with pytest.raises(InputError, match="item 9 is bad"):
-        for meta, _, res in map_arrays_ordered(_fails_on, ((np.zeros(4), k) for k in range(20)), workers=2,
+        for _meta, _, res in map_arrays_ordered(_fails_on, ((np.zeros(4), k) for k in range(20)), workers=2,
                                                chunk=2, args=(9,)):
             seen.append(res)
     assert seen == list(range(8))  # every result before the failing chunk came
@@ -99,7 +99,7 @@ def test_the_caller_works_on_chunks_while_the_workers_are_busy() -> None:
     assert all(r[1] == 16.0 * k for k, (_, _, r) in enumerate(got))
     pids = {r[2] for _, _, r in got}
     assert os.getpid() in pids and len(pids) == 2  # this process and the worker both took chunks
-    for (m, img, _), a in zip(got, arrays):
+    for (_, img, _), a in zip(got, arrays):
         np.testing.assert_array_equal(img, a)
 
 

@@ -27,12 +27,12 @@ def test_auto_bars_follow_the_stages(capsys: pytest.CaptureFixture[str]) -> None
     assert bars is not None
     bars("extract", 0, 4)
     bars("extract", 4, 4)  # reaching the total closes the bar
-    assert getattr(bars, "_bar") is None
+    assert bars._bar is None
     bars("budget", 1, None)
-    assert getattr(bars, "_stage") == "budget"
+    assert bars._stage == "budget"
     bars("fit", 0, 2)  # a new stage closes the old bar
-    assert getattr(bars, "_stage") == "fit"
-    getattr(bars, "close")()
+    assert bars._stage == "fit"
+    bars.close()
 
 
 def test_analyze_reports_the_fit_stage() -> None:

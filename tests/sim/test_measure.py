@@ -181,7 +181,7 @@ def test_bad_input() -> None:
         kink_density([])
 
 
-def _table_at_times(shifts: dict[float, float], f) -> "object":
+def _table_at_times(shifts: dict[float, float], f) -> object:
     h = np.arange(1, 30) * ROW_HEIGHT
     items = []
     for t, c in shifts.items():

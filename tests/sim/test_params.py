@@ -48,7 +48,7 @@ def test_invalid_values_raise_input_error_naming_the_parameter(kwargs, name):
     with pytest.raises(InputError) as info:
         SimParams(**base)
     message = str(info.value)
-    assert message.startswith(name + " ") or f"{name} =" in message or message.startswith(f"{name} must")
+    assert message.startswith((name + " ", f"{name} must")) or f"{name} =" in message
     assert "\n" not in message
 
 
