@@ -54,15 +54,17 @@ from pileimg.progress import Progress, resolve
 from pileimg.scene import Scene
 
 __all__ = ["Analysis", "analyze", "analysis_systematics", "base_line_sigma", "edge_method_spread", "SCENE_BASE_SIGMA_PX",
-           "HMIN_PX", "RMS_LIMIT_PX", "EDGE_METHODS", "EDGE_FRAMES", "ALIGNMENT_COLUMNS"]
+           "FIT_HMIN_PX", "RMS_LIMIT_PX", "EDGE_METHODS", "EDGE_FRAMES", "ALIGNMENT_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
 #: Standard uncertainty assumed for a base row typed into the scene (``base_y_px``), px.
 SCENE_BASE_SIGMA_PX = 0.3
-#: Lower end of the fitted h-window above the base, px: the lowest few px, where blur mixes heap and
-#: plate, bias the edge (l_e by up to 20 % on blurred scenes of benchmarks/calibration.py).
-HMIN_PX = 6.0
+#: Lower end of the fitted h-window above the base, px (the fit's ``hmin``, in px): the lowest few px,
+#: where blur mixes heap and plate, bias the edge (l_e by up to 20 % on blurred scenes of
+#: benchmarks/calibration.py). Not ``ExtractOptions.h_min_px``, which only sets the lowest point
+#: written to profiles.csv.
+FIT_HMIN_PX = 6.0
 #: Residual RMS (px) above which a fit is flagged as unreliable (edge noise is a fraction of a px).
 RMS_LIMIT_PX = 1.5
 #: Sub-pixel methods compared with the run's own for the budget's edge-method spread: every one of
@@ -208,7 +210,7 @@ def analysis_systematics(scene: Scene, base: Mapping[str, Any] | None) -> System
     -------
     Systematics
         Base-line sigma (cm) and its note, the scale's relative uncertainty, the h-window's lower
-        end (:data:`HMIN_PX` above the base) and its alternatives for the budget (the same number of
+        end (:data:`FIT_HMIN_PX` above the base) and its alternatives for the budget (the same number of
         steps as the budget's default, :data:`pileimg.fit.terms.HMIN_CUT_SPACINGS`, with a step of one
         image row, 1 px, rather than the median spacing of the profile's points), the RMS limit (cm).
     """
@@ -217,8 +219,8 @@ def analysis_systematics(scene: Scene, base: Mapping[str, Any] | None) -> System
     rel = getattr(scene.scene, "px_per_cm_rel_uncertainty", None)
     return Systematics(
         base_sigma=sigma_px / ppy, base_note=f"{note}; {sigma_px:.3g} px", scale_rel=float(rel or 0.0),
-        hmin=HMIN_PX / ppy, rms_limit=RMS_LIMIT_PX / ppy,
-        hmin_alternatives=tuple((HMIN_PX + n) / ppy for n in HMIN_CUT_SPACINGS),
+        hmin=FIT_HMIN_PX / ppy, rms_limit=RMS_LIMIT_PX / ppy,
+        hmin_alternatives=tuple((FIT_HMIN_PX + n) / ppy for n in HMIN_CUT_SPACINGS),
     )
 
 

@@ -19,6 +19,6 @@ __all__ = ["SUBPIXEL_METHODS", "DEFAULT_METHOD"]
 SUBPIXEL_METHODS: tuple[str, ...] = ("threshold", "linear", "area", "parabola", "erf", "mass")
 
 #: The default sub-pixel method: ``linear``, for the fit the pipeline makes, which leaves out the
-#: foot below 6 px (:data:`pileimg.analysis.HMIN_PX`); ``mass`` is the method for fits that use
+#: foot below 6 px (:data:`pileimg.analysis.FIT_HMIN_PX`); ``mass`` is the method for fits that use
 #: the foot below 6 px. The measurements behind the choice are in the docs (``docs/subpixel.md``).
 DEFAULT_METHOD = "linear"
