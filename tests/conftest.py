@@ -30,14 +30,27 @@ def shared_dir() -> Path:
     return found
 
 
-@pytest.fixture(autouse=True)
-def _library_logging_restored():
-    """Undo what an in-process ``pileimg.cli.main`` does to the library's loggers (its own handler, no
-    propagation), so that a later test's ``caplog`` sees the library's records whatever ran before."""
+def _logger_state() -> dict:
     import logging
 
-    saved = {n: (lg.handlers[:], lg.level, lg.propagate) for n in ("pileimg", "sim") for lg in [logging.getLogger(n)]}
+    return {n: (lg.handlers[:], lg.level, lg.propagate) for n in ("pileimg", "sim") for lg in [logging.getLogger(n)]}
+
+
+_PRISTINE_LOGGING = _logger_state()  # before any test: the library's own configuration (a NullHandler)
+
+
+@pytest.fixture(autouse=True)
+def _library_logging_restored():
+    """Every test starts and ends with the library's loggers as the library leaves them: an in-process
+    ``pileimg.cli.main`` (in a test, or in a module-scoped fixture before it) gives them its own
+    handler and stops their propagation, which would hide their records from a later ``caplog``."""
+    import logging
+
+    def restore() -> None:
+        for n, (handlers, level, propagate) in _PRISTINE_LOGGING.items():
+            lg = logging.getLogger(n)
+            lg.handlers[:], lg.level, lg.propagate = handlers, level, propagate
+
+    restore()
     yield
-    for n, (handlers, level, propagate) in saved.items():
-        lg = logging.getLogger(n)
-        lg.handlers[:], lg.level, lg.propagate = handlers, level, propagate
+    restore()
