@@ -129,7 +129,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     for flags, kw in _MODEL_OPTIONS:
         m.add_argument(*flags, default=argparse.SUPPRESS, **kw)  # absent unless given: --preset refuses them
     r = p.add_argument_group("run")
-    r.add_argument("--samples", type=int, default=None, metavar="M", help="independent samples (default 1; 16 with --preset)")
+    r.add_argument("--samples", type=COUNT.parse, default=None, metavar="M", help="independent samples (default 1; 16 with --preset)")
     r.add_argument("--seed", type=int, default=0, metavar="SEED", help="root seed; samples use SeedSequence(SEED).spawn(M) (default 0)")
     r.add_argument("--kernel", choices=("fast", "dense"), default="fast", help="fast active-set kernel or dense reference (identical results)")
     r.add_argument("--jobs", type=WORKERS.parse, default=-1, metavar="J", help="worker processes (joblib; -1 = all cores, 1 = this process)")

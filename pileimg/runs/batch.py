@@ -119,11 +119,11 @@ def resolve_frames(source: str | os.PathLike[str], start: int, stop: int | None,
 
     n = FrameReader(source).expected_count
     if n is None:
-        raise InputError(f"{source}: --frames with negative indices needs the frame count, which this input "
+        raise InputError(f"{source}: a frame selection with negative indices needs the frame count, which this input "
                          "does not announce; give non-negative indices")
     r0, r1, _ = slice(start, stop, step).indices(n)
     if r1 <= r0:
-        raise InputError(f"{source}: --frames {start}:{'' if stop is None else stop}:{step} selects no frame of {n}")
+        raise InputError(f"{source}: the frame selection {start}:{'' if stop is None else stop}:{step} selects no frame of {n}")
     return FrameSelection(r0, r1, step)
 
 
@@ -151,7 +151,7 @@ def preflight(source: str | os.PathLike[str], scene: Any, frames: FrameSelection
     reader = FrameReader(source, start=frames.start, stop=frames.start + 1, gray=True)
     first = next(iter(reader), None)
     if first is None:
-        raise InputError(f"{source}: no frame at index {frames.start} (--frames selects none)")
+        raise InputError(f"{source}: no frame at index {frames.start} (the frame selection selects none)")
     h, w = first.image.shape[:2]
     sc = scene.scene
     if sc.roi is not None:

@@ -57,9 +57,9 @@ BYTES_PER_WORKER = 400 * 1024**2
 def _check_counts(samples: int, jobs: int) -> None:
     """The one check of the sample and worker counts (both entry points call it)."""
     if samples < 1:
-        raise InputError(f"samples (--samples) must be >= 1, got {samples}")
+        raise InputError(f"samples must be >= 1, got {samples}")
     if jobs == 0 or jobs < -1:
-        raise InputError(f"jobs (--jobs) must be a positive number or -1 (all cores), got {jobs}")
+        raise InputError(f"jobs must be a positive number or -1 (all cores), got {jobs}")
 
 
 def estimate_memory(L: int, *, samples: int, jobs: int, snapshots: int) -> int:
@@ -122,12 +122,12 @@ def plan_resources(params: SimParams, *, samples: int, jobs: int, backend: str, 
     if backend in ("loky", "sequential"):
         jobs, note = cap_jobs(asked, samples)
         if note and asked > 1:
-            log.warning("--jobs %d: %s", asked, note)
+            log.warning("jobs = %d: %s", asked, note)
         if backend == "loky" and jobs == 1:
             backend = "sequential"
     at_once = 1 if backend == "sequential" else jobs if backend == "loky" else 1
     need = estimate_memory(params.L, samples=samples, jobs=at_once, snapshots=snapshots)
-    check_memory(need, what=f"simulate --size {params.L} with {samples} sample(s), {at_once} at once", limit=max_memory)
+    check_memory(need, what=f"a simulation of size L = {params.L} with {samples} sample(s), {at_once} at once", limit=max_memory)
     return backend, jobs
 
 
@@ -300,11 +300,11 @@ class SimulationOptions:
         object.__setattr__(self, "snapshot_at", tuple(int(n) for n in self.snapshot_at))
         _check_counts(self.samples, self.n_jobs)
         if not 0 <= self.seed < 2**64:
-            raise InputError(f"seed (--seed) must be in [0, 2**64), got {self.seed}")
+            raise InputError(f"seed must be in [0, 2**64), got {self.seed}")
         if not self.kink_bin > 0:
-            raise InputError(f"kink_bin (--kink-bin) must be > 0, got {self.kink_bin}")
+            raise InputError(f"kink_bin must be > 0, got {self.kink_bin}")
         if self.checkpoint_every is not None and self.checkpoint_every < 1:
-            raise InputError(f"checkpoint_every (--checkpoint-every) must be >= 1 step, got {self.checkpoint_every}")
+            raise InputError(f"checkpoint_every must be >= 1 step, got {self.checkpoint_every}")
 
     def check_snapshots(self, params: SimParams) -> None:
         """Refuse snapshot counts outside ``[1, params.particles]``.
@@ -321,7 +321,7 @@ class SimulationOptions:
         """
         bad = [n for n in self.snapshot_at if not 1 <= n <= params.particles]
         if bad:
-            raise InputError(f"snapshot_at (--snapshots) must be particle counts in [1, {params.particles}], got {bad[0]}")
+            raise InputError(f"snapshot_at (the particle counts of the snapshots) must be in [1, {params.particles}], got {bad[0]}")
 
     def record(self, backend: str) -> dict[str, Any]:
         """The options as ``run.json`` records them, with the backend actually used.
@@ -493,7 +493,7 @@ def _simulate_to_dir(params: SimParams, out: Path, opts: SimulationOptions, hook
     if backend == "auto":
         backend = "sequential" if opts.n_jobs == 1 or opts.samples == 1 else "loky"
     if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a directory")
+        raise InputError(f"{out}: exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = out / "checkpoints" if (opts.checkpoint_every is not None or opts.resume) else None
     if opts.resume and not (ckpt_dir is not None and ckpt_dir.is_dir()):

@@ -77,13 +77,16 @@ def test_outputs_and_run_json(tmp_path: Path) -> None:
     [
         (["--p", "1.5"], "p must be in"),
         (["--size", "8"], "L must be"),
-        (["--snapshots", "0"], "--snapshots"),
+        (["--snapshots", "0"], "particle counts of the snapshots"),
         (["--samples", "0"], "--samples"),
         (["--particles", "100000"], "do not fit"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], message: str) -> None:
-    rc = main(["simulate", *ARGS, "--jobs", "1", *extra, "--out", str(tmp_path / "x")])
+    try:
+        rc = main(["simulate", *ARGS, "--jobs", "1", *extra, "--out", str(tmp_path / "x")])
+    except SystemExit as exc:  # a bad option value stops in argparse (its type), with the same one line
+        rc = exc.code
     err = capsys.readouterr().err
     assert rc == 2
     assert message in err and "Traceback" not in err
