@@ -152,11 +152,16 @@ def fit_wet(table: ProfileTable, *, by: str | None = None, **kw: Any) -> FitResu
     FitResult or dict of str to FitResult
         The wet result (``model="wet"``) with ``info["flags"]``; with *by*, one per value.
     """
-    dry_kw = {k: v for k, v in kw.items() if k != "eta"}  # eta only sets c_prime, which the dry model has not
+    dry_kw = _dry_options(kw)
     if by is not None:
         wets, drys = fit_profiles(table, model="wet", by=by, **kw), fit_profiles(table, model="dry", by=by, **dry_kw)
         return {k: _flagged(bound_wet(w, drys[k])) for k, w in wets.items()}
     return _flagged(bound_wet(fit_profiles(table, model="wet", **kw), fit_profiles(table, model="dry", **dry_kw)))
+
+
+def _dry_options(kw: dict[str, Any]) -> dict[str, Any]:
+    """The options of a dry fit beside a wet one: without ``eta``, which only sets ``c_prime``."""
+    return {k: v for k, v in kw.items() if k != "eta"}
 
 
 def _flagged(fit: FitResult) -> FitResult:
@@ -192,7 +197,7 @@ def select_model(
         ``{"dry": FitResult, "wet": FitResult}`` (wet held at the bound), both with the selection.
     """
     report(progress, "fit", 0, 2)
-    dry_kw = {k: v for k, v in kw.items() if k != "eta"}  # eta only sets c_prime, which the dry model has not
+    dry_kw = _dry_options(kw)
     dry = fit_with_budget(table, model="dry", systematics=systematics, progress=progress, **dry_kw)
     report(progress, "fit", 1, 2)
     wet_free = fit_with_budget(table, model="wet", systematics=systematics, progress=progress, **kw)

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from pileimg.analysis import EDGE_FRAMES, EDGE_METHODS, Analysis, analysis_systematics, analyze, base_line_sigma
@@ -41,7 +40,7 @@ from pileimg.io.tables import write_profiles, write_table
 from pileimg.profiles import ProfileTable
 from pileimg.progress import Progress
 from pileimg.provenance import RunRecord
-from pileimg.runs.profiles import ProfilesRun, record_stages, run_profiles, timed_progress
+from pileimg.runs.profiles import ProfilesRun, record_stages, run_profiles, spread, timed_progress
 from pileimg.scene import Scene
 
 __all__ = ["AnalyzeRun", "run_analyze", "with_edge_spread", "edge_frames", "EDGE_CANDIDATES"]
@@ -101,10 +100,7 @@ def edge_frames(frames: pd.DataFrame, n: int = EDGE_FRAMES) -> list[int]:
     list of int
         Frame indices, ascending.
     """
-    ok = sorted({int(f) for f in frames[frames["status"] == "ok"]["frame"]})
-    if not ok:
-        return []
-    return sorted({ok[int(round(i))] for i in np.linspace(0, len(ok) - 1, min(n, len(ok)))})
+    return spread(sorted({int(f) for f in frames[frames["status"] == "ok"]["frame"]}), n)
 
 
 def _edge_frames_of(source: str | Path, pr: ProfilesRun) -> tuple[list[int], list[Frame]]:
@@ -112,7 +108,7 @@ def _edge_frames_of(source: str | Path, pr: ProfilesRun) -> tuple[list[int], lis
     ok = {int(f) for f in pr.frames[pr.frames["status"] == "ok"]["frame"]}
     kept = [k for k in sorted(pr.kept_frames) if k in ok]
     if kept:
-        pick = sorted({kept[int(round(i))] for i in np.linspace(0, len(kept) - 1, min(EDGE_FRAMES, len(kept)))})
+        pick = spread(kept, EDGE_FRAMES)
         return pick, [f for k in pick for f in pr.kept_frames[k]]
     pick = edge_frames(pr.frames)
     cal = pr.calibration

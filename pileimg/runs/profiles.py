@@ -45,7 +45,7 @@ import logging
 import math
 import shutil
 import time as _time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,7 +68,7 @@ from pileimg.progress import Progress, report
 from pileimg.provenance import RunRecord
 from pileimg.scene import Scene
 
-__all__ = ["ProfilesRun", "run_profiles", "planned_frames", "calibrate_input", "record_stages", "drop_summary", "timed_progress",
+__all__ = ["ProfilesRun", "run_profiles", "planned_frames", "spread", "calibrate_input", "record_stages", "drop_summary", "timed_progress",
            "SURFACE_COLUMNS", "FRAME_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -140,11 +140,29 @@ def planned_frames(sel: FrameSelection, n_frames: int | None, n: int) -> tuple[i
     tuple of int
         Ascending frame indices.
     """
-    count = sel.count(n_frames)
-    if not count or n <= 0 or n_frames is None:
+    if not sel.count(n_frames) or n <= 0 or n_frames is None:
         return ()
-    chosen = range(n_frames)[sel.start:sel.stop:sel.step]
-    return tuple(sorted({chosen[int(round(i))] for i in np.linspace(0, count - 1, min(n, count))}))
+    return tuple(spread(range(n_frames)[sel.start:sel.stop:sel.step], n))
+
+
+def spread(items: Sequence[int], n: int) -> list[int]:
+    """Up to *n* of *items* spread evenly over them, the first and last included, ascending.
+
+    Parameters
+    ----------
+    items : sequence of int
+        Ascending values (frame indices).
+    n : int
+        How many are wanted.
+
+    Returns
+    -------
+    list of int
+        ``items[round(i)]`` for ``i`` evenly spaced over ``0 .. len(items) - 1``, without repeats.
+    """
+    if not len(items) or n <= 0:
+        return []
+    return sorted({items[int(round(i))] for i in np.linspace(0, len(items) - 1, min(n, len(items)))})
 
 
 def record_stages(record: RunRecord, stages: Iterable[StageDecision]) -> None:
