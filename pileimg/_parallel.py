@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["BACKENDS", "available_cores", "available_memory", "check_memory", "parse_bytes", "cap_jobs", "die_with_parent",
            "loky_backend", "dask_cluster", "map_arrays_ordered", "resolve_workers", "start_workers",
+           "stop_workers",
            "shared_memory_available", "WORKER_BYTES"]
 
 #: Parallel back-ends of batches and ensembles.
@@ -430,6 +431,18 @@ def start_workers(workers: int, preload: Sequence[str] = ()) -> None:
         pool = _executor(workers, preload)
         for _ in range(workers):
             pool.submit(_ready)
+
+
+def stop_workers() -> None:
+    """End the worker processes of :func:`map_arrays_ordered` now (a later call starts new ones).
+
+    For a command that is done with them: idle workers would otherwise be joined at interpreter
+    exit, each first tearing down its own imports (about half a second).
+    """
+    pool = _POOL.pop("pool", None)
+    _POOL.pop("key", None)
+    if pool is not None:
+        pool.shutdown(wait=True, kill_workers=True)
 
 
 @dataclass

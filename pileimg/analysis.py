@@ -308,6 +308,21 @@ def _fit(table: ProfileTable, model: str, grain_size: float | None,
     return fit, dict(fits), fit_warnings, int(n_out), stages
 
 
+def _budget_frames_stage(fit: FitResult) -> StageDecision:
+    """Whether the error budget was measured on every k-th frame (:func:`pileimg.fit.budget.thin_frames`)."""
+    from pileimg.fit.budget import BUDGET_MAX_FRAMES
+
+    thinning = fit.info.get("budget", {}).get("thinning")
+    if not thinning:
+        return log_stage("budget-frames", False, f"no sample has more than {BUDGET_MAX_FRAMES} frames: the error budget "
+                                                 "is measured on every frame")
+    used = ", ".join(f"{s}: every {v['every']} of {v['frames']} frames ({v['used']})" for s, v in thinning["samples"].items())
+    return log_stage("budget-frames", True, f"the error budget is measured on every k-th frame of a sample with more than "
+                                            f"{thinning['max_frames']} ({used}): consecutive frames of one heap repeat the "
+                                            "measurement (its statistical part counts them once per height block); the "
+                                            "values, per-frame h_m and residuals are the fit of every frame")
+
+
 def _deviation(table: ProfileTable, fit: FitResult, bin_width: float, unit: str) -> tuple[pd.DataFrame, StageDecision]:
     """δ(h) per side with the fitted gamma and each profile's own h_m."""
     gamma = float(fit.params["gamma"].value)
@@ -389,13 +404,13 @@ def analyze(
     fit, fits, fit_warnings, n_out, fit_st = _fit(table, model, grain_size, systematics, resolve(progress))
     sel = fit.selection or {}
     stat = fit.info.get("budget", {}).get("statistical", {}).get("method", "?")
-    done = log_stage("fit", True, f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s), all of them "
-                                  "(no thinning: the budget's cost is linear in the profiles; the frames of one heap "
-                                  f"count once per height block in its statistical part); verdict {sel.get('chosen')} "
-                                  f"({sel.get('reasons', '')}); ci95 = total error budget, statistical part: {stat}")
+    done = log_stage("fit", True, f"model {model}, {fit.n_points} points in {len(fit.groups)} profile(s), all of them; "
+                                  f"verdict {sel.get('chosen')} ({sel.get('reasons', '')}); ci95 = total error budget, "
+                                  f"statistical part: {stat}")
+    thinned = _budget_frames_stage(fit)
     if bin_width is None:
         bin_width = grain_size / 2 if grain_size is not None else float(df["h"].max()) / 50.0
     deviation, avg = _deviation(table, fit, bin_width, unit)
     return Analysis(fit=fit, fits=fits, alignment=alignment, aligned=ProfileTable(shifted.reset_index(drop=True),
                     dict(table.meta)), deviation=deviation, fit_warnings=fit_warnings, n_outliers=n_out,
-                    stages=(*stages, *st, *fit_st, done, avg))
+                    stages=(*stages, *st, *fit_st, done, thinned, avg))

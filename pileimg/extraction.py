@@ -391,7 +391,7 @@ def extract_profiles(frames: Iterable[Frame | np.ndarray], scene: Scene, calibra
 
 
 #: Modules the extraction's worker processes import as they start (``pileimg._parallel.start_workers``).
-WORKER_MODULES = ("pileimg.extraction",)
+WORKER_MODULES = ("pileimg.extraction", "pileimg.calibration")  # the second: the chunks' Calibration
 
 
 def _extract_chunk(images: list[np.ndarray], metas: list[tuple[int, int | None, str]], scene: Scene,

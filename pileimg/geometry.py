@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 from pileimg._numeric import robust_std
 from pileimg.errors import InputError
@@ -175,6 +174,9 @@ def fit_base_line(columns: np.ndarray, y: np.ndarray, *, source: str = "detected
     InputError
         Fewer than 3 finite points.
     """
+    # imported here: scipy.stats costs the frame workers, which never fit a base, half a second each
+    from scipy import stats
+
     c = np.asarray(columns, dtype=float)
     yy = np.asarray(y, dtype=float)
     ok = np.isfinite(c) & np.isfinite(yy)

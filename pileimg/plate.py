@@ -16,7 +16,6 @@ import warnings
 
 import numpy as np
 from scipy import ndimage
-from skimage.measure import LineModelND, ransac
 
 from pileimg._numeric import robust_std, step_edge
 from pileimg.errors import InputError, NoHeapError, NoPlateError
@@ -49,6 +48,10 @@ def _flat_line_inliers(points: np.ndarray, *, max_slope: float, residual: float,
     ndarray of bool, shape (n,), or None
         The line's inliers; None when no line is flat enough.
     """
+    # imported here: skimage.measure (and the SciPy it loads) costs the frame workers, which
+    # unpickle a Calibration but never look for the plate, a quarter of a second each
+    from skimage.measure import LineModelND, ransac
+
     def flat(model: LineModelND, *_: object) -> bool:
         d = model.direction
         return abs(d[0]) > 0 and abs(d[1] / d[0]) <= max_slope

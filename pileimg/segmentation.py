@@ -260,7 +260,11 @@ def segment_heap(
     tol = 0.25 * float(median1d(sep[strong]))
     own = bimodal & (np.abs(thr - thr_s) <= tol)
     thr_f = np.interp(np.arange(ws), xs, np.where(own, thr, thr_s)).astype(np.float32)
-    raw = small > thr_f[None, :]
+    if small.dtype == np.uint8 and bool(np.isfinite(thr_f).all()):
+        # integer grey levels: v > t exactly when v > floor(t); int16 thresholds compare at twice the speed
+        raw = small > np.clip(np.floor(thr_f), -1, 255).astype(np.int16)[None, :]
+    else:
+        raw = small > thr_f[None, :]
     raw[bottom + 1 :] = False
     # rows above the first heap-bright one take no part: the morphology and the labelling run
     # below it (3 rows of margin keep the 3 x 3 closing exact; the labels are the same components)

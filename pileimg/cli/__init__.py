@@ -223,6 +223,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         first = str(exc).splitlines()[0] if str(exc) else ""
         print(f"pileimg {args.command}: internal error: {type(exc).__name__}: {first} (rerun with -vv for details)", file=sys.stderr)
         return EXIT_INTERNAL
+    finally:
+        _stop_workers()
+
+
+def _stop_workers() -> None:
+    """End the frame workers a command started (not imported otherwise: the CLI starts light)."""
+    parallel = sys.modules.get("pileimg._parallel")
+    if parallel is not None:
+        parallel.stop_workers()
 
 
 def run() -> None:

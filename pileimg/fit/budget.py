@@ -17,6 +17,16 @@ The total ci95 uses Student t with the Welch-Satterthwaite effective degrees of 
 when the systematics dominate). The cost is linear in the number of points and profiles
 (``pileimg.fit._sandwich``).
 
+Frames that repeat each other. A long video of one heap gives thousands of profiles that measure
+nearly the same surface: the statistical part already counts them once per height block, so the
+budget of a sample with more than :data:`BUDGET_MAX_FRAMES` frames is measured on every k-th of
+its frames (the smallest k that leaves at most that many; both sides of a frame kept), while the
+values, the per-frame ``h_m`` and the residuals stay those of the fit of every frame. On the
+1000-frame video of ``benchmarks/video_scaling.py`` the total uncertainties of gamma and l_e
+measured on every 2nd, 4th and 10th frame are within 3 % of those measured on all of them
+(docs/calibration.md); where frames were independent measurements the thinned budget would be
+wider, never narrower. ``info["budget"]["thinning"]`` records what was used.
+
 Besides, :func:`~pileimg.fit.outliers.drop_outliers` removes stray points (far from the wet fit)
 before fitting.
 """
@@ -30,6 +40,7 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from scipy.special import stdtrit
 
 from pileimg.errors import InputError
@@ -41,9 +52,55 @@ from pileimg.fit.uncertainty import STATISTICAL, Budget, BudgetComponent, Budget
 from pileimg.profiles import ProfileTable
 from pileimg.progress import Progress, report
 
-__all__ = ["fit_with_budget"]
+__all__ = ["fit_with_budget", "thin_frames", "BUDGET_MAX_FRAMES"]
 
 log = logging.getLogger(__name__)
+
+#: Frames of one sample above which the budget is measured on every k-th frame (module docstring).
+BUDGET_MAX_FRAMES = 200
+
+
+def thin_frames(table: ProfileTable, *, max_frames: int) -> tuple[ProfileTable, dict[str, Any] | None]:
+    """Every k-th frame of each sample that has more than *max_frames* frames (k as small as it can be).
+
+    Parameters
+    ----------
+    table : ProfileTable
+        Profiles; a frame is one ``(sample, time)``, both its sides.
+    max_frames : int
+        Most frames kept per sample (at least 1).
+
+    Returns
+    -------
+    table : ProfileTable
+        The kept frames' rows (the table itself when no sample has more than *max_frames*).
+    thinning : dict or None
+        ``{"max_frames": m, "samples": {sample: {"frames": n, "every": k, "used": n_kept}}}`` for the
+        thinned samples; None when nothing was left out.
+
+    Raises
+    ------
+    InputError
+        ``max_frames`` below 1.
+    """
+    if max_frames < 1:
+        raise InputError(f"max_frames must be at least 1, got {max_frames}")
+    df = table.data
+    frames = df[["sample", "time"]].drop_duplicates().sort_values(["sample", "time"], kind="stable")
+    by_sample = frames.groupby("sample", observed=True, sort=False)
+    n = by_sample["time"].transform("size").to_numpy()
+    if not len(n) or int(n.max()) <= max_frames:
+        return table, None
+    every = -(-n // max_frames)
+    kept = frames[by_sample.cumcount().to_numpy() % every == 0]
+    rows = pd.MultiIndex.from_frame(df[["sample", "time"]]).isin(pd.MultiIndex.from_frame(kept))
+    samples = {}
+    for sample, size in by_sample.size().items():
+        k = -(-int(size) // max_frames)
+        if k > 1:
+            samples[str(sample)] = {"frames": int(size), "every": k, "used": -(-int(size) // k)}
+    return ProfileTable(df[rows].reset_index(drop=True), table.meta), {"max_frames": int(max_frames), "samples": samples}
+
 
 def _param_budget(name: str, p: Param, stat: StatisticalPart, terms: list[BudgetTerm]) -> Budget:
     """One parameter's budget from the statistical part and the terms."""
@@ -72,7 +129,7 @@ def _scatter_flag(fit: FitResult, limit: float | None) -> str | None:
 
 def fit_with_budget(
     table: ProfileTable, *, model: str = "dry", systematics: Systematics | None = None,
-    progress: Progress | None = None, **kw: Any
+    progress: Progress | None = None, budget_frames: int | None = BUDGET_MAX_FRAMES, **kw: Any
 ) -> FitResult:
     """Fit a profile table and replace the covariance ci95 of the shared parameters by the total budget.
 
@@ -87,6 +144,9 @@ def fit_with_budget(
         a fit scattering by more than its ``rms_limit`` is flagged (``info["flags"]``).
     progress : callable, optional
         :data:`pileimg.progress.Progress` callback: stage ``"budget:<model>"``, one unit per term.
+    budget_frames : int or None
+        A sample with more frames has its budget measured on every k-th frame
+        (:func:`thin_frames`, module docstring); None: on every frame.
     **kw
         Passed to :func:`pileimg.fit.fit_profiles` (``grain_size``, ``hmin``, ``eta``, ``gamma``, ...;
         ``fit_h0``, ``by`` and ``bootstrap`` are not supported here).
@@ -109,11 +169,32 @@ def fit_with_budget(
     if kw.get("hmin") is None and known.hmin is not None:
         kw = {**kw, "hmin": known.hmin}
     with single_blas_thread():
-        return _fit_with_budget(table, model, known, progress, kw)
+        return _fit_with_budget(table, model, known, progress, budget_frames, kw)
+
+
+def _measured_on(table: ProfileTable, fit: FitResult, model: str, budget_frames: int | None,
+                 kw: dict[str, Any]) -> tuple[ProfileTable, FitResult, dict[str, Any] | None]:
+    """The table and fit the budget is measured on: every frame, or every k-th (:func:`thin_frames`)."""
+    if budget_frames is None:
+        return table, fit, None
+    thin, thinning = thin_frames(table, max_frames=budget_frames)
+    if thinning is None:
+        return table, fit, None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the fit of every frame has raised its own
+        try:
+            thin_fit = fit_profiles(thin, model=model, **kw)
+        except InputError as exc:
+            log.info("budget: the fit of every k-th frame failed (%s); measured on every frame", exc)
+            return table, fit, None
+    assert isinstance(thin_fit, FitResult)
+    log.info("budget:%s measured on every k-th frame of the samples with more than %d frames: %s", model,
+             budget_frames, ", ".join(f"{k} every {v['every']} of {v['frames']}" for k, v in thinning["samples"].items()))
+    return thin, thin_fit, thinning
 
 
 def _fit_with_budget(table: ProfileTable, model: str, known: Systematics, progress: Progress | None,
-                     kw: dict[str, Any]) -> FitResult:
+                     budget_frames: int | None, kw: dict[str, Any]) -> FitResult:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fit = fit_profiles(table, model=model, **kw)
@@ -122,7 +203,8 @@ def _fit_with_budget(table: ProfileTable, model: str, known: Systematics, progre
     assert isinstance(fit, FitResult)
     stage, total = f"budget:{model}", 1 + len(SYSTEMATIC_TERMS)
     report(progress, stage, 0, total)
-    ctx = BudgetContext(table, fit, model, dict(kw), known)
+    measured_table, measured_fit, thinning = _measured_on(table, fit, model, budget_frames, kw)
+    ctx = BudgetContext(measured_table, measured_fit, model, dict(kw), known)
     stat = ctx.statistical()
     report(progress, stage, 1, total)
     terms: list[BudgetTerm] = []
@@ -140,7 +222,7 @@ def _fit_with_budget(table: ProfileTable, model: str, known: Systematics, progre
         params[k] = replace(p, stderr=s, ci95=(p.value - q * s, p.value + q * s), budget=budget)
     info = dict(fit.info)
     info["budget"] = {"statistical": {"method": stat.method, "dof": stat.dof, **stat.detail},
-                      "systematics": known.to_dict()}
+                      "systematics": known.to_dict(), "thinning": thinning}
     flags = [f"budget: the {t.name} term could not be measured ({t.note})" for t in terms if t.failed]
     scatter = _scatter_flag(fit, known.rms_limit)
     if scatter is not None:

@@ -5,17 +5,19 @@ Adds to the ``profiles`` outputs ``alignment.csv``, ``profiles_aligned.csv``, ``
 ``fit_dry.json`` and ``fit_wet.json`` (``auto``), ``deviation.csv`` and ``residuals.csv``.
 Stages, besides those of :mod:`pileimg.runs.profiles`:
 
-============  =====================================================================
-stage         runs when
-============  =====================================================================
-common-axis   x measured from the median apex of all frames for the alignment diagnostic
-align         at least 2 frames
-average       always (after the fit, which gives gamma and h_m)
-edge-spread   up to 3 frames extracted again with the other sub-pixel methods, with the run's
-              calibration (error budget)
-outliers      points lie more than 10 robust sigma from the wet fit (dropped)
-fit           both models with error budgets and the dry/wet verdict (``--model auto``)
-============  =====================================================================
+==============  =====================================================================
+stage           runs when
+==============  =====================================================================
+common-axis     x measured from the median apex of all frames for the alignment diagnostic
+align           at least 2 frames
+average         always (after the fit, which gives gamma and h_m)
+edge-spread     up to 3 frames extracted again with the other sub-pixel methods, with the run's
+                calibration (error budget)
+outliers        points lie more than 10 robust sigma from the wet fit (dropped)
+fit             both models with error budgets and the dry/wet verdict (``--model auto``)
+budget-frames   a sample has more than 200 frames: its budget is measured on every k-th frame
+                (:func:`pileimg.fit.budget.thin_frames`)
+==============  =====================================================================
 """
 
 from __future__ import annotations

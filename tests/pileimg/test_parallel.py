@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pileimg._parallel import map_arrays_ordered, resolve_workers
+from pileimg._parallel import map_arrays_ordered, resolve_workers, stop_workers
 from pileimg.errors import InputError
 
 
@@ -117,3 +117,18 @@ def test_an_error_in_this_process_comes_in_its_turn_too() -> None:
                                             args=(13,), local=True):
             seen.append(res)
     assert seen == list(range(13))
+
+
+def test_stop_workers_ends_the_processes_and_a_later_call_starts_new_ones() -> None:
+    items = [(np.full(4, k, dtype=float), k) for k in range(6)]
+    first = {pid for *_, (_, _, pid) in map_arrays_ordered(_sums, items, workers=1, chunk=1, args=(1.0,))}
+    (pid,) = first
+    os.kill(pid, 0)  # alive
+    stop_workers()
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # gone (and reaped) now, not at interpreter exit
+    stop_workers()  # nothing left to stop: no error
+    again = list(map_arrays_ordered(_sums, items, workers=1, chunk=1, args=(2.0,)))
+    assert [total for *_, (_, total, _) in again] == [2.0 * 4 * k for k in range(6)]
+    assert {p for *_, (_, _, p) in again}.isdisjoint(first)
+    stop_workers()

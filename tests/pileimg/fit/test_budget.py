@@ -14,7 +14,9 @@ import pandas as pd
 import pytest
 
 from pileimg.fit import FitResult, fit_profiles
-from pileimg.fit.budget import fit_with_budget
+from pileimg.analysis import analyze
+from pileimg.errors import InputError
+from pileimg.fit.budget import BUDGET_MAX_FRAMES, fit_with_budget, thin_frames
 from pileimg.fit.outliers import drop_outliers
 from pileimg.fit.terms import excess_change
 from pileimg.fit.uncertainty import Systematics
@@ -394,3 +396,37 @@ def test_eta_gives_c_prime_at_the_bound_too_and_auto_accepts_it():
     assert cp.value == 0.0 and cp.ci95[0] == 0.0 and cp.ci95[1] > 0
     chosen, fits = select_model(t, grain_size=0.05, eta=0.005)  # the dry budget is fitted without eta
     assert chosen.selection["chosen"] == "dry" and fits["wet"].params["c_prime"].value == 0.0
+
+
+def test_thin_frames_keeps_every_kth_frame_of_each_long_sample_with_both_sides():
+    t = _heap_table(np.random.default_rng(1), frames=7, heaps=2)
+    thin, info = thin_frames(t, max_frames=3)
+    assert info == {"max_frames": 3, "samples": {"heap0": {"frames": 7, "every": 3, "used": 3},
+                                                 "heap1": {"frames": 7, "every": 3, "used": 3}}}
+    kept = thin.data.groupby("sample", observed=True)["time"].unique()
+    assert all(sorted(v) == [0.0, 3.0, 6.0] for v in kept)
+    assert set(thin.data.groupby("time")["side"].nunique()) == {2}  # both sides of a kept frame
+    same, none = thin_frames(t, max_frames=7)
+    assert none is None and same is t
+    with pytest.raises(InputError, match="max_frames"):
+        thin_frames(t, max_frames=0)
+
+
+def test_a_long_heap_budget_is_measured_on_every_kth_frame_with_the_same_result():
+    # frames that repeat one measurement (the noise is the heap's, shared by its frames): the budget
+    # of every 3rd frame is the budget of every frame, and the values are the fit of every frame
+    t = _heap_table(np.random.default_rng(5), frames=500)
+    kw = dict(model="dry", grain_size=0.05, systematics=Systematics(hmin_alternatives=(0.3,)))
+    every = fit_with_budget(t, budget_frames=None, **kw)
+    thin = fit_with_budget(t, **kw)
+    assert every.info["budget"]["thinning"] is None
+    assert thin.info["budget"]["thinning"] == {"max_frames": BUDGET_MAX_FRAMES,
+                                               "samples": {"heap0": {"frames": 500, "every": 3, "used": 167}}}
+    assert thin.n_points == every.n_points and len(thin.groups) == 1000  # every profile in the fit
+    for k in ("gamma", "l_e"):
+        assert thin.params[k].value == every.params[k].value
+        assert thin.params[k].stderr == pytest.approx(every.params[k].stderr, rel=0.1), k
+    stages = {s.name: s for s in analyze(t, model="dry", grain_size=0.05).stages}
+    assert stages["budget-frames"].ran and "every 3 of 500 frames" in stages["budget-frames"].why
+    short = {s.name: s for s in analyze(_heap_table(np.random.default_rng(5)), model="dry", grain_size=0.05).stages}
+    assert not short["budget-frames"].ran
