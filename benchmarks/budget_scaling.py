@@ -11,7 +11,11 @@ shared by the frames, as in a real video) and times, in one run:
   relative difference;
 * ``shift fast`` / ``shift dense``: the h-window change's chance covariance (FFT against one pass
   per shift), and their largest relative difference;
-* ``budget``: the whole :func:`pileimg.fit.budget.fit_with_budget` of the wet model (all terms),
+* ``budget``: the whole :func:`pileimg.fit.budget.fit_with_budget` of the wet model (all terms)
+  measured on every frame (``budget_frames=None``), and ``budget k-th`` as ``analyze`` runs it (a
+  heap of more than :data:`~pileimg.fit.budget.BUDGET_MAX_FRAMES` frames measured on every k-th
+  frame), with ``k`` and the largest relative difference of the two budgets' total uncertainties
+  of gamma, l_e and c (``k-th rel diff``: what thinning costs in accuracy),
 
 then the growth exponent d log t / d log G between consecutive sizes (1 = linear). The dense twins
 run only up to ``--dense-max`` profiles (their cost is cubic and quadratic).
@@ -82,7 +86,11 @@ def measure(G: int, dense_max: int) -> dict:
         row["cr2 rel diff"] = float(np.max(np.abs(fast - ref)) / np.max(np.abs(ref - a.e)))
         cref, row["shift dense s"] = _timed(shifted_change_cov_dense, W, a.e / f, f, a.s, a.g, a.G, ~keep)
         row["shift rel diff"] = float(np.max(np.abs(cov - cref)) / np.max(np.abs(cref)))
-    _, row["budget s"] = _timed(fit_with_budget, table, model="wet", hmin=0.15, grain_size=0.05)
+    every, row["budget s"] = _timed(fit_with_budget, table, model="wet", hmin=0.15, grain_size=0.05, budget_frames=None)
+    kth, row["budget k-th s"] = _timed(fit_with_budget, table, model="wet", hmin=0.15, grain_size=0.05)
+    thinning = kth.info["budget"]["thinning"]
+    row["k"] = max((v["every"] for v in thinning["samples"].values()), default=1) if thinning else 1
+    row["k-th rel diff"] = max(abs(kth.params[k].stderr / every.params[k].stderr - 1.0) for k in ("gamma", "l_e", "c"))
     return row
 
 
@@ -94,7 +102,7 @@ def main() -> None:
     with single_blas_thread():  # as the budget runs: BLAS threads only slow the tall-skinny products
         rows = [measure(G, args.dense_max) for G in args.sizes]
     df = pd.DataFrame(rows)
-    for col in [c for c in df.columns if c.endswith(" s")]:
+    for col in [c for c in df.columns if c.endswith(" s")]:  # the growth exponent of each timing
         t = df[col].to_numpy(float)
         g = df["profiles"].to_numpy(float)
         with np.errstate(invalid="ignore", divide="ignore"):
