@@ -20,12 +20,13 @@ when the systematics dominate). The cost is linear in the number of points and p
 Frames that repeat each other. A long video of one heap gives thousands of profiles that measure
 nearly the same surface: the statistical part already counts them once per height block, so the
 budget of a sample with more than :data:`BUDGET_MAX_FRAMES` frames is measured on every k-th of
-its frames (the smallest k that leaves at most that many; both sides of a frame kept), while the
+its frames (the smallest odd k that leaves at most that many, odd so that the fields of an
+interlaced video alternate; both sides of a frame kept), while the
 values, the per-frame ``h_m`` and the residuals stay those of the fit of every frame. On the
-1000-frame video of ``benchmarks/video_scaling.py`` the total uncertainties of gamma and l_e
-measured on every 2nd, 4th and 10th frame are within 3 % of those measured on all of them
-(docs/calibration.md); where frames were independent measurements the thinned budget would be
-wider, never narrower. ``info["budget"]["thinning"]`` records what was used.
+1000- and 3000-frame videos of ``benchmarks/video_scaling.py`` the total uncertainties of gamma
+and l_e measured on every 5th and every 15th frame are within 2 % of those measured on all of
+them (docs/calibration.md); where frames are independent measurements, the thinned budget is
+that of fewer frames, so wider. ``info["budget"]["thinning"]`` records what was used.
 
 Besides, :func:`~pileimg.fit.outliers.drop_outliers` removes stray points (far from the wet fit)
 before fitting.
@@ -60,8 +61,18 @@ log = logging.getLogger(__name__)
 BUDGET_MAX_FRAMES = 200
 
 
+def _odd_step(n: np.ndarray, max_frames: int) -> np.ndarray:
+    """The smallest odd step that leaves at most *max_frames* of *n* frames (1 where none need leaving out).
+
+    Odd, so that the frames kept alternate between the two fields of an interlaced video (their
+    times alternate) instead of all falling on one of them.
+    """
+    k = -(-n // max_frames)
+    return np.where(k > 1, k | 1, 1)
+
+
 def thin_frames(table: ProfileTable, *, max_frames: int) -> tuple[ProfileTable, dict[str, Any] | None]:
-    """Every k-th frame of each sample that has more than *max_frames* frames (k as small as it can be).
+    """Every k-th frame of each sample that has more than *max_frames* frames (k the smallest odd step).
 
     Parameters
     ----------
@@ -91,12 +102,12 @@ def thin_frames(table: ProfileTable, *, max_frames: int) -> tuple[ProfileTable, 
     n = by_sample["time"].transform("size").to_numpy()
     if not len(n) or int(n.max()) <= max_frames:
         return table, None
-    every = -(-n // max_frames)
+    every = _odd_step(n, max_frames)
     kept = frames[by_sample.cumcount().to_numpy() % every == 0]
     rows = pd.MultiIndex.from_frame(df[["sample", "time"]]).isin(pd.MultiIndex.from_frame(kept))
     samples = {}
     for sample, size in by_sample.size().items():
-        k = -(-int(size) // max_frames)
+        k = int(_odd_step(np.array([int(size)]), max_frames)[0])
         if k > 1:
             samples[str(sample)] = {"frames": int(size), "every": k, "used": -(-int(size) // k)}
     return ProfileTable(df[rows].reset_index(drop=True), table.meta), {"max_frames": int(max_frames), "samples": samples}

@@ -430,3 +430,15 @@ def test_a_long_heap_budget_is_measured_on_every_kth_frame_with_the_same_result(
     assert stages["budget-frames"].ran and "every 3 of 500 frames" in stages["budget-frames"].why
     short = {s.name: s for s in analyze(_heap_table(np.random.default_rng(5)), model="dry", grain_size=0.05).stages}
     assert not short["budget-frames"].ran
+
+
+def test_thin_frames_steps_oddly_so_that_both_fields_of_an_interlaced_video_stay():
+    h = np.linspace(0.2, 2.0, 10)
+    times = np.arange(40) / 2.0  # fields: a frame's two fields half a frame apart
+    t = make_profile_table(np.tile(h, times.size), np.tile(h, times.size), time=np.repeat(times, h.size), units="cm")
+    thin, info = thin_frames(t, max_frames=20)  # 40 fields: a step of 2 would keep one field of each frame
+    (entry,) = info["samples"].values()
+    assert entry == {"frames": 40, "every": 3, "used": 14}
+    kept = np.unique(thin.data["time"].to_numpy())
+    assert set(np.round(kept % 1.0, 2)) == {0.0, 0.5}
+    assert kept.size == 14
