@@ -339,6 +339,10 @@ class FitResult:
                 lines.append(f"    {k:<{width}}  {cells}  {_g(b.total_stderr):>12}")
             st = budgeted[0][1].statistical
             lines.append(f"    statistical part: {st.method} (dof {_g(st.dof)})")
+            thinning = (self.info.get("budget") or {}).get("thinning")
+            if thinning:
+                used = ", ".join(f"{name}: every {v['every']} of {v['frames']} frames" for name, v in thinning["samples"].items())
+                lines.append(f"    budget measured on every k-th frame of a sample with more than {thinning['max_frames']} ({used})")
         for w in self.info.get("warnings", []):
             lines.append(f"    warning: {w}")
         for f in self.info.get("flags", []):

@@ -423,6 +423,8 @@ def test_a_long_heap_budget_is_measured_on_every_kth_frame_with_the_same_result(
     assert thin.info["budget"]["thinning"] == {"max_frames": BUDGET_MAX_FRAMES,
                                                "samples": {"heap0": {"frames": 500, "every": 3, "used": 167}}}
     assert thin.n_points == every.n_points and len(thin.groups) == 1000  # every profile in the fit
+    assert "every 3 of 500 frames" in thin.report() and "every k-th" not in every.report()
+    assert FitResult.from_json(thin.to_json()).info["budget"]["thinning"] == thin.info["budget"]["thinning"]
     for k in ("gamma", "l_e"):
         assert thin.params[k].value == every.params[k].value
         assert thin.params[k].stderr == pytest.approx(every.params[k].stderr, rel=0.1), k
