@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 from scipy.special import stdtrit
 
-from pileimg.errors import InputError
+from pileimg.errors import FitError, InputError
 from pileimg.fit._threads import single_blas_thread
 from pileimg.fit.api import fit_profiles
 from pileimg.fit.result import FitResult, Param
@@ -195,7 +195,7 @@ def _measured_on(table: ProfileTable, fit: FitResult, model: str, budget_frames:
         warnings.simplefilter("ignore")  # the fit of every frame has raised its own
         try:
             thin_fit = fit_profiles(thin, model=model, **kw)
-        except InputError as exc:
+        except (InputError, FitError) as exc:
             log.info("budget: the fit of every k-th frame failed (%s); measured on every frame", exc)
             return table, fit, None
     assert isinstance(thin_fit, FitResult)
