@@ -46,7 +46,7 @@ from pileimg.average import deviation_from_fit
 from pileimg.calibration import StageDecision, log_stage
 from pileimg.errors import InputError
 from pileimg.fit.outliers import OUTLIER_MADS, drop_outliers
-from pileimg.fit.uncertainty import Systematics
+from pileimg.fit.uncertainty import Systematics, thinning_note
 from pileimg.fit.terms import HMIN_CUT_SPACINGS, edge_method_spread
 from pileimg.fit.result import FitResult
 from pileimg.profiles import ProfileTable
@@ -316,9 +316,8 @@ def _budget_frames_stage(fit: FitResult) -> StageDecision:
     if not thinning:
         return log_stage("budget-frames", False, f"no sample has more than {BUDGET_MAX_FRAMES} frames: the error budget "
                                                  "is measured on every frame")
-    used = ", ".join(f"{s}: every {v['every']} of {v['frames']} frames ({v['used']})" for s, v in thinning["samples"].items())
     return log_stage("budget-frames", True, f"the error budget is measured on every k-th frame of a sample with more than "
-                                            f"{thinning['max_frames']} ({used}): consecutive frames of one heap repeat the "
+                                            f"{thinning['max_frames']} ({thinning_note(thinning)}): consecutive frames of one heap repeat the "
                                             "measurement (its statistical part counts them once per height block); the "
                                             "values, per-frame h_m and residuals are the fit of every frame")
 

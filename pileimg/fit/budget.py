@@ -49,7 +49,7 @@ from pileimg.fit._threads import single_blas_thread
 from pileimg.fit.api import fit_profiles
 from pileimg.fit.result import FitResult, Param
 from pileimg.fit.terms import SHARED_PARAMS, SYSTEMATIC_TERMS, BudgetContext, StatisticalPart
-from pileimg.fit.uncertainty import STATISTICAL, Budget, BudgetComponent, BudgetTerm, Systematics
+from pileimg.fit.uncertainty import STATISTICAL, Budget, BudgetComponent, BudgetTerm, Systematics, thinning_note
 from pileimg.profiles import ProfileTable
 from pileimg.progress import Progress, report
 
@@ -105,11 +105,10 @@ def thin_frames(table: ProfileTable, *, max_frames: int) -> tuple[ProfileTable, 
     every = _odd_step(n, max_frames)
     kept = frames[by_sample.cumcount().to_numpy() % every == 0]
     rows = pd.MultiIndex.from_frame(df[["sample", "time"]]).isin(pd.MultiIndex.from_frame(kept))
-    samples = {}
-    for sample, size in by_sample.size().items():
-        k = int(_odd_step(np.array([int(size)]), max_frames)[0])
-        if k > 1:
-            samples[str(sample)] = {"frames": int(size), "every": k, "used": -(-int(size) // k)}
+    sizes = by_sample.size()
+    samples = {str(sample): {"frames": int(size), "every": int(k), "used": -(-int(size) // int(k))}
+               for sample, size, k in zip(sizes.index, sizes.to_numpy(), _odd_step(sizes.to_numpy(), max_frames))
+               if k > 1}
     return ProfileTable(df[rows].reset_index(drop=True), table.meta), {"max_frames": int(max_frames), "samples": samples}
 
 
@@ -200,7 +199,7 @@ def _measured_on(table: ProfileTable, fit: FitResult, model: str, budget_frames:
             return table, fit, None
     assert isinstance(thin_fit, FitResult)
     log.info("budget:%s measured on every k-th frame of the samples with more than %d frames: %s", model,
-             budget_frames, ", ".join(f"{k} every {v['every']} of {v['frames']}" for k, v in thinning["samples"].items()))
+             budget_frames, thinning_note(thinning))
     return thin, thin_fit, thinning
 
 

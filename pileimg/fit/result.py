@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pileimg.errors import InputError
 from pileimg.io.files import read_text
-from pileimg.fit.uncertainty import Budget
+from pileimg.fit.uncertainty import Budget, thinning_note
 from pileimg.io.atomic import jsonable, write_text_atomic
 from pileimg.models import x_of_h_coef
 
@@ -341,8 +341,8 @@ class FitResult:
             lines.append(f"    statistical part: {st.method} (dof {_g(st.dof)})")
             thinning = (self.info.get("budget") or {}).get("thinning")
             if thinning:
-                used = ", ".join(f"{name}: every {v['every']} of {v['frames']} frames" for name, v in thinning["samples"].items())
-                lines.append(f"    budget measured on every k-th frame of a sample with more than {thinning['max_frames']} ({used})")
+                lines.append(f"    budget measured on every k-th frame of a sample with more than {thinning['max_frames']} "
+                             f"({thinning_note(thinning)})")
         for w in self.info.get("warnings", []):
             lines.append(f"    warning: {w}")
         for f in self.info.get("flags", []):

@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-__all__ = ["Systematics", "BudgetTerm", "BudgetComponent", "Budget", "STATISTICAL"]
+__all__ = ["Systematics", "BudgetTerm", "BudgetComponent", "Budget", "STATISTICAL", "thinning_note"]
 
 #: Name of the statistical component (always the first).
 STATISTICAL = "statistical"
@@ -386,3 +386,21 @@ class Budget:
             unconstrained_value=None if d.get("unconstrained_value") is None else float(d["unconstrained_value"]),
             unconstrained_ci95=None if unc is None else (_float(unc[0]), _float(unc[1])),
         )
+
+
+def thinning_note(thinning: Mapping[str, Any]) -> str:
+    """The frames a thinned budget was measured on, in words (``info["budget"]["thinning"]``).
+
+    Parameters
+    ----------
+    thinning : mapping
+        ``{"max_frames": m, "samples": {sample: {"frames": n, "every": k, "used": n_kept}}}``
+        (:func:`pileimg.fit.budget.thin_frames`).
+
+    Returns
+    -------
+    str
+        ``"heap: every 5 of 1000 frames, 200 used"``, one entry per thinned sample.
+    """
+    return ", ".join(f"{name}: every {v['every']} of {v['frames']} frames, {v['used']} used"
+                     for name, v in thinning["samples"].items())
