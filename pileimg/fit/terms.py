@@ -26,7 +26,9 @@ The systematic terms:
   plate bias the edge most) are dropped, less what dropping points changes by chance
   (:func:`excess_change`: a change within twice its chance scatter passes the check and adds
   nothing; the change's own scatter from the jackknife over heaps of the change, or its
-  least-squares weights applied to the residuals shifted along the profiles, :func:`change_cov`);
+  least-squares weights applied to the residuals shifted along the profiles, :func:`change_cov`;
+  and the part of the change that the base line moved by its sigma explains, which the ``base
+  line`` term already counts: the foot, through ``ln(h_m / h)``, feels a base offset most);
 * ``h-window (top)``: the same with the top of each profile left out (the apex, where the sides
   meet and blur rounds the tip);
 * ``left/right``: half the difference between the two sides fitted apart (a residual tilt, a light
@@ -209,6 +211,40 @@ class BudgetContext:
         FitResult or None
         """
         return refit(self.table if table is None else table, self.model, {**self.fit_options, **changes})
+
+    @cached_property
+    def base_moved_fit(self) -> FitResult | None:
+        """The full fit redone with the base line moved by its sigma (:meth:`base_moved`), made once.
+
+        The ``base line`` term is its change; every check subtracts the part of its own change
+        that the same move explains.
+        """
+        return self.base_moved(self.table, self.fit_options)
+
+    def base_moved(self, table: ProfileTable, options: Mapping[str, Any]) -> FitResult | None:
+        """A refit with every height, and the window's lower end, moved by the base line's sigma.
+
+        Parameters
+        ----------
+        table : ProfileTable
+            The profiles to refit (length unit of the table).
+        options : mapping
+            Their fit options.
+
+        Returns
+        -------
+        FitResult or None
+            None when the base line's sigma is 0 or the refit fails.
+        """
+        sigma = self.systematics.base_sigma
+        if not sigma > 0:
+            return None
+        moved = table.data.copy()
+        moved["h"] = moved["h"].to_numpy(float) + sigma
+        hmin = options.get("hmin")
+        # the window's lower end is measured from the base too: the same points stay in the fit
+        changes = {"hmin": hmin + sigma} if hmin is not None else {}
+        return refit(ProfileTable(moved, table.meta), self.model, {**options, **changes})
 
     def statistical(self) -> StatisticalPart:
         """The statistical part, measured on first use.
@@ -579,11 +615,28 @@ def _cut_changes(ctx: BudgetContext, variants: list[tuple[np.ndarray, dict[str, 
             continue
         used.append(lab)
         sd = _change_sigma(ctx, [(1.0, rows, options, r)])
+        by_base = _base_part_of_change(ctx, sub, options, r)
         for k, v in base.items():
             d = abs(r.params[k].value - v)
             raw[k] = max(raw[k], d)
-            worst[k] = max(worst[k], excess_change(d, _nan0(sd.get(k)) ** 2))
+            worst[k] = max(worst[k], excess_change(d, _nan0(sd.get(k)) ** 2 + by_base.get(k, 0.0) ** 2))
     return worst, raw, used
+
+
+def _base_part_of_change(ctx: BudgetContext, sub: ProfileTable, options: Mapping[str, Any], r: FitResult
+                         ) -> dict[str, float]:
+    """How much a base line off by its sigma moves a check's change: ``(sub' - sub) - (full' - full)``.
+
+    The ``base line`` term already counts that uncertainty; a check that the base's offset fails
+    (the foot, in ``ln(h_m / h)``, feels a shift of every height most) would count it a second
+    time, so it enters the check's expected scatter, as chance does. 0 without a base sigma.
+    """
+    full_moved = ctx.base_moved_fit
+    sub_moved = ctx.base_moved(sub, options) if full_moved is not None else None
+    if full_moved is None or sub_moved is None:
+        return {}
+    return {k: (sub_moved.params[k].value - r.params[k].value) - (full_moved.params[k].value - v)
+            for k, v in ctx.values.items()}
 
 
 # --- the systematic terms -----------------------------------------------------------------------
@@ -605,12 +658,7 @@ def base_line_term(ctx: BudgetContext) -> BudgetTerm:
     known = ctx.systematics
     if not known.base_sigma > 0:
         return BudgetTerm.left_out("base line", ctx.values, how, known.base_note)
-    moved = ctx.table.data.copy()
-    moved["h"] = moved["h"].to_numpy(float) + known.base_sigma
-    hmin = ctx.fit_options.get("hmin")
-    # the window's lower end is measured from the base too: the same points stay in the fit
-    changes = {"hmin": hmin + known.base_sigma} if hmin is not None else {}
-    r = ctx.refit(ProfileTable(moved, ctx.table.meta), **changes)
+    r = ctx.base_moved_fit
     if r is None:
         log.warning("budget: the refit with the base line moved by %.3g failed; the base-line term is not included",
                     known.base_sigma)
@@ -647,7 +695,10 @@ def hmin_term(ctx: BudgetContext) -> BudgetTerm:
     The other lower ends are ``Systematics.hmin_alternatives``, by default
     :data:`HMIN_CUT_SPACINGS` median height spacings above the fitted window's lower end (with
     several, the largest excess counts). One cut rather than several nested ones: the largest
-    of several noisy changes picks chance (docs/calibration.md).
+    of several noisy changes picks chance (docs/calibration.md). What the change is expected to
+    be without a foot bias is its chance variance plus the square of the change that the base
+    line moved by its sigma makes (``(refit' - refit) - (full' - full)``): a base offset moves the
+    foot most, and the ``base line`` term counts it already.
 
     Parameters
     ----------
@@ -675,7 +726,8 @@ def top_term(ctx: BudgetContext) -> BudgetTerm:
     """``h-window (top)``: the change with each profile's top left out, less what chance explains.
 
     The heights left out are ``Systematics.top_cuts``, by default :data:`TOP_CUT_SPACINGS` median
-    height spacings (with several, the largest excess counts).
+    height spacings (with several, the largest excess counts). As in :func:`hmin_term`, the part
+    of the change that the base line moved by its sigma explains is set aside with chance.
 
     Parameters
     ----------

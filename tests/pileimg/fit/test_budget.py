@@ -125,6 +125,44 @@ def test_h_window_term_counts_a_foot_bias_not_the_noise_of_the_dropped_points():
                                       _term_ratios(5, "h-window (hmin)", "l_e", foot_bias=0.2))
 
 
+def _base_offset_budgets(monkeypatch, *, foot_bias=0.0):
+    """Budgets of 8 heaps whose heights are measured from a base 0.02 cm off (one base sigma):
+    the checks as they are, and with the base line's part of their change not set aside."""
+    import pileimg.fit.terms as terms
+
+    out = []
+    for rng in [np.random.default_rng(s) for s in np.random.SeedSequence(17).spawn(8)]:
+        t = _heap_table(rng, sigma=0.0005, foot_bias=foot_bias)
+        df = t.data.copy()
+        df["h"] -= 0.02
+        t = ProfileTable(df, t.meta)
+        kw = dict(model="dry", grain_size=0.05, hmin=0.3,
+                  systematics=Systematics(base_sigma=0.02, hmin_alternatives=(0.45,)))
+        now = fit_with_budget(t, **kw)
+        with monkeypatch.context() as m:
+            m.setattr(terms, "_base_part_of_change", lambda *a: {})
+            twice = fit_with_budget(t, **kw)
+        out.append((now, twice))
+    return out
+
+
+def test_a_check_does_not_count_again_the_base_offset_that_the_base_line_term_counts(monkeypatch):
+    for now, twice in _base_offset_budgets(monkeypatch):
+        p = now.params["l_e"]
+        base, st, _ = _component(p, "base line")
+        # the offset is the error, and the base-line term measures it
+        assert 0.8 < abs(p.value - L_E) / base < 1.25, (p.value - L_E, base)
+        # the foot feels the offset most; that part of the foot check's change is the base line's
+        assert _component(p, "h-window (hmin)")[0] == 0.0
+        assert _component(twice.params["l_e"], "h-window (hmin)")[0] > 0.2 * st
+
+
+def test_a_foot_bias_is_still_counted_beside_a_base_offset(monkeypatch):
+    for now, twice in _base_offset_budgets(monkeypatch, foot_bias=2.0):
+        term, _, note = _component(now.params["l_e"], "h-window (hmin)")
+        assert term >= 0.9 * _raw(note, "l_e") and term > 0.5 * _component(twice.params["l_e"], "h-window (hmin)")[0]
+
+
 def test_top_window_term_keeps_an_apex_bias_whole():
     signal = _term_ratios(7, "h-window (top)", "gamma", apex_bias=0.05, corr=0.5, own_sides=True, top_cuts=(1.0, 2.0))
     assert np.all(signal[:, 0] >= 0.9 * signal[:, 1]) and np.all(signal[:, 0] > 1.0), signal
@@ -326,14 +364,10 @@ def test_budget_types_round_trip_and_read_older_files():
 def test_a_failed_base_line_refit_is_a_flagged_term_not_a_missing_one(monkeypatch):
     import pileimg.fit.terms as terms
 
-    real = terms.BudgetContext.refit
+    def failing(self, table, options):  # every refit with the base line moved fails
+        return None
 
-    def failing(self, table=None, **changes):
-        if table is not None and "hmin" in changes:  # the base-line refit: moved heights and window
-            return None
-        return real(self, table, **changes)
-
-    monkeypatch.setattr(terms.BudgetContext, "refit", failing)
+    monkeypatch.setattr(terms.BudgetContext, "base_moved", failing)
     res = fit_with_budget(_heap_table(np.random.default_rng(22)), model="dry", grain_size=0.05, hmin=0.3,
                           systematics=Systematics(base_sigma=0.01, hmin_alternatives=(0.4, 0.5)))
     c = res.params["gamma"].budget.component("base line")
