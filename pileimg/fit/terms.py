@@ -591,6 +591,12 @@ def _raw_note(raw: Mapping[str, float]) -> str:
 _PASS_NOTE = f"a change within {CHECK_PASS_Z:g} of its chance standard deviations adds nothing"
 
 
+def _base_note(ctx: BudgetContext) -> str:
+    sigma = ctx.systematics.base_sigma
+    return (f"; the part that the base line moved by its sigma ({sigma:.3g}) explains is set aside with chance, "
+            "the base-line term counts it" if sigma > 0 else "")
+
+
 def _largest(cuts: list[float]) -> str:
     return "largest " if len(cuts) > 1 else ""
 
@@ -719,7 +725,7 @@ def hmin_term(ctx: BudgetContext) -> BudgetTerm:
     return BudgetTerm("h-window (hmin)", worst, "nested refits with a higher lower end, less chance",
                       _largest(used) + "change with the lower end of the h-window at " + ", ".join(f"{c:.3g}" for c in used)
                       + f" instead of {shown_low:.3g}, less what chance explains (the change's own scatter: "
-                      f"{_chance_how(ctx)}; {_PASS_NOTE})" + _raw_note(raw), raw=raw)
+                      f"{_chance_how(ctx)}; {_PASS_NOTE})" + _base_note(ctx) + _raw_note(raw), raw=raw)
 
 
 def top_term(ctx: BudgetContext) -> BudgetTerm:
@@ -747,7 +753,7 @@ def top_term(ctx: BudgetContext) -> BudgetTerm:
     return BudgetTerm("h-window (top)", worst, "nested refits without each profile's top, less chance",
                       _largest(used) + "change with the top " + ", ".join(f"{c:.3g}" for c in used)
                       + " of each profile left out (the apex, where the sides meet and blur rounds the tip), less "
-                      f"what chance explains ({_chance_how(ctx)}; {_PASS_NOTE})" + _raw_note(raw), raw=raw)
+                      f"what chance explains ({_chance_how(ctx)}; {_PASS_NOTE})" + _base_note(ctx) + _raw_note(raw), raw=raw)
 
 
 def sides_term(ctx: BudgetContext) -> BudgetTerm:
