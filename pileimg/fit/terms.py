@@ -621,11 +621,14 @@ def _cut_changes(ctx: BudgetContext, variants: list[tuple[np.ndarray, dict[str, 
             continue
         used.append(lab)
         sd = _change_sigma(ctx, [(1.0, rows, options, r)])
-        by_base = _base_part_of_change(ctx, sub, options, r)
-        for k, v in base.items():
-            d = abs(r.params[k].value - v)
+        change = {k: abs(r.params[k].value - v) for k, v in base.items()}
+        chance = {k: _nan0(sd.get(k)) ** 2 for k in base}
+        # a change that chance alone explains passes whatever the base adds: no refit for it
+        fails = any(change[k] ** 2 > CHECK_PASS_Z**2 * chance[k] for k in base)
+        by_base = _base_part_of_change(ctx, sub, options, r) if fails else {}
+        for k, d in change.items():
             raw[k] = max(raw[k], d)
-            worst[k] = max(worst[k], excess_change(d, _nan0(sd.get(k)) ** 2 + by_base.get(k, 0.0) ** 2))
+            worst[k] = max(worst[k], excess_change(d, chance[k] + by_base.get(k, 0.0) ** 2))
     return worst, raw, used
 
 
